@@ -1,0 +1,45 @@
+# Development tasks. `make demo` and `make test` set up .venv first (bpy, numpy, scipy, pytest).
+PYTHON ?= python3
+VENV ?= .venv
+BPY_VERSION ?= 5.0.1
+PY := $(VENV)/bin/python
+STAMP := $(VENV)/.motion_index-$(BPY_VERSION)
+
+.PHONY: venv demo test test-fast validate build bench bench-deps clean
+
+venv: $(STAMP)
+
+$(STAMP):
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check "bpy==$(BPY_VERSION)" numpy scipy pytest
+	@# make the repository root importable as `motion_index` (it is the extension package)
+	mkdir -p $(VENV)/pkgroot
+	ln -sfn "$(CURDIR)" $(VENV)/pkgroot/motion_index
+	$(PY) -c "import sysconfig,pathlib; pathlib.Path(sysconfig.get_paths()['purelib'],'motion_index.pth').write_text(str(pathlib.Path('$(VENV)/pkgroot').resolve()) + '\n')"
+	touch $@
+
+demo: venv
+	$(PY) -m motion_index demo --out demo.blend
+
+test: venv
+	$(PY) -m pytest -q
+
+test-fast: venv
+	$(PY) -m pytest -q -m "not slow"
+
+# Blender's own extension validator and builder, from the bpy wheel.
+validate: venv
+	$(PY) tools/extension.py validate
+
+build: venv
+	$(PY) tools/extension.py build
+
+bench-deps: venv
+	$(VENV)/bin/pip install --quiet tslearn dtaidistance
+
+bench: bench-deps
+	$(PY) bench/import.py
+	$(PY) bench/scale.py
+
+clean:
+	rm -rf $(VENV) dist wheels demo.blend

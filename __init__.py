@@ -1,0 +1,1 @@
+"""Motion Index: import, index and search CMU motion capture in Blender."""

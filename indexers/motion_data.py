@@ -1,0 +1,60 @@
+"""The per-clip arrays every technique starts from, at the indexing frame rate."""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..io_amc.kinematics import forward_kinematics
+from ..io_amc.rotations import make_continuous
+
+INDEX_FPS = 30.0
+
+
+@dataclass
+class MotionData:
+    """``positions`` (F, J, 3) meters, Blender Z-up; ``world`` and ``local`` (F, J, 4) world and
+    dof quaternions; ``frame_map`` (F,) the 1-based frame of the source file each row comes from;
+    ``rest_offsets`` (J, 3) bone vectors in meters (for body-size measures)."""
+
+    joint_names: list
+    positions: np.ndarray
+    world: np.ndarray
+    local: np.ndarray
+    fps: float
+    frame_map: np.ndarray
+    rest_offsets: np.ndarray
+    name: str = ""
+
+    @property
+    def frame_count(self):
+        return len(self.positions)
+
+    def length(self, bone):
+        """Rest length in meters of a bone by name."""
+        return float(np.linalg.norm(self.rest_offsets[self.joint_names.index(bone)]))
+
+    def segment(self, start, end):
+        """Rows whose source frames lie in start..end (1-based inclusive)."""
+        keep = (self.frame_map >= start) & (self.frame_map <= end)
+        if not keep.any():
+            raise ValueError(f"frames {start}-{end} select nothing in {self.name}")
+        idx = np.nonzero(keep)[0]
+        sl = slice(idx[0], idx[-1] + 1)
+        return MotionData(self.joint_names, self.positions[sl], self.world[sl], self.local[sl], self.fps,
+                          self.frame_map[sl], self.rest_offsets, self.name)
+
+
+def motion_data(clip, fps=INDEX_FPS, start=None, end=None):
+    """MotionData of a clip (optionally frames start..end, 1-based inclusive) at ``fps``."""
+    if start is not None or end is not None:
+        clip = clip.sliced(start or 1, end or clip.frame_count)
+    offset = (start or 1) - 1
+    src_fps = clip.fps
+    res = clip.resampled(fps) if fps and fps != clip.fps else clip
+    scale = clip.skeleton.meters_per_unit
+    pos, world = forward_kinematics(res.rest, res.translation, res.rotations, scale, blender=True)
+    n = len(pos)
+    frame_map = offset + 1 + np.rint(np.arange(n) * (src_fps / res.fps)).astype(np.int64)
+    offsets = scale * (clip.rest.offsets @ np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]).T)
+    return MotionData(list(res.rest.names), pos, make_continuous(world), make_continuous(res.rotations),
+                      res.fps, frame_map, offsets, clip.name)

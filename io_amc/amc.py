@@ -1,0 +1,230 @@
+"""Acclaim motion files (.amc): per-frame dof values as one array per bone."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import AcclaimError
+
+
+@dataclass
+class Motion:
+    """Raw AMC values. ``channels[name]`` is frames x dof in the skeleton's dof order,
+    angles already in radians; ``frames`` the file's frame numbers."""
+
+    channels: dict = field(default_factory=dict)
+    frames: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    path: str = ""
+    complete: bool = True  # False when trailing incomplete frames were dropped
+    dropped_reason: str = ""
+
+    @property
+    def frame_count(self):
+        return int(len(self.frames))
+
+
+def _expected(skeleton):
+    """Bone name -> dof names expected on its AMC line (the root uses its order)."""
+    exp = {"root": tuple(skeleton.root_order)}
+    for b in skeleton.bones:
+        if b.dof:
+            exp[b.name] = tuple(b.dof)
+    return exp
+
+
+def read_amc(path, skeleton, keep_complete=False, max_bytes=2_000_000_000):
+    """Read an AMC file against its skeleton.
+
+    A file that ends inside a frame is rejected with an error naming the last complete frame;
+    ``keep_complete=True`` keeps the complete frames instead (``Motion.complete`` is then False).
+    """
+    try:
+        with open(path, "rb") as f:
+            data = f.read(max_bytes + 1)
+    except OSError as e:
+        raise AcclaimError(path, None, f"cannot read file: {e.strerror or e}") from None
+    if len(data) > max_bytes:
+        raise AcclaimError(path, None, f"file is larger than {max_bytes} bytes")
+    return parse_amc(data, skeleton, path, keep_complete)
+
+
+def parse_amc(data, skeleton, path="<text>", keep_complete=False):
+    """Parse AMC text (bytes or str). Vectorised for the regular CMU layout, with an exact
+    line-by-line pass that finds the first bad line whenever the fast pass cannot."""
+    if isinstance(data, str):
+        data = data.encode("latin-1", "replace")
+    if b"\0" in data[:65536]:
+        raise AcclaimError(path, None, "binary data, not an AMC text file")
+    text = data.decode("latin-1")
+    lines = text.splitlines()
+    expected = _expected(skeleton)
+    # header
+    degrees = skeleton.angle == "deg"
+    first = None
+    for i, raw in enumerate(lines):
+        s = raw.strip()
+        if not s or s.startswith("#"):
+            continue
+        if s.startswith(":"):
+            word = s.split()[0].upper()
+            if word == ":DEGREES":
+                degrees = True
+            elif word == ":RADIANS":
+                degrees = False
+            elif word == ":FULLY-SPECIFIED":
+                pass
+            else:
+                raise AcclaimError(path, i + 1, f"unknown header keyword {s.split()[0]!r}")
+            continue
+        first = i
+        break
+    if first is None:
+        raise AcclaimError(path, None, "no frames: the file is empty or has only a header")
+    body = lines[first:]
+    motion = _parse_fast(body, first, expected, path)
+    if motion is None:
+        motion = _parse_exact(body, first, expected, path, keep_complete)
+    motion.path = str(path)
+    if degrees:
+        scale = np.pi / 180.0
+        for name, dofs in expected.items():
+            if name in motion.channels:
+                arr = motion.channels[name]
+                rot = [j for j, d in enumerate(dofs) if d.startswith("r")]
+                arr[:, rot] *= scale
+    return motion
+
+
+def _parse_fast(body, offset, expected, path):
+    """Regular layout: a frame number line then the same bone lines in the same order."""
+    n_bones = len(expected)
+    block = n_bones + 1
+    if len(body) % block:
+        return None
+    heads = body[::block]
+    if not all(h.strip().isdigit() for h in heads):
+        return None
+    order = [body[1 + k].split(None, 1)[0] if body[1 + k].strip() else "" for k in range(n_bones)]
+    if sorted(order) != sorted(expected):
+        return None
+    n_frames = len(heads)
+    columns = {}
+    tokens_all = []
+    for k, name in enumerate(order):
+        rows = body[1 + k::block]
+        joined = " ".join(rows).split()
+        ndof = len(expected[name])
+        if len(joined) != n_frames * (ndof + 1):
+            return None
+        arr = np.array(joined, dtype=object).reshape(n_frames, ndof + 1)
+        if not np.all(arr[:, 0] == name):
+            return None
+        tokens_all.append((name, arr[:, 1:]))
+    try:
+        for name, arr in tokens_all:
+            columns[name] = arr.astype(np.float64)
+    except ValueError:
+        return None
+    for arr in columns.values():
+        if not np.all(np.isfinite(arr)):
+            return None
+    frames = np.array([int(h) for h in heads], dtype=np.int64)
+    if np.any(np.diff(frames) <= 0):
+        return None
+    return Motion(channels=columns, frames=frames)
+
+
+def _parse_exact(body, offset, expected, path, keep_complete):
+    """Line by line: the reference for the fast pass and the source of precise errors."""
+    frames = []
+    values = {name: [] for name in expected}
+    current = None  # (frame number, line, dict)
+    complete_frames = []
+
+    def close(frame, at_line, final=False):
+        number, line, got = frame
+        missing = [n for n in expected if n not in got]
+        if missing:
+            return f"frame {number} (line {line}) lacks {', '.join(missing[:5])}{'...' if len(missing) > 5 else ''}"
+        return None
+
+    def last_complete():
+        return f"the last complete frame is {complete_frames[-1]}" if complete_frames else "no frame is complete"
+
+    for i, raw in enumerate(body):
+        number = offset + i + 1
+        s = raw.strip()
+        if not s or s.startswith("#"):
+            continue
+        tokens = s.split()
+        if len(tokens) == 1 and tokens[0].isdigit():
+            if current is not None:
+                problem = close(current, number)
+                if problem:
+                    raise AcclaimError(path, current[1], problem)
+                complete_frames.append(current[0])
+            n = int(tokens[0])
+            if complete_frames and n <= complete_frames[-1]:
+                raise AcclaimError(path, number, f"frame number {n} does not follow frame {complete_frames[-1]}")
+            current = (n, number, {})
+            continue
+        if current is None:
+            raise AcclaimError(path, number, f"expected a frame number, found {s[:40]!r}")
+        name = tokens[0]
+        if name not in expected:
+            raise AcclaimError(path, number, f"unknown bone {name!r} (not in the skeleton, or it has no dof)")
+        if name in current[2]:
+            raise AcclaimError(path, number, f"bone {name!r} appears twice in frame {current[0]}")
+        want = len(expected[name])
+        is_last_line = i == len(body) - 1 or all(not r.strip() for r in body[i + 1:])
+        if len(tokens) - 1 != want:
+            if is_last_line and len(tokens) - 1 < want:
+                current[2]["__cut__"] = True
+                break
+            raise AcclaimError(path, number, f"bone {name!r} needs {want} values, found {len(tokens) - 1}")
+        try:
+            row = [float(t) for t in tokens[1:]]
+        except ValueError:
+            bad = next(t for t in tokens[1:] if not _is_number(t))
+            raise AcclaimError(path, number, f"{bad!r} is not a number (bone {name!r})") from None
+        if not all(np.isfinite(row)):
+            raise AcclaimError(path, number, f"bone {name!r} has a non-finite value: {' '.join(tokens[1:])}")
+        current[2][name] = row
+    if current is not None:
+        got = current[2]
+        cut = got.pop("__cut__", False)
+        missing = [n for n in expected if n not in got]
+        if missing or cut:
+            what = f"the file ends inside frame {current[0]} (line {current[1]})"
+            if not keep_complete:
+                raise AcclaimError(path, offset + len(body), f"{what}: truncated file; {last_complete()}")
+        else:
+            complete_frames.append(current[0])
+    # second pass over complete frames only: collect values (kept simple, exact)
+    keep = set(complete_frames)
+    if not keep:
+        raise AcclaimError(path, offset + len(body), "no complete frame in the file")
+    frame = None
+    for raw in body:
+        tokens = raw.split()
+        if not tokens or tokens[0].startswith("#"):
+            continue
+        if len(tokens) == 1 and tokens[0].isdigit():
+            frame = int(tokens[0])
+            if frame in keep:
+                frames.append(frame)
+            continue
+        if frame in keep:
+            values[tokens[0]].append([float(t) for t in tokens[1:]])
+    channels = {n: np.array(v, dtype=np.float64).reshape(len(frames), len(expected[n])) for n, v in values.items()}
+    dropped = not (current is None or current[0] in keep)
+    return Motion(channels=channels, frames=np.array(frames, dtype=np.int64), complete=not dropped,
+                  dropped_reason=f"frame {current[0]} is incomplete and was dropped" if dropped else "")
+
+
+def _is_number(t):
+    try:
+        float(t)
+        return True
+    except ValueError:
+        return False

@@ -1,0 +1,308 @@
+"""Acclaim skeleton files (.asf): units, root, bones and hierarchy as plain arrays."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import AcclaimError
+
+DOF_NAMES = ("tx", "ty", "tz", "rx", "ry", "rz", "l")
+INCH = 0.0254
+
+
+@dataclass
+class Bone:
+    """One ASF bone; ``direction`` and ``axis`` are in world coordinates of the rest pose."""
+
+    name: str
+    id: int = 0
+    direction: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    length: float = 0.0
+    axis: np.ndarray = field(default_factory=lambda: np.zeros(3))  # radians
+    axis_order: str = "XYZ"
+    dof: tuple = ()
+    limits: list = field(default_factory=list)  # (lo, hi) per dof, radians for rotations
+    bodymass: float | None = None
+    cofmass: float | None = None
+    parent: str = "root"
+    line: int = 0
+
+
+@dataclass
+class Skeleton:
+    """A parsed ASF: ``bones`` are ordered parents before children."""
+
+    name: str = ""
+    namespace: str = ""
+    version: str = ""
+    mass: float = 1.0
+    length: float = 1.0
+    angle: str = "deg"
+    documentation: str = ""
+    root_order: tuple = ("tx", "ty", "tz", "rx", "ry", "rz")
+    root_axis: str = "XYZ"
+    root_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    root_orientation: np.ndarray = field(default_factory=lambda: np.zeros(3))  # radians
+    bones: list = field(default_factory=list)
+    path: str = ""
+
+    @property
+    def bone_names(self):
+        return [b.name for b in self.bones]
+
+    def bone(self, name):
+        for b in self.bones:
+            if b.name == name:
+                return b
+        raise KeyError(name)
+
+    @property
+    def meters_per_unit(self):
+        """CMU convention: ``length 0.45`` means one unit is 1/0.45 inch."""
+        return INCH / self.length
+
+    def parent_indices(self):
+        """Index of each bone's parent in ``bones``, -1 for children of the root."""
+        index = {b.name: i for i, b in enumerate(self.bones)}
+        return np.array([index.get(b.parent, -1) for b in self.bones], dtype=np.int64)
+
+    @property
+    def subject(self):
+        import os
+        return os.path.splitext(os.path.basename(self.path))[0] if self.path else self.name
+
+
+def _floats(tokens, n, path, line, what):
+    if len(tokens) < n:
+        raise AcclaimError(path, line, f"{what} needs {n} numbers, found {len(tokens)}")
+    try:
+        values = np.array([float(t) for t in tokens[:n]])
+    except ValueError:
+        bad = next(t for t in tokens[:n] if not _is_float(t))
+        raise AcclaimError(path, line, f"{what}: {bad!r} is not a number") from None
+    if not np.all(np.isfinite(values)):
+        raise AcclaimError(path, line, f"{what}: values must be finite, found {' '.join(tokens[:n])}")
+    return values
+
+
+def _is_float(text):
+    try:
+        float(text)
+        return True
+    except ValueError:
+        return False
+
+
+def _order(token, path, line):
+    order = token.upper()
+    if len(order) != 3 or sorted(order) != ["X", "Y", "Z"]:
+        raise AcclaimError(path, line, f"rotation order {token!r} is not a permutation of XYZ")
+    return order
+
+
+def read_asf(path):
+    """Read an ASF file; raises AcclaimError naming file, line and reason."""
+    try:
+        with open(path, "rb") as f:
+            data = f.read()
+    except OSError as e:
+        raise AcclaimError(path, None, f"cannot read file: {e.strerror or e}") from None
+    return parse_asf(data, path)
+
+
+def parse_asf(data, path="<text>"):
+    """Parse ASF text (bytes or str, CRLF or LF, any spacing, ``#`` comments)."""
+    if isinstance(data, bytes):
+        if b"\0" in data[:4096]:
+            raise AcclaimError(path, None, "binary data, not an ASF text file")
+        text = data.decode("latin-1")
+    else:
+        text = data
+    skel = Skeleton(path=str(path))
+    angle_scale = np.pi / 180.0
+    section = None
+    bone = None
+    bones = []
+    hierarchy = []
+    in_hierarchy_block = False
+    last_dof_limits = 0
+    docs = []
+    seen_sections = set()
+    lines = text.splitlines()
+    for number, raw in enumerate(lines, start=1):
+        line = raw.split("#", 1)[0].strip()
+        if not line:
+            continue
+        tokens = line.split()
+        key = tokens[0].lower()
+        if key.startswith(":"):
+            section = key[1:]
+            seen_sections.add(section)
+            if section == "version":
+                skel.version = tokens[1] if len(tokens) > 1 else ""
+            elif section == "name":
+                skel.name = " ".join(tokens[1:])
+            elif section == "namespace":
+                skel.namespace = " ".join(tokens[1:])
+            continue
+        if section is None:
+            raise AcclaimError(path, number, f"text before the first section: {line[:40]!r}")
+        if section == "units":
+            if len(tokens) < 2:
+                raise AcclaimError(path, number, f"units entry {tokens[0]!r} has no value")
+            if key == "angle":
+                unit = tokens[1].lower()
+                if unit not in ("deg", "rad"):
+                    raise AcclaimError(path, number, f"angle unit must be deg or rad, found {tokens[1]!r}")
+                skel.angle = unit
+                angle_scale = np.pi / 180.0 if unit == "deg" else 1.0
+            elif key in ("mass", "length"):
+                value = _floats(tokens[1:], 1, path, number, key)[0]
+                if value <= 0:
+                    raise AcclaimError(path, number, f"{key} unit must be positive, found {value}")
+                setattr(skel, key, value)
+        elif section == "documentation":
+            docs.append(raw.strip())
+        elif section == "root":
+            if key == "order":
+                order = tuple(t.lower() for t in tokens[1:])
+                bad = [t for t in order if t not in DOF_NAMES[:6]]
+                if bad or len(set(order)) != len(order):
+                    raise AcclaimError(path, number, f"root order has unknown or repeated channels: {' '.join(tokens[1:])}")
+                skel.root_order = order
+            elif key == "axis":
+                skel.root_axis = _order(tokens[1] if len(tokens) > 1 else "", path, number)
+            elif key == "position":
+                skel.root_position = _floats(tokens[1:], 3, path, number, "root position")
+            elif key == "orientation":
+                skel.root_orientation = _floats(tokens[1:], 3, path, number, "root orientation") * angle_scale
+            else:
+                raise AcclaimError(path, number, f"unknown root entry {tokens[0]!r}")
+        elif section == "bonedata":
+            if key == "begin":
+                bone = Bone(name="", line=number)
+                last_dof_limits = 0
+            elif key == "end":
+                if bone is None:
+                    raise AcclaimError(path, number, "'end' without 'begin'")
+                if not bone.name:
+                    raise AcclaimError(path, bone.line, "bone has no name")
+                if bone.dof and bone.limits and len(bone.limits) != len(bone.dof):
+                    raise AcclaimError(path, number, f"bone {bone.name!r} has {len(bone.dof)} dof but {len(bone.limits)} limits")
+                norm = np.linalg.norm(bone.direction)
+                if norm > 0:
+                    bone.direction = bone.direction / norm
+                bones.append(bone)
+                bone = None
+            elif bone is None:
+                raise AcclaimError(path, number, f"{tokens[0]!r} outside a begin/end bone block")
+            elif key == "id":
+                try:
+                    bone.id = int(float(tokens[1]))
+                except (IndexError, ValueError):
+                    raise AcclaimError(path, number, "bone id must be a number") from None
+            elif key == "name":
+                if len(tokens) < 2:
+                    raise AcclaimError(path, number, "bone name is missing")
+                bone.name = tokens[1]
+            elif key == "direction":
+                bone.direction = _floats(tokens[1:], 3, path, number, "direction")
+            elif key == "length":
+                bone.length = float(_floats(tokens[1:], 1, path, number, "length")[0])
+                if bone.length < 0:
+                    raise AcclaimError(path, number, "bone length must not be negative")
+            elif key == "axis":
+                bone.axis = _floats(tokens[1:], 3, path, number, "axis") * angle_scale
+                bone.axis_order = _order(tokens[4] if len(tokens) > 4 else "XYZ", path, number)
+            elif key == "dof":
+                dof = tuple(t.lower() for t in tokens[1:])
+                bad = [t for t in dof if t not in DOF_NAMES]
+                if bad or len(set(dof)) != len(dof):
+                    raise AcclaimError(path, number, f"unknown or repeated dof {' '.join(bad) or ' '.join(dof)}")
+                bone.dof = dof
+            elif key == "limits" or key.startswith("("):
+                body = line[len("limits"):] if key == "limits" else line
+                body = body.replace("(", " ").replace(")", " ").replace(",", " ").split()
+                pair = []
+                for t in body:
+                    tl = t.lower()
+                    if tl in ("inf", "+inf", "infinity"):
+                        pair.append(np.inf)
+                    elif tl in ("-inf", "-infinity"):
+                        pair.append(-np.inf)
+                    elif _is_float(t):
+                        pair.append(float(t))
+                    else:
+                        raise AcclaimError(path, number, f"limit {t!r} is not a number")
+                if len(pair) != 2:
+                    raise AcclaimError(path, number, "a limit needs two numbers: (min max)")
+                if last_dof_limits >= max(len(bone.dof), 1):
+                    raise AcclaimError(path, number, f"bone {bone.name!r} has more limits than dof")
+                dof_name = bone.dof[last_dof_limits] if bone.dof else "rx"
+                scale = angle_scale if dof_name.startswith("r") else 1.0
+                bone.limits.append((pair[0] * scale, pair[1] * scale))
+                last_dof_limits += 1
+            elif key == "bodymass":
+                bone.bodymass = float(_floats(tokens[1:], 1, path, number, "bodymass")[0])
+            elif key == "cofmass":
+                bone.cofmass = float(_floats(tokens[1:], 1, path, number, "cofmass")[0])
+            else:
+                raise AcclaimError(path, number, f"unknown bone entry {tokens[0]!r}")
+        elif section == "hierarchy":
+            if key == "begin":
+                in_hierarchy_block = True
+            elif key == "end":
+                in_hierarchy_block = False
+            elif in_hierarchy_block:
+                hierarchy.append((number, tokens))
+            else:
+                raise AcclaimError(path, number, "hierarchy entry outside begin/end")
+        # :skin, :namespace and sections of other tools carry nothing the skeleton needs
+    if not lines or "bonedata" not in seen_sections and "root" not in seen_sections:
+        raise AcclaimError(path, None, "no :root or :bonedata section: not an ASF skeleton")
+    if bone is not None:
+        raise AcclaimError(path, bone.line, f"bone block {bone.name!r} has no 'end' (file cut short?)")
+    skel.documentation = "\n".join(docs)
+    by_name = {}
+    for b in bones:
+        if b.name in by_name or b.name == "root":
+            raise AcclaimError(path, b.line, f"bone name {b.name!r} is used twice")
+        by_name[b.name] = b
+    parents = {}
+    for number, tokens in hierarchy:
+        parent = tokens[0]
+        if parent != "root" and parent not in by_name:
+            raise AcclaimError(path, number, f"hierarchy names unknown bone {parent!r}")
+        for child in tokens[1:]:
+            if child not in by_name:
+                raise AcclaimError(path, number, f"hierarchy names unknown bone {child!r}")
+            if child in parents:
+                raise AcclaimError(path, number, f"bone {child!r} has two parents")
+            parents[child] = parent
+    for b in bones:
+        if hierarchy and b.name not in parents:
+            raise AcclaimError(path, b.line, f"bone {b.name!r} is not in the hierarchy")
+        b.parent = parents.get(b.name, "root")
+    # order parents before children, keeping file order among siblings
+    ordered, placed = [], {"root"}
+    pending = list(bones)
+    while pending:
+        progress = [b for b in pending if b.parent in placed]
+        if not progress:
+            raise AcclaimError(path, pending[0].line, f"bone {pending[0].name!r} is part of a cycle in the hierarchy")
+        for b in progress:
+            ordered.append(b)
+            placed.add(b.name)
+        pending = [b for b in pending if b.name not in placed]
+    # stable: re-sort into file order where that already satisfies parents-first
+    skel.bones = _parents_first(bones, ordered)
+    return skel
+
+
+def _parents_first(file_order, fallback):
+    seen = {"root"}
+    for b in file_order:
+        if b.parent not in seen:
+            return fallback
+        seen.add(b.name)
+    return list(file_order)

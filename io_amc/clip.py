@@ -11,7 +11,7 @@ from .asf import read_asf
 from .errors import AcclaimError
 from .kinematics import forward_kinematics
 from .resample import resample
-from .rotations import euler_matrix, make_continuous, matrix_to_quat
+from .rotations import euler_quat, make_continuous
 from .skeleton import Rest
 
 CMU_FPS = 120.0
@@ -76,7 +76,7 @@ def dof_rotations(rest, motion, n_frames):
             continue
         values = motion.channels[name][:, rot]
         order = "".join(dof_all[k][1] for k in rot)
-        quats[:, j] = matrix_to_quat(euler_matrix(values, order))
+        quats[:, j] = euler_quat(values, order)
     return make_continuous(quats)
 
 

@@ -1,33 +1,38 @@
-"""Forward kinematics over all frames at once."""
+"""Forward kinematics over all frames at once, in quaternions (no per-frame loops)."""
 
 import numpy as np
 
-from .rotations import matrix_to_quat, quat_to_matrix
+from .rotations import matrix_to_quat, quat_conjugate, quat_multiply, quat_to_matrix, rotate_vectors
 from .skeleton import Y_UP_TO_Z_UP
 
+G_QUAT = matrix_to_quat(Y_UP_TO_Z_UP)
 
-def world_matrices(rest, local):
-    """World rotations (frames, joints, 3, 3) from per-joint dof rotations M.
 
-    ``local[:, j]`` is M of joint j in its own axis frame; the world rotation composes
-    L = C M C^-1 down the hierarchy (parents come before children).
+def world_quaternions(rest, rotations):
+    """World rotations (frames, joints, 4) from the dof rotations M of every joint.
+
+    Composes L = C M C^-1 down the hierarchy (parents come before children).
     """
-    c = rest.axes
-    lw = c[None] @ local @ np.swapaxes(c, -1, -2)[None]
-    world = np.empty_like(lw)
-    world[:, 0] = lw[:, 0]
+    qc = matrix_to_quat(rest.axes)
+    local = quat_multiply(quat_multiply(qc[None], rotations), quat_conjugate(qc)[None])
+    world = np.empty_like(local)
+    world[:, 0] = local[:, 0]
     for j in range(1, len(rest)):
-        world[:, j] = world[:, rest.parents[j]] @ lw[:, j]
+        world[:, j] = quat_multiply(world[:, rest.parents[j]], local[:, j])
     return world
+
+
+def world_matrices(rest, local_matrices):
+    """Matrix form of :func:`world_quaternions` (kept for callers that hold matrices)."""
+    return quat_to_matrix(world_quaternions(rest, matrix_to_quat(local_matrices)))
 
 
 def joint_positions(rest, translation, world):
     """End point of every joint (root: its position) per frame, CMU units, Y-up."""
-    n_frames = len(translation)
-    pos = np.empty((n_frames, len(rest), 3))
+    pos = np.empty(world.shape[:2] + (3,))
     pos[:, 0] = translation
     for j in range(1, len(rest)):
-        pos[:, j] = pos[:, rest.parents[j]] + world[:, j] @ rest.offsets[j]
+        pos[:, j] = pos[:, rest.parents[j]] + rotate_vectors(world[:, j], rest.offsets[j])
     return pos
 
 
@@ -36,10 +41,9 @@ def to_blender_positions(pos, scale):
     return scale * (pos @ Y_UP_TO_Z_UP.T)
 
 
-def to_blender_rotations(world):
-    """World rotation matrices from Y-up to Z-up axes: G W G^-1."""
-    g = Y_UP_TO_Z_UP
-    return g @ world @ g.T
+def to_blender_quaternions(world):
+    """World rotations from Y-up to Z-up axes: G W G^-1."""
+    return quat_multiply(quat_multiply(G_QUAT, world), quat_conjugate(G_QUAT))
 
 
 def forward_kinematics(rest, translation, rotations, scale=1.0, blender=True):
@@ -47,8 +51,8 @@ def forward_kinematics(rest, translation, rotations, scale=1.0, blender=True):
 
     ``rotations`` are the dof quaternions M per joint; ``blender`` converts to Z-up.
     """
-    world = world_matrices(rest, quat_to_matrix(rotations))
-    pos = joint_positions(rest, translation, world)
+    world = world_quaternions(rest, np.asarray(rotations, dtype=np.float64))
+    pos = joint_positions(rest, np.asarray(translation, dtype=np.float64), world)
     if blender:
-        return to_blender_positions(pos, scale), matrix_to_quat(to_blender_rotations(world))
-    return scale * pos, matrix_to_quat(world)
+        return to_blender_positions(pos, scale), to_blender_quaternions(world)
+    return scale * pos, world

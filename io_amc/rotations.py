@@ -129,3 +129,26 @@ def quat_angle(a, b):
     """Geodesic angle (radians, 0..pi) between rotations a and b, sign-invariant."""
     dot = np.abs(np.sum(np.asarray(a) * np.asarray(b), axis=-1))
     return 2.0 * np.arccos(np.clip(dot, 0.0, 1.0))
+
+
+def rotate_vectors(q, v):
+    """Rotate vectors v (..., 3) by unit quaternions q (..., 4)."""
+    q = np.asarray(q, dtype=np.float64)
+    w = q[..., :1]
+    u = q[..., 1:]
+    t = 2.0 * np.cross(u, v)
+    return v + w * t + np.cross(u, t)
+
+
+def euler_quat(angles, order):
+    """Quaternion form of :func:`euler_matrix` (fixed axes applied in ``order``), w >= 0."""
+    angles = np.asarray(angles, dtype=np.float64)
+    q = np.zeros(angles.shape[:-1] + (4,))
+    q[..., 0] = 1.0
+    for n, axis in enumerate(order):
+        half = 0.5 * angles[..., n]
+        r = np.zeros_like(q)
+        r[..., 0] = np.cos(half)
+        r[..., 1 + _AXIS[axis.lower()]] = np.sin(half)
+        q = quat_multiply(r, q)
+    return q * np.where(q[..., :1] < 0, -1.0, 1.0)

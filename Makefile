@@ -35,7 +35,7 @@ build: venv
 	$(PY) tools/extension.py build
 
 bench-deps: venv
-	$(VENV)/bin/pip install --quiet tslearn dtaidistance
+	$(VENV)/bin/pip install --quiet tslearn dtaidistance "numpy<2"
 
 bench: bench-deps
 	$(PY) bench/import.py

@@ -20,7 +20,7 @@ from ..io_amc.errors import AcclaimError
 from .base import Query
 from .cache import ClipRow, CorruptEntry, FeatureStore, content_hash, technique_key
 from .entries import Entry
-from .labels import find_labels, read_labels
+from .labels import LabelsError, find_labels, read_labels
 from .motion_data import INDEX_FPS, MotionData, motion_data
 
 
@@ -148,12 +148,42 @@ def _is_cancelled(cancel):
 
 
 def _pool_context():
-    """fork where it is safe and cheap (Linux): workers inherit the already imported package, whatever
-    its name (motion_index in a venv, bl_ext.* in Blender) and any registered technique."""
+    """fork on Linux: workers inherit the already imported package, whatever its name (motion_index
+    in a venv, bl_ext.* in Blender) and any registered technique. Elsewhere spawn, with
+    :func:`_worker_bootstrap` making the package importable in the fresh interpreter."""
     import multiprocessing
     if sys.platform.startswith("linux"):
         return multiprocessing.get_context("fork")
     return multiprocessing.get_context("spawn")
+
+
+def _worker_bootstrap():
+    """Source run by a spawned worker before it unpickles any task: registers this package under its
+    own name (``__package__``, e.g. ``bl_ext.user_default.motion_index``) as a plain package path
+    without running its ``__init__`` (which may need bpy), so ``<pkg>.indexers.library`` imports."""
+    pkg = __package__.rsplit(".", 1)[0]
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    return (
+        "import sys, types\n"
+        f"pkg, root = {pkg!r}, {root!r}\n"
+        "parts = pkg.split('.')\n"
+        "for i in range(1, len(parts) + 1):\n"
+        "    name = '.'.join(parts[:i])\n"
+        "    if name not in sys.modules:\n"
+        "        m = types.ModuleType(name)\n"
+        "        m.__path__ = [root] if i == len(parts) else []\n"
+        "        m.__package__ = name\n"
+        "        sys.modules[name] = m\n"
+        "        if i > 1:\n"
+        "            setattr(sys.modules['.'.join(parts[:i - 1])], parts[i - 1], m)\n")
+
+
+def _make_pool(workers):
+    ctx = _pool_context()
+    if ctx.get_start_method() == "fork":
+        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=exec,
+                               initargs=(_worker_bootstrap(),))
 
 
 class LibraryIndex:
@@ -166,8 +196,16 @@ class LibraryIndex:
         self.library = os.path.abspath(library)
         self.cache_dir = os.path.abspath(cache) if cache else default_cache_dir(self.library)
         self.fps = float(fps)
-        self.labels_path = labels if labels is not None else find_labels(self.library)
-        self.labels = read_labels(self.labels_path) if self.labels_path else {}
+        self.labels_warning = ""
+        if labels is not None:
+            self.labels_path, self.labels = str(labels), read_labels(labels)
+        else:  # a labels.tsv found beside the library is optional: a bad one is only a warning
+            self.labels_path, self.labels = find_labels(self.library), {}
+            if self.labels_path:
+                try:
+                    self.labels = read_labels(self.labels_path)
+                except LabelsError as e:
+                    self.labels_path, self.labels_warning = None, f"labels ignored: {e}"
         self._store = None
         self._clips = None  # last scan: {clip: ClipFile}
         self.skipped = []
@@ -242,7 +280,7 @@ class LibraryIndex:
         keys = [(technique_key(t, self.fps), t) for t in techniques]
 
         failures = store.failures()
-        failure_stats = {}
+        failure_stats, unreadable = {}, set()
         todo = {}  # clip -> [(key, technique)]
         for (key, key_json), tech in keys:
             have = store.feature_rows(key)
@@ -260,6 +298,7 @@ class LibraryIndex:
             old = failures.get(row.path)
             if old is not None and old[0] == stat:
                 report.skipped.append(Skip(row.path, old[1], old[2]))
+                unreadable.add(clip)
                 del todo[clip]
         store.drop_failures([p for p in failures if p not in failure_stats and
                              p not in {r.path for r in rows.values()}])
@@ -281,10 +320,13 @@ class LibraryIndex:
                     store.set_frames(clip, frames, src_fps)
                     rows[clip].frames, rows[clip].fps = frames, src_fps
                 report.computed.append(clip)
+                if rows[clip].path in failures:
+                    store.drop_failures([rows[clip].path])
             else:
                 _, clip, path, line, reason, parse_error = result
                 report.skipped.append(Skip(path, line, reason))
                 if parse_error:
+                    unreadable.add(clip)
                     store.put_failure(rows[clip].path, failure_stats[rows[clip].path], line, reason)
             if progress is not None:
                 progress(done, len(tasks), clip)
@@ -298,6 +340,7 @@ class LibraryIndex:
                 finish(_compute(*task))
         else:
             self._run_pool(tasks, workers, finish, cancel, report)
+        report.clips = len(rows) - len(unreadable)
         if not report.cancelled:
             store.collect_garbage()
         report.seconds = time.perf_counter() - t0
@@ -305,7 +348,7 @@ class LibraryIndex:
 
     @staticmethod
     def _run_pool(tasks, workers, finish, cancel, report):
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(tasks)), mp_context=_pool_context())
+        pool = _make_pool(min(workers, len(tasks)))
         pending = set()
         it = iter(tasks)
         try:

@@ -156,6 +156,8 @@ def own_residual(model):
 def ppca_mahalanobis(model, other):
     """Average Mahalanobis distance of ``other``'s frames under ``model``'s PPCA Gaussian (thesis eqs.
     2.5-2.8: C = (W W^T + sigma^2 I)/(n-1), sigma^2 the mean discarded eigenvalue)."""
+    if model.n < 2:
+        return np.inf
     d = len(model.mean)
     r = min(model.r, d - 1)
     lam = model.vals[:r]
@@ -176,6 +178,7 @@ class SegmentTechnique(Technique):
     query segment with every library segment, rank clips by their best pair (a distance)."""
 
     localises = True
+    min_query_rows = 8  # a segment model needs a few frames (a quarter second at 30 frames/s)
     components = 48  # eigenpairs stored per segment (capture >99.9% of a segment's variance)
     similarities = ()
     threshold = 0.0
@@ -205,6 +208,9 @@ class SegmentTechnique(Technique):
 
     def search(self, query, entries, top=10, joints=None):
         data = query.data
+        if data.frame_count < self.min_query_rows:
+            raise ValueError(f"{self.name}: the query has {data.frame_count} frame(s) at {data.fps:g} frames/s; "
+                             f"at least {self.min_query_rows} are needed to model it")
         tau = self.params["tau"]
         qf = self.features(data)
         qnames = [str(n) for n in qf["joint_names"]]

@@ -80,10 +80,10 @@ def parse_amc(data, skeleton, path="<text>", keep_complete=False):
         break
     if first is None:
         raise AcclaimError(path, None, "no frames: the file is empty or has only a header")
-    body = lines[first:]
-    motion = _parse_fast(body, first, expected, path)
+    rows, numbers = _content_lines(lines, first)
+    motion = _parse_fast(rows, expected)
     if motion is None:
-        motion = _parse_exact(body, first, expected, path, keep_complete)
+        motion = _parse_exact(rows, numbers, expected, path, keep_complete)
     motion.path = str(path)
     if degrees:
         scale = np.pi / 180.0
@@ -95,7 +95,25 @@ def parse_amc(data, skeleton, path="<text>", keep_complete=False):
     return motion
 
 
-def _parse_fast(body, offset, expected, path):
+def _content_lines(lines, first):
+    """Lines from ``first`` on without comments and blanks, with their 1-based line numbers."""
+    body = lines[first:]
+    if not any("#" in line for line in body):
+        stripped = [line.strip() for line in body]
+        if all(stripped):
+            return stripped, range(first + 1, first + 1 + len(body))
+    rows, numbers = [], []
+    for i, line in enumerate(body, start=first + 1):
+        if "#" in line:
+            line = line.split("#", 1)[0]
+        line = line.strip()
+        if line:
+            rows.append(line)
+            numbers.append(i)
+    return rows, numbers
+
+
+def _parse_fast(body, expected):
     """Regular layout: a frame number line then the same bone lines in the same order."""
     n_bones = len(expected)
     block = n_bones + 1
@@ -134,7 +152,7 @@ def _parse_fast(body, offset, expected, path):
     return Motion(channels=columns, frames=frames)
 
 
-def _parse_exact(body, offset, expected, path, keep_complete):
+def _parse_exact(body, numbers, expected, path, keep_complete):
     """Line by line: the reference for the fast pass and the source of precise errors."""
     frames = []
     values = {name: [] for name in expected}
@@ -151,11 +169,8 @@ def _parse_exact(body, offset, expected, path, keep_complete):
     def last_complete():
         return f"the last complete frame is {complete_frames[-1]}" if complete_frames else "no frame is complete"
 
-    for i, raw in enumerate(body):
-        number = offset + i + 1
-        s = raw.strip()
-        if not s or s.startswith("#"):
-            continue
+    for i, s in enumerate(body):
+        number = numbers[i]
         tokens = s.split()
         if len(tokens) == 1 and tokens[0].isdigit():
             if current is not None:
@@ -176,7 +191,7 @@ def _parse_exact(body, offset, expected, path, keep_complete):
         if name in current[2]:
             raise AcclaimError(path, number, f"bone {name!r} appears twice in frame {current[0]}")
         want = len(expected[name])
-        is_last_line = i == len(body) - 1 or all(not r.strip() for r in body[i + 1:])
+        is_last_line = i == len(body) - 1
         if len(tokens) - 1 != want:
             if is_last_line and len(tokens) - 1 < want:
                 current[2]["__cut__"] = True
@@ -197,18 +212,16 @@ def _parse_exact(body, offset, expected, path, keep_complete):
         if missing or cut:
             what = f"the file ends inside frame {current[0]} (line {current[1]})"
             if not keep_complete:
-                raise AcclaimError(path, offset + len(body), f"{what}: truncated file; {last_complete()}")
+                raise AcclaimError(path, numbers[-1] if len(numbers) else None, f"{what}: truncated file; {last_complete()}")
         else:
             complete_frames.append(current[0])
     # second pass over complete frames only: collect values (kept simple, exact)
     keep = set(complete_frames)
     if not keep:
-        raise AcclaimError(path, offset + len(body), "no complete frame in the file")
+        raise AcclaimError(path, numbers[-1] if len(numbers) else None, "no complete frame in the file")
     frame = None
     for raw in body:
         tokens = raw.split()
-        if not tokens or tokens[0].startswith("#"):
-            continue
         if len(tokens) == 1 and tokens[0].isdigit():
             frame = int(tokens[0])
             if frame in keep:

@@ -80,7 +80,9 @@ def test_fast_parse_equals_line_by_line_parse(cmu):
         lines = data.decode("latin-1").splitlines()
         first = next(i for i, l in enumerate(lines) if l.strip().isdigit())
         from motion_index.io_amc.amc import _expected
-        exact = _parse_exact(lines[first:], first, _expected(skel), str(path), False)
+        from motion_index.io_amc.amc import _content_lines
+        rows, numbers = _content_lines(lines, first)
+        exact = _parse_exact(rows, numbers, _expected(skel), str(path), False)
         assert np.array_equal(fast.frames, exact.frames)
         for name, values in exact.channels.items():
             dofs = _expected(skel)[name]
@@ -238,3 +240,18 @@ def test_find_asf_by_subject_number(cmu, tmp_path):
     lone.write_text("1\n")
     with pytest.raises(AcclaimError, match="no skeleton found"):
         find_asf(lone)
+
+
+def test_comments_and_blank_lines_anywhere_change_nothing(cmu):
+    path = cmu / "asfamc" / "35" / "35_01.amc"
+    skel = read_asf(cmu / "asfamc" / "35" / "35.asf")
+    data = open(path, "rb").read()
+    noisy = data.replace(b"\r\nroot", b"\r\n\r\n  # note\r\nroot", 7) + b"\r\n# the end\r\n\r\n"
+    a, b = read_amc(path, skel), parse_amc(noisy, skel, "noisy.amc")
+    assert np.array_equal(a.frames, b.frames)
+    for name in a.channels:
+        assert np.array_equal(a.channels[name], b.channels[name])
+    with pytest.raises(AcclaimError) as err:
+        parse_amc(noisy.replace(b"rtibia", b"rtibiaX", 1), skel, "noisy.amc")
+    lines = noisy.decode("latin-1").splitlines()
+    assert lines[err.value.line - 1].startswith("rtibiaX")

@@ -115,6 +115,8 @@ def make_param_groups():
     for name, defaults in technique_defaults().items():
         ann = {}
         for key, value in defaults.items():
+            if key == "mode" and value in ("subsequence", "whole"):
+                continue  # the panel's Mode (whole clip / subsequence) sets it
             if key.isidentifier() and not key.startswith("_"):
                 prop = _param_property(key, value)
                 if prop is not None:
@@ -180,8 +182,11 @@ class MotionIndexSettings(PropertyGroup):
     results_query: StringProperty(name="Query", description="What the listed results were found for")
     results_technique: StringProperty()
     results_higher_is_better: BoolProperty(default=False)
-    query_root: FloatVectorProperty(name="Query root", size=3, description="Query root at its first frame")
+    query_root: FloatVectorProperty(name="Query root", size=3, description="Query root at its first frame (world)")
     query_heading: FloatProperty(name="Query heading", subtype="ANGLE")
+    query_has_root: BoolProperty(default=False, description="The query came from an armature (its root is known)")
+    query_frame: IntProperty(name="Query frame", default=1, description="Scene frame where the query starts")
+    results_note: StringProperty(default="", description="How the last search went")
     auto_preview: BoolProperty(name="Preview on select", default=True,
                                description="Choosing a result in the list previews it")
     align_preview: BoolProperty(name="Align to query", default=True,

@@ -9,8 +9,8 @@ from bpy.props import BoolProperty, EnumProperty
 from bpy.types import UIList
 
 
-def _text(item):
-    return f"{item.clip} {item.description} {item.classes}".lower()
+def _fields(item):
+    return (item.clip.lower(), item.description.lower(), item.classes.lower())
 
 
 def filter_flags(items, name_filter="", matches_only=False, invert=False, bitflag=1):
@@ -24,7 +24,7 @@ def filter_flags(items, name_filter="", matches_only=False, invert=False, bitfla
     for item in items:
         shown = True
         if pattern:
-            shown = fnmatch.fnmatchcase(_text(item), pattern)
+            shown = any(fnmatch.fnmatchcase(text, pattern) for text in _fields(item))
             if invert:
                 shown = not shown
         if matches_only and not item.match:

@@ -1,0 +1,317 @@
+"""Search at scale: a library of >= 1,000,000 frames at 30 frames/s built from the shared clips.
+
+The library is made in memory from MotionData arrays (no AMC files written): the 95 shared clips
+at 30 frames/s are copied over and over, each copy time-warped by a random factor between 0.8 and
+1.25 (linear interpolation of positions, normalised linear interpolation of quaternions), every
+second round mirrored left to right (x -> -x, left and right joints swapped), turned about the
+vertical by a random angle and moved on the ground, with a little noise (5 mm on positions,
+0.005 on quaternion components). Every technique present (indexers.technique) runs in its own
+subprocess so that its peak memory (ru_maxrss) is its own; a missing technique is reported, not
+fatal. Then the same subsequence DTW (squared Euclidean local cost on the same features, open
+begin and end, clip by clip) runs with our row method, tslearn and dtaidistance (benchmark-only
+dependencies: `make bench-deps`), and their costs are compared.
+
+    .venv/bin/python bench/scale.py                  # 1,000,000 frames, a few minutes
+    .venv/bin/python bench/scale.py --frames 100000  # smoke test
+"""
+
+import argparse
+import json
+import os
+import pathlib
+import resource
+import statistics
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+from motion_index.io_amc.clip import load_clip
+from motion_index.indexers import technique, Query
+from motion_index.indexers.entries import Entry
+from motion_index.indexers.motion_data import MotionData, motion_data
+from motion_index.indexers.dtw_quat import mirror_names
+
+DATA = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", pathlib.Path(__file__).resolve().parents[2] / "shared" / "cmu"))
+TECHNIQUES = ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d")
+QUERY_FRAMES = 60
+
+
+# ---------------------------------------------------------------------------- library
+
+def source_clips():
+    paths = sorted((DATA / "asfamc").glob("*/*.amc"))
+    return [motion_data(load_clip(p)) for p in paths]
+
+
+def _lerp_rows(a, t):
+    i = np.minimum(np.floor(t).astype(int), len(a) - 2) if len(a) > 1 else np.zeros(len(t), int)
+    f = (t - i).reshape((-1,) + (1,) * (a.ndim - 1))
+    if len(a) == 1:
+        return np.repeat(a, len(t), axis=0)
+    return a[i] * (1 - f) + a[i + 1] * f
+
+
+def _zquat(angle):
+    return np.array([np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
+
+
+def _qmul(a, b):
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def variant(md, copy, rng):
+    """One copy of a clip: time warp, mirror on odd rounds, turn, shift, noise."""
+    factor = rng.uniform(0.8, 1.25)
+    n = max(2, int(round(len(md.positions) * factor)))
+    t = np.linspace(0, len(md.positions) - 1, n)
+    pos = _lerp_rows(md.positions, t)
+    world = _lerp_rows(md.world, t)
+    local = _lerp_rows(md.local, t)
+    names = md.joint_names
+    if copy % 2 == 1:
+        swap = mirror_names(names)
+        pos = pos[:, swap] * np.array([-1.0, 1.0, 1.0])
+        world = world[:, swap] * np.array([1.0, 1.0, -1.0, -1.0])
+        local = local[:, swap] * np.array([1.0, 1.0, -1.0, -1.0])
+    angle = rng.uniform(0, 2 * np.pi)
+    c, s = np.cos(angle), np.sin(angle)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    pos = pos @ R.T + np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), 0.0])
+    world = _qmul(_zquat(angle)[None, None], world)
+    pos = pos + rng.normal(scale=0.005, size=pos.shape)
+    world = world + rng.normal(scale=0.005, size=world.shape)
+    local = local + rng.normal(scale=0.005, size=local.shape)
+    world /= np.linalg.norm(world, axis=-1, keepdims=True)
+    local /= np.linalg.norm(local, axis=-1, keepdims=True)
+    frame_map = np.arange(1, n + 1)
+    return MotionData(names, pos, world, local, 30.0, frame_map, md.rest_offsets, f"{md.name}~{copy}")
+
+
+def library(sources, frames, seed=0):
+    """Yield (name, MotionData) copies until ``frames`` frames (deterministic for a seed)."""
+    rng = np.random.default_rng(seed)
+    total, copy = 0, 0
+    while total < frames:
+        for md in sources:
+            v = variant(md, copy, rng)
+            total += len(v.positions)
+            yield v
+            if total >= frames:
+                break
+        copy += 1
+
+
+def queries(sources, count, seed=1):
+    """``count`` 2-second segments (60 frames at 30 frames/s) of the original clips."""
+    rng = np.random.default_rng(seed)
+    long = [m for m in sources if len(m.positions) >= QUERY_FRAMES + 10]
+    out = []
+    for _ in range(count):
+        md = long[rng.integers(len(long))]
+        start = int(rng.integers(0, len(md.positions) - QUERY_FRAMES))
+        sl = slice(start, start + QUERY_FRAMES)
+        out.append(MotionData(md.joint_names, md.positions[sl], md.world[sl], md.local[sl], 30.0,
+                              md.frame_map[sl], md.rest_offsets, md.name))
+    return out
+
+
+def peak_mb():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
+# ---------------------------------------------------------------------------- one technique
+
+def run_technique(name, frames, nq, check):
+    try:
+        tech = technique(name)
+    except ValueError as e:
+        return {"name": name, "missing": str(e)}
+    sources = source_clips()
+    base_mb = peak_mb()
+    entries, nframes, build = [], 0, 0.0
+    for md in library(sources, frames):
+        t0 = time.perf_counter()                  # only the technique's own work is timed
+        feats = tech.features(md)
+        build += time.perf_counter() - t0
+        entries.append(Entry(md.name, "", feats, md.frame_map, len(md.frame_map)))
+        nframes += len(md.frame_map)
+    t1 = time.perf_counter()
+    if hasattr(tech, "prepare"):
+        tech.prepare(entries)
+    prep = time.perf_counter() - t1
+    qs = queries(sources, nq)
+    times, exact, tops = [], None, []
+    for k, q in enumerate(qs):
+        t = time.perf_counter()
+        res = tech.search(Query(q, q.name), entries, top=10)
+        times.append(time.perf_counter() - t)
+        tops.append([(m.clip, round(float(m.score), 6)) for m in res])
+        if check and k == 0 and hasattr(tech, "_search_plain"):
+            ref = tech._search_plain(Query(q, q.name), entries, 10, None)
+            exact = ([m.clip for m in ref] == [m.clip for m in res]
+                     and all(abs(a.score - b.score) <= 1e-9 * max(1.0, abs(b.score)) for a, b in zip(res, ref)))
+    return {"name": name, "frames": nframes, "clips": len(entries), "build_s": build, "prepare_s": prep,
+            "fps": nframes / (build + prep), "peak_mb": peak_mb(), "base_mb": base_mb,
+            "query_median_s": statistics.median(times), "query_times": times, "exact": exact,
+            "top_first": tops[0][:3]}
+
+
+# ---------------------------------------------------------------------------- same DTW, three ways
+
+def euclid_features(md):
+    """Per-frame features for the shared comparison: the dtw_3d joints relative to the root's
+    ground position, float32 (heights kept)."""
+    from motion_index.indexers.dtw_3d import CLOUD_JOINTS
+    idx = [md.joint_names.index(j) for j in CLOUD_JOINTS]
+    p = md.positions[:, idx].copy()
+    p[:, :, :2] -= md.positions[:, :1, :2]
+    p[:, :, 2] -= 1.0
+    return p.reshape(len(p), -1).astype(np.float32)
+
+
+def run_compare(frames, nq, skip):
+    from scipy.spatial.distance import cdist
+    from motion_index.indexers import dtw as D
+    sources = source_clips()
+    feats = [euclid_features(md) for md in library(sources, frames)]
+    nframes = sum(len(f) for f in feats)
+    qs = [euclid_features(q) for q in queries(sources, nq)]
+    t = time.perf_counter()
+    blocks = D.Blocks([len(f) for f in feats], lambda k: (feats[k], (feats[k].astype(np.float64) ** 2).sum(1, keepdims=True).astype(np.float32)))
+    prep = time.perf_counter() - t
+    xmax = max(float(b[3][1].max()) for b in blocks.blocks)
+    rows = []
+    for q in qs:
+        n = len(q)
+        qq = (q.astype(np.float64) ** 2).sum(1).astype(np.float32)[:, None]
+        left = -2.0 * q
+
+        def cost(ops, left=left, qq=qq):
+            c = np.matmul(left, ops[0].T)
+            c += qq
+            c += ops[1].T
+            return np.maximum(c, 0.0, out=c)
+
+        slack = n * 16 * np.finfo(np.float32).eps * (float(qq.max()) + xmax)
+        t = time.perf_counter()
+        cand = D.subsequence_search(blocks, cost, n, top=10, slack=slack)
+        exact = []
+        q64 = q.astype(np.float64)
+        for k in cand:                             # exact float64 costs of the candidates
+            C = cdist(q64, feats[k].astype(np.float64), "sqeuclidean")
+            exact.append((float(np.sqrt(D.accumulate(C, True)[-1].min())), k))
+        exact.sort()
+        ours = time.perf_counter() - t
+        row = {"ours_s": ours, "ours_top": exact[:10]}
+        if "tslearn" not in skip:
+            try:
+                from tslearn.metrics import dtw_subsequence_path
+                t = time.perf_counter()
+                res = sorted((float(dtw_subsequence_path(q64, f.astype(np.float64))[1]), k) for k, f in enumerate(feats))
+                row["tslearn_s"] = time.perf_counter() - t
+                row["tslearn_top"] = res[:10]
+            except ImportError as e:
+                row["tslearn_err"] = str(e)
+        if "dtaidistance" not in skip:
+            try:
+                from dtaidistance.subsequence.dtw import subsequence_alignment
+                t = time.perf_counter()
+                res = sorted((float(subsequence_alignment(q64, f.astype(np.float64), penalty=0.0, use_c=True)
+                                    .best_match().distance), k) for k, f in enumerate(feats))
+                row["dtai_s"] = time.perf_counter() - t
+                row["dtai_top"] = res[:10]
+            except ImportError as e:
+                row["dtai_err"] = str(e)
+        rows.append(row)
+    return {"name": "compare", "frames": nframes, "clips": len(feats), "prepare_s": prep, "dims": int(qs[0].shape[1]),
+            "rows": rows, "peak_mb": peak_mb()}
+
+
+# ---------------------------------------------------------------------------- report
+
+def child(args, what):
+    cmd = [sys.executable, __file__, "--frames", str(args.frames), "--queries", str(args.queries),
+           "--one", what] + (["--no-check"] if args.no_check else []) + (["--skip", args.skip] if args.skip else []) \
+        + (["--compare-queries", str(args.compare_queries)])
+    try:
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
+    except subprocess.TimeoutExpired:
+        return {"name": what, "error": f"timed out after {args.timeout} s"}
+    for line in reversed(out.stdout.splitlines()):
+        if line.startswith("{"):
+            return json.loads(line)
+    return {"name": what, "error": (out.stderr.strip().splitlines() or ["no output"])[-1]}
+
+
+def same_top(a, b, rel=1e-6):
+    return [k for _, k in a] == [k for _, k in b] and all(abs(x - y) <= rel * max(1.0, abs(y)) for (x, _), (y, _) in zip(a, b))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=1_000_000, help="library size in frames at 30 frames/s")
+    ap.add_argument("--queries", type=int, default=5, help="2-second queries per technique (median time)")
+    ap.add_argument("--compare-queries", type=int, default=2, help="queries for the tslearn/dtaidistance comparison")
+    ap.add_argument("--techniques", default=",".join(TECHNIQUES))
+    ap.add_argument("--skip", default="", help="comma list among: compare, tslearn, dtaidistance")
+    ap.add_argument("--no-check", action="store_true", help="skip the exactness check against the plain search")
+    ap.add_argument("--timeout", type=float, default=900.0, help="seconds allowed per technique")
+    ap.add_argument("--one", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    skip = set(filter(None, args.skip.split(",")))
+    if args.one:
+        if args.one == "compare":
+            res = run_compare(args.frames, args.compare_queries, skip)
+        else:
+            res = run_technique(args.one, args.frames, args.queries, not args.no_check)
+        print(json.dumps(res))
+        return 0
+
+    print(f"library: >= {args.frames:,} frames at 30 frames/s from the {len(list((DATA / 'asfamc').glob('*/*.amc')))} "
+          f"shared clips (time warp 0.8-1.25, mirrored every other round, turned, shifted, noise)")
+    print(f"queries: {args.queries} x {QUERY_FRAMES} frames (2 s), top 10; one subprocess per technique\n")
+    hdr = f"{'technique':10s} {'frames':>9s} {'clips':>6s} {'build s':>8s} {'frames/s':>10s} {'peak MB':>8s} {'query s (median)':>17s} {'exact top 10':>13s}"
+    print(hdr)
+    print("-" * len(hdr))
+    for name in args.techniques.split(","):
+        r = child(args, name)
+        if "missing" in r:
+            print(f"{name:10s} not available ({r['missing'][:60]})")
+            continue
+        if "error" in r:
+            print(f"{name:10s} failed: {r['error'][:100]}")
+            continue
+        ex = {None: "n/a", True: "yes", False: "NO"}[r["exact"]]
+        print(f"{name:10s} {r['frames']:9,d} {r['clips']:6d} {r['build_s'] + r['prepare_s']:8.1f} {r['fps']:10,.0f} "
+              f"{r['peak_mb']:8.0f} {r['query_median_s']:17.3f} {ex:>13s}")
+        sys.stdout.flush()
+    if "compare" in skip:
+        return 0
+    r = child(args, "compare")
+    if "error" in r:
+        print(f"\ncomparison failed: {r['error']}")
+        return 1
+    print(f"\nsame subsequence DTW (squared Euclidean local cost, {r['dims']} features per frame, open begin and "
+          f"end, clip by clip), {r['frames']:,} frames in {r['clips']} clips; top 10; costs as sqrt(sum of squared "
+          f"distances) as tslearn and dtaidistance report them")
+    print(f"{'query':>5s} {'ours s':>8s} {'tslearn s':>10s} {'ratio':>7s} {'dtaidist. s':>12s} {'ratio':>7s} {'same top 10':>12s} {'max |cost diff|':>16s}")
+    for i, row in enumerate(r["rows"]):
+        ours = row["ours_s"]
+        ts, da = row.get("tslearn_s"), row.get("dtai_s")
+        same, diff = [], 0.0
+        for key in ("tslearn_top", "dtai_top"):
+            if key in row:
+                same.append(same_top(row["ours_top"], [tuple(x) for x in row[key]]))
+                diff = max(diff, max(abs(a[0] - b[0]) for a, b in zip(row["ours_top"], row[key])))
+        print(f"{i + 1:5d} {ours:8.3f} {ts if ts else float('nan'):10.2f} {(ts or float('nan')) / ours:7.1f} "
+              f"{da if da else float('nan'):12.2f} {(da or float('nan')) / ours:7.1f} {str(all(same)) if same else 'n/a':>12s} {diff:16.2e}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,238 @@
+"""Command line: index a library, search it, evaluate the techniques, time them.
+
+``python -m motion_index index|search|evaluate|bench-pairs ...`` (``demo`` lives in demo.py).
+Errors a user can fix print one line naming the problem and exit with code 2.
+"""
+
+import argparse
+import json
+import sys
+import time
+
+from .io_amc.errors import AcclaimError
+from .indexers import base as _base
+from .indexers import load_all
+from .indexers.labels import LabelsError, read_labels, read_queries
+from .indexers.library import LibraryError, LibraryIndex
+
+EXIT_USAGE = 2
+
+
+class CliError(Exception):
+    """A one-line error for the user (exit code 2)."""
+
+
+def _techniques(name, params=()):
+    """Technique objects for a name or ``all`` (every technique module present)."""
+    load_all()
+    known = [n for n in ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d") if n in _base.TECHNIQUES]
+    known += sorted(n for n in _base.TECHNIQUES if n not in known)
+    kwargs = _params(params)
+    if name == "all":
+        if not known:
+            raise CliError("no technique is available")
+        if kwargs:
+            raise CliError("--param needs a single --technique, not all")
+        return [_base.TECHNIQUES[n]() for n in known]
+    if name not in _base.TECHNIQUES:
+        raise CliError(f"unknown technique {name!r}; choose from {', '.join(known + ['all'])}")
+    try:
+        return [_base.TECHNIQUES[name](**kwargs)]
+    except (TypeError, ValueError) as e:
+        raise CliError(str(e)) from None
+
+
+def _params(items):
+    out = {}
+    for item in items or ():
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise CliError(f"--param expects NAME=VALUE, got {item!r}")
+        try:
+            out[key] = json.loads(value)
+        except json.JSONDecodeError:
+            out[key] = value
+    return out
+
+
+def _index(args):
+    return LibraryIndex(args.library, cache=args.cache, labels=getattr(args, "labels", None))
+
+
+def _progress(enabled):
+    if not enabled:
+        return None
+
+    def show(done, total, clip):
+        print(f"\r  {done}/{total} {clip:<24}", end="" if done < total else "\n", file=sys.stderr, flush=True)
+    return show
+
+
+def _update(index, techs, args):
+    report = index.update(techs, workers=args.workers, progress=_progress(getattr(args, "progress", False)))
+    if report.clips == 0:
+        reasons = "; ".join(str(s) for s in report.skipped[:3])
+        raise CliError(f"no readable clip in {index.library}" + (f" ({reasons})" if reasons else ""))
+    return report
+
+
+def cmd_index(args):
+    techs = _techniques(args.technique, args.param)
+    index = _index(args)
+    report = _update(index, techs, args)
+    print(f"library {index.library}\ncache   {index.cache_dir}")
+    if index.labels_warning:
+        print(index.labels_warning)
+    print(report.summary())
+    return 0
+
+
+def cmd_search(args):
+    if args.technique == "all":
+        raise CliError("search needs one technique, not all")
+    tech = _techniques(args.technique, args.param)[0]
+    index = _index(args)
+    query = index.query(args.query)  # checks the clip and range before any indexing
+    _update(index, [tech], args)
+    matches = index.search(query, tech, top=args.top, joints=args.joints, update=False)
+    if args.json:
+        print(json.dumps({"query": args.query, "technique": tech.name,
+                          "matches": [m.to_dict() for m in matches]}, indent=1))
+        return 0
+    print(f"query {args.query}  technique {tech.name}  ({len(matches)} shown)")
+    print(f"{'rank':>4}  {'clip':<12} {'score':>12}  {'match':<5} {'frames':<13} path")
+    for i, m in enumerate(matches, 1):
+        frames = f"{m.start}-{m.end}" if m.start is not None else "-"
+        print(f"{i:>4}  {m.clip:<12} {m.score:>12.4g}  {'yes' if m.match else 'no':<5} {frames:<13} {m.path}")
+    return 0
+
+
+def cmd_evaluate(args):
+    from .indexers.evaluate import run_evaluation
+    from .indexers.report import write_report
+    techs = _techniques(args.technique, args.param)
+    labels = read_labels(args.labels)
+    queries = read_queries(args.queries)
+    index = _index(args)
+    t0 = time.perf_counter()
+    report = _update(index, techs, args)
+    print(report.summary())
+    known = index.clips()
+    for q in queries:
+        if q.clip not in known:
+            raise CliError(f"{args.queries}: query {q.name} uses clip {q.clip}, which is not in the library")
+    result = run_evaluation(index, techs, queries, labels)
+    result["seconds"] = time.perf_counter() - t0
+    js, page = write_report(result, args.out)
+    print(f"{'technique':<10} {'query':<10} {'FP ratio':>9} {'FN ratio':>9} {'prec':>6} {'recall':>6} "
+          f"{'F1':>6} {'AP':>6} {'randAP':>6}")
+    f = lambda v: "   n/a" if v is None else f"{v:6.3f}"
+    for name, t in result["techniques"].items():
+        for r in t["queries"] + [dict(t["overall"], query="overall", ap=t["overall"]["map"],
+                                      random_ap=t["overall"]["random_map"])]:
+            print(f"{name:<10} {r['query']:<10} {f(r['thesis_fp_ratio']):>9} {f(r['thesis_fn_ratio']):>9} "
+                  f"{f(r['precision'])} {f(r['recall'])} {f(r['f1'])} {f(r['ap'])} {f(r['random_ap'])}")
+    print(f"wrote {js}\nwrote {page}")
+    return 0
+
+
+def cmd_bench_pairs(args):
+    from .indexers.evaluate import BENCH_CLIPS, time_pairs
+    techs = _techniques(args.technique, args.param)
+    index = _index(args)
+    clips = args.clips.split(",") if args.clips else list(BENCH_CLIPS)
+    missing = [c for c in clips if c not in index.clips()]
+    if missing:
+        raise CliError(f"bench clip(s) not in the library {index.library}: {', '.join(missing)}")
+    _update(index, techs, args)
+    n = len(clips) ** 2
+    print(f"{len(clips)} clips ({', '.join(clips)}), {n} ordered pairs, whole-clip queries")
+    print(f"{'technique':<10} {'features s':>10} {'pairs s':>10} {'ms/pair':>10}")
+    rows = time_pairs(index, techs, clips, progress=lambda r: print(
+        f"{r['technique']:<10} {r['features_seconds']:>10.3f} {r['seconds']:>10.3f} "
+        f"{1000 * r['seconds_per_pair']:>10.2f}", flush=True))
+    if args.json:
+        print(json.dumps(rows, indent=1))
+    return 0
+
+
+def _parser():
+    p = argparse.ArgumentParser(prog="motion_index", description="Index and search CMU motion capture clips.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def common(sp, technique_default=None):
+        sp.add_argument("--library", required=True, help="folder of ASF/AMC clips (searched recursively)")
+        sp.add_argument("--technique", required=technique_default is None, default=technique_default,
+                        help="pca_svd, ppca, features, dtw_quat, dtw_3d or all")
+        sp.add_argument("--param", action="append", metavar="NAME=VALUE",
+                        help="technique parameter (JSON value), repeatable")
+        sp.add_argument("--cache", help="cache folder (default: $MOTION_INDEX_CACHE or ~/.cache/motion_index/...)")
+        sp.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores; 1: serial)")
+        sp.add_argument("--progress", action="store_true", help="show indexing progress on stderr")
+
+    sp = sub.add_parser("index", help="build or update the index of a library")
+    common(sp)
+    sp.set_defaults(run=cmd_index)
+
+    sp = sub.add_parser("search", help="rank the library's clips against a query")
+    common(sp)
+    sp.add_argument("--query", required=True, help="CLIP, CLIP:START-END (1-based inclusive) or an .amc path")
+    sp.add_argument("--top", type=int, default=10, help="number of matches (0: all)")
+    sp.add_argument("--joints", default=None, help="body part (upper, lower, arms, legs, ...) or bone list")
+    sp.add_argument("--json", action="store_true", help="print JSON")
+    sp.set_defaults(run=cmd_search)
+
+    sp = sub.add_parser("evaluate", help="score the techniques on labelled queries; write report.json/html")
+    common(sp, "all")
+    sp.add_argument("--labels", required=True, help="labels.tsv")
+    sp.add_argument("--queries", required=True, help="queries.tsv")
+    sp.add_argument("--out", required=True, help="folder for report.json and report.html")
+    sp.set_defaults(run=cmd_evaluate)
+
+    sp = sub.add_parser("bench-pairs", help="the thesis's timing test: all ordered pairs of ten clips")
+    common(sp, "all")
+    sp.add_argument("--clips", help="comma-separated clip ids (default: the ten shared bench clips)")
+    sp.add_argument("--json", action="store_true", help="also print the rows as JSON")
+    sp.set_defaults(run=cmd_bench_pairs)
+
+    sp = sub.add_parser("demo", help="build a demo .blend (needs bpy)")
+    sp.add_argument("rest", nargs=argparse.REMAINDER)
+    sp.set_defaults(run=None)
+    return p
+
+
+def main(argv=None):
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] == "demo":
+        try:
+            import importlib
+            demo = importlib.import_module(f"{__package__}.demo")  # it owns its own arguments
+        except ModuleNotFoundError as e:
+            if e.name != f"{__package__}.demo":
+                raise
+            return _fail("the demo command needs demo.py, which is not in this installation")
+        return demo.main(argv[1:]) or 0
+    args = _parser().parse_args(argv)
+    if getattr(args, "top", None) == 0:
+        args.top = None
+    if getattr(args, "workers", None) is not None and args.workers < 1:
+        return _fail("--workers must be at least 1")
+    try:
+        return args.run(args) or 0
+    except (CliError, LibraryError, LabelsError, AcclaimError) as e:
+        return _fail(str(e))
+    except ValueError as e:  # bad body part names and the like
+        return _fail(str(e))
+    except OSError as e:  # an unwritable cache folder, an unreadable file
+        return _fail(f"{e.filename or ''}: {e.strerror or e}" if e.filename else str(e))
+    except KeyboardInterrupt:
+        return _fail("interrupted; the cache keeps the clips finished so far", 130)
+
+
+def _fail(message, code=EXIT_USAGE):
+    print(f"motion_index: error: {' '.join(str(message).split())}", file=sys.stderr)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

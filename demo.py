@@ -1,0 +1,82 @@
+"""``python -m motion_index demo --out demo.blend``: import a few CMU clips headless and save them.
+
+Reads the clips from --data, else $MOTION_INDEX_DATA, else ../shared/cmu beside the repository;
+one armature per subject, one action per clip (the first active, the others muted NLA strips).
+"""
+
+import argparse
+import os
+import pathlib
+import sys
+
+ROOT = pathlib.Path(__file__).resolve().parent
+DEFAULT_CLIPS = ("35_01", "35_02", "16_15", "07_01")
+
+
+def data_dir(explicit=None):
+    if explicit:
+        return pathlib.Path(explicit)
+    env = os.environ.get("MOTION_INDEX_DATA")
+    return pathlib.Path(env) if env else ROOT.parent / "shared" / "cmu"
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(prog="motion_index demo", description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default="demo.blend", help="the .blend to write (default demo.blend)")
+    parser.add_argument("--data", help="CMU library folder holding asfamc/ (default $MOTION_INDEX_DATA "
+                                       "or ../shared/cmu)")
+    parser.add_argument("--clips", nargs="+", default=list(DEFAULT_CLIPS), help="clip names, e.g. 35_01")
+    args = parser.parse_args(argv)
+    folder = data_dir(args.data)
+    paths = [folder / "asfamc" / c.split("_")[0] / f"{c}.amc" for c in args.clips]
+    missing = [p for p in paths if not p.is_file()]
+    if missing:
+        print(f"motion_index demo: CMU clips not found ({missing[0]}).\n"
+              "Download the ASF/AMC files from the CMU Graphics Lab Motion Capture Database,\n"
+              "http://mocap.cs.cmu.edu/ (subjects 35, 16, 07), lay them out as\n"
+              "<folder>/asfamc/<subject>/<subject>.asf and <subject>_<trial>.amc, and set\n"
+              "MOTION_INDEX_DATA=<folder> (or pass --data <folder>).", file=sys.stderr)
+        return 1
+    try:
+        import bpy
+    except ImportError:
+        print("motion_index demo: needs Blender's Python module (pip install bpy) or blender -b",
+              file=sys.stderr)
+        return 1
+    from .io_amc import AcclaimError, find_asf
+    from .operators import importer
+
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    by_asf = {}
+    for p in paths:
+        by_asf.setdefault(find_asf(p), []).append(p)
+    try:
+        imported = []
+        for k, (asf, amcs) in enumerate(by_asf.items()):
+            obj, actions = importer.import_clips(bpy.context, asf, amcs, set_scene_fps=True)
+            obj.location.x = 2.0 * k  # side by side
+            imported.append((obj, actions))
+    except AcclaimError as e:
+        print(f"motion_index demo: {e}", file=sys.stderr)
+        return 1
+    out = os.path.abspath(args.out)
+    bpy.ops.wm.save_as_mainfile(filepath=out)
+    total_frames = total_seconds = 0.0
+    print(f"saved {out}")
+    print(f"{'armature':10} {'bones':>5} {'action':10} {'frames':>7} {'fps':>5} {'seconds':>8}")
+    for obj, actions in imported:
+        for i, a in enumerate(actions):
+            frames, fps = a["frame_count"], a["frame_rate"]
+            total_frames += frames
+            total_seconds += frames / fps
+            label = obj.name if i == 0 else ""
+            bones = str(len(obj.data.bones)) if i == 0 else ""
+            state = "" if i == 0 else " (NLA, muted)"
+            print(f"{label:10} {bones:>5} {a.name:10} {frames:7d} {fps:5.0f} {frames / fps:8.2f}{state}")
+    print(f"{len(imported)} armatures, {sum(len(a) for _, a in imported)} actions, "
+          f"{int(total_frames)} frames, {total_seconds:.1f} s of motion")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

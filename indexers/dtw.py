@@ -1,0 +1,420 @@
+"""Dynamic time warping: whole-clip and subsequence alignment, and the DTW technique base.
+
+Conventions: the query is the rows (i = 0..n-1), the clip the columns (j = 0..m-1); steps are
+(1, 1), (1, 0) and (0, 1); the accumulated cost D[i, j] = C[i, j] + min(D[i-1, j-1], D[i-1, j],
+D[i, j-1]).
+
+* whole (thesis, chapter 4): the path runs corner to corner, D[0, 0] = C[0, 0];
+* subsequence (open begin and end): the path may start at any column of row 0 and end at any
+  column of the last row, D[0, j] = C[0, j]; the answer is min_j D[n-1, j] and backtracking gives
+  the columns where the query starts and ends inside the clip.
+
+Rows are computed without a loop over columns (NOTES.md "DTW at scale"): with a_j = min(D[i-1,
+j-1], D[i-1, j]) and S_j = C[i, 0] + ... + C[i, j], D[i, j] = S_j + min_{k <= j}(a_k - S_{k-1}):
+one cumsum and one minimum.accumulate per row.
+
+Sakoe-Chiba band ``band = r``: whole mode keeps |j - i (m-1)/(n-1)| <= r; subsequence mode keeps
+the path within r columns of the diagonal through its own start (|j - s - i| <= r for a path that
+starts at column s), computed exactly with one layer per offset.
+"""
+
+import heapq
+
+import numpy as np
+
+from .base import Match, Technique
+
+INF = np.inf
+
+
+# ---------------------------------------------------------------------------- rows
+
+def _row(prev, c, out=None):
+    """One row of the recurrence from the previous row ``prev`` and local costs ``c`` (1-D, or
+    2-D with independent rows along axis 0); pads of +inf in ``prev`` are fine."""
+    a = np.empty_like(prev)
+    a[..., :1] = prev[..., :1]
+    np.minimum(prev[..., :-1], prev[..., 1:], out=a[..., 1:])
+    s = np.cumsum(c, axis=-1, dtype=prev.dtype)
+    a[..., 1:] -= s[..., :-1]
+    np.minimum.accumulate(a, axis=-1, out=a)
+    return np.add(a, s, out=out)
+
+
+def accumulate(C, subsequence=False, band=None):
+    """Accumulated cost matrix D (n, m), float64, by the row method."""
+    C = np.asarray(C, dtype=np.float64)
+    n, m = C.shape
+    if band is not None and subsequence:
+        return _accumulate_subsequence_banded(C, int(band)).min(axis=2)
+    D = np.full((n, m), INF)
+    if band is None:
+        D[0] = C[0] if subsequence else np.cumsum(C[0])
+        for i in range(1, n):
+            _row(D[i - 1], C[i], out=D[i])
+        return D
+    lo, hi = whole_band(n, m, band)
+    D[0, : hi[0]] = np.cumsum(C[0, : hi[0]])
+    for i in range(1, n):
+        a, b = lo[i], hi[i]
+        prev = D[i - 1]
+        best = prev[a:b].copy()                       # vertical predecessor
+        if a > 0:
+            np.minimum(best, prev[a - 1:b - 1], out=best)
+        else:
+            np.minimum(best[1:], prev[a:b - 1], out=best[1:])
+        s = np.cumsum(C[i, a:b])
+        best[1:] -= s[:-1]
+        np.minimum.accumulate(best, out=best)
+        D[i, a:b] = best + s
+    return D
+
+
+def whole_band(n, m, r):
+    """Column ranges [lo_i, hi_i) of a Sakoe-Chiba band of half width r about the line from
+    (0, 0) to (n-1, m-1) (widened where needed so the corners stay connected)."""
+    centre = np.arange(n) * ((m - 1) / (n - 1) if n > 1 else 0.0)
+    r = max(float(r), (m - 1) / max(n - 1, 1) / 2.0 if n > 1 else m)
+    lo = np.clip(np.ceil(centre - r - 1e-9).astype(int), 0, m - 1)
+    hi = np.clip(np.floor(centre + r + 1e-9).astype(int) + 1, 1, m)
+    lo[0], hi[-1] = 0, m
+    return lo, hi
+
+
+def _accumulate_subsequence_banded(C, r):
+    """Layers D[i, j, o] (n, m, 2r+1): the best cost of a path ending at (i, j) whose column is
+    o - r away from the diagonal through its start."""
+    n, m = C.shape
+    w = 2 * r + 1
+    D = np.full((n, m, w), INF)
+    D[0, :, r] = C[0]
+    for o in range(r + 1, w):                         # horizontal steps on row 0
+        D[0, 1:, o] = C[0, 1:] + D[0, :-1, o - 1]
+    for i in range(1, n):
+        a = np.full((m, w), INF)
+        a[1:] = D[i - 1, :-1]                           # diagonal keeps the offset
+        np.minimum(a[:, :-1], D[i - 1, :, 1:], out=a[:, :-1])   # vertical: offset - 1
+        for o in range(w):
+            cur = a[:, o].copy()
+            if o:
+                np.minimum(cur[1:], D[i, :-1, o - 1], out=cur[1:])   # horizontal: offset + 1
+            D[i, :, o] = C[i] + cur
+    return D
+
+
+def backtrack(D, subsequence=False, end=None):
+    """Warping path [(i, j), ...] from (0, start) to (n-1, end) through D (ties: diagonal, then
+    vertical, then horizontal). Whole mode ends at the corner; subsequence mode at argmin of the
+    last row unless ``end`` is given."""
+    n, m = D.shape
+    i = n - 1
+    j = m - 1 if not subsequence else (int(np.argmin(D[-1])) if end is None else end)
+    path = [(i, j)]
+    while i > 0 or (j > 0 and not subsequence):
+        if i == 0:
+            j -= 1
+        elif j == 0:
+            i -= 1
+        else:
+            d, v, h = D[i - 1, j - 1], D[i - 1, j], D[i, j - 1]
+            if d <= v and d <= h:
+                i, j = i - 1, j - 1
+            elif v <= h:
+                i -= 1
+            else:
+                j -= 1
+        path.append((i, j))
+    return path[::-1]
+
+
+def backtrack_banded(C, r):
+    """(cost, path) of banded subsequence DTW, backtracking through the offset layers."""
+    L = _accumulate_subsequence_banded(np.asarray(C, np.float64), r)
+    n, m, w = L.shape
+    j, o = np.unravel_index(int(np.argmin(L[-1])), (m, w))
+    cost = float(L[-1, j, o])
+    i, path = n - 1, [(n - 1, int(j))]
+    while not (i == 0 and o == r):
+        best, move = INF, None
+        if i > 0 and j > 0:
+            best, move = L[i - 1, j - 1, o], (i - 1, j - 1, o)
+        if i > 0 and o + 1 < w and L[i - 1, j, o + 1] < best:
+            best, move = L[i - 1, j, o + 1], (i - 1, j, o + 1)
+        if j > 0 and o > 0 and L[i, j - 1, o - 1] < best:
+            best, move = L[i, j - 1, o - 1], (i, j - 1, o - 1)
+        i, j, o = move
+        path.append((int(i), int(j)))
+    return cost, path[::-1]
+
+
+def dtw(C, subsequence=False, band=None):
+    """(cost, path) for the local cost matrix C."""
+    if subsequence and band is not None:
+        return backtrack_banded(C, int(band))
+    D = accumulate(C, subsequence, band)
+    path = backtrack(D, subsequence)
+    i, j = path[-1]
+    return float(D[i, j]), path
+
+
+def warp_counts(path):
+    """(vertical steps, horizontal steps, path length): the inputs of the thesis's regression."""
+    p = np.asarray(path)
+    step = np.diff(p, axis=0)
+    vertical = int(np.sum((step[:, 0] == 1) & (step[:, 1] == 0)))
+    horizontal = int(np.sum((step[:, 0] == 0) & (step[:, 1] == 1)))
+    return vertical, horizontal, len(p)
+
+
+def fit_warp_regression(rows, relevant, y_pos=0.0, y_neg=100.0):
+    """Thesis section 4.1: least squares x = A \\ B with A = [score, warp along the query, warp
+    along the clip, match length, 1] per (query, clip) and B = y_pos (relevant) or y_neg."""
+    A = np.asarray(rows, dtype=np.float64)
+    B = np.where(np.asarray(relevant, bool), y_pos, y_neg)
+    return np.linalg.lstsq(A, B, rcond=None)[0]
+
+
+# ---------------------------------------------------------------------------- blocks
+
+class Blocks:
+    """A library packed for fast search: clips sorted by length and grouped into blocks of
+    similar length; each block is one (clips x padded length) grid of per-frame operands, so a
+    block's local costs are one matrix product and its DP runs clip by clip along axis 1 (no
+    path can cross from one clip into the next)."""
+
+    def __init__(self, lengths, operands_of, max_cells=1 << 16, min_fill=0.8):
+        order = np.argsort(-np.asarray(lengths), kind="stable")
+        self.blocks = []
+        group = []
+        for k in order:
+            if group:
+                width = lengths[group[0]]
+                if lengths[k] < min_fill * width or width * (len(group) + 1) > max_cells:
+                    self._add(group, lengths, operands_of)
+                    group = []
+            group.append(int(k))
+        if group:
+            self._add(group, lengths, operands_of)
+
+    def _add(self, group, lengths, operands_of):
+        width = int(lengths[group[0]])
+        parts = []
+        for k in group:
+            ops = operands_of(k)                              # tuple of (F, d) arrays
+            parts.append([np.pad(o, ((0, width - len(o)), (0, 0)), mode="edge") for o in ops])
+        ops = tuple(np.ascontiguousarray(np.concatenate([p[t] for p in parts])) for t in range(len(parts[0])))
+        lens = np.array([lengths[k] for k in group])
+        self.blocks.append((np.array(group), lens, width, ops))
+
+    @property
+    def nbytes(self):
+        return sum(o.nbytes for b in self.blocks for o in b[3])
+
+
+def subsequence_search(blocks, local_cost, n, top=10, pad_cost=1e4, tolerance=1e-3, slack=0.0):
+    """Subsequence DTW of an n-frame query over every clip of ``blocks``.
+
+    ``local_cost(ops)`` returns the (n, clips * width) float32 local costs of a block. Returns
+    {clip index: (cost, end column)} for every clip when ``top`` is None, else for the clips that
+    may be among the ``top`` best (each skipped clip provably costs more than the top-th best:
+    its lower bound sum_i min_j C[i, j] or a partial row minimum already exceeds it). ``slack``
+    bounds the float32 error of a path cost: clips within twice that (and a relative
+    ``tolerance``) of the top-th best are kept for exact rescoring."""
+    best = []                                   # max-heap (negated) of the top costs so far
+    out = {}
+
+    def bound():
+        return -best[0] * (1 + tolerance) + 2 * slack + 1e-6 if top is not None and len(best) >= top else INF
+
+    for idx, lens, width, ops in blocks.blocks:
+        c = local_cost(ops).reshape(n, len(idx), width)
+        pad = np.arange(width)[None, :] >= lens[:, None]
+        if pad.any():
+            c[:, pad] = pad_cost
+        limit = bound()
+        if np.isfinite(limit):
+            lower = c.min(axis=2).sum(axis=0)
+            keep = np.nonzero(lower < limit)[0]
+            if not len(keep):
+                continue
+            if len(keep) < len(idx):
+                c, idx, lens, pad = c[:, keep], idx[keep], lens[keep], pad[keep]
+        row = c[0].copy()
+        alive = np.arange(len(idx))
+        for i in range(1, n):
+            row = _row(row, c[i, alive])
+            if i % 8 == 0 and np.isfinite(limit):
+                ok = row.min(axis=1) < limit
+                if not ok.all():
+                    row, alive = row[ok], alive[ok]
+                    if not len(alive):
+                        break
+        if not len(alive):
+            continue
+        row[pad[alive]] = INF
+        ends = np.argmin(row, axis=1)
+        costs = row[np.arange(len(alive)), ends]
+        for a, cost, end in zip(alive, costs, ends):
+            out[int(idx[a])] = (float(cost), int(end))
+            if top is not None:
+                if len(best) < top:
+                    heapq.heappush(best, -float(cost))
+                elif cost < -best[0]:
+                    heapq.heapreplace(best, -float(cost))
+    if top is not None and len(best) >= top:
+        limit = bound()
+        out = {k: v for k, v in out.items() if v[0] <= limit}
+    return out
+
+
+# ---------------------------------------------------------------------------- technique base
+
+class DTWTechnique(Technique):
+    """Shared search of the two DTW techniques. Subclasses give the per-frame representation:
+    ``_frames(features, joints, mirror)`` -> per-frame array for ``_plain_cost``, the fast
+    per-frame library operands and the query-side closure for blocks."""
+
+    localises = True
+    threshold = 1.0          # global match threshold on the normalised cost (set by subclasses)
+    whole_coefficients = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
+    whole_threshold = 50.0
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        if self.params["mode"] not in ("subsequence", "whole"):
+            raise ValueError(f"{self.name}: mode must be 'subsequence' or 'whole', not {self.params['mode']!r}")
+        self._prepared = {}
+
+    # subclasses: joint_weights(names, idx), library_operands(features, idx), query_side(...)
+
+    def _joints(self, names, joints):
+        idx = self.joint_indices_for(names, joints)
+        return np.asarray(idx), self.joint_weights([names[i] for i in idx])
+
+    def joint_indices_for(self, names, joints):
+        from .body_parts import resolve_joints
+        return resolve_joints(names, joints if joints is not None else self.default_joints)
+
+    def prepare(self, entries, joints=None):
+        """Pack ``entries`` into :class:`Blocks` (kept for the next search over the same list)."""
+        key = (id(entries), len(entries), str(joints))
+        hit = self._prepared.get(key)
+        if hit is not None and hit[0] is entries:
+            return hit[1]
+        names = self._names(entries[0])
+        idx, w = self._joints(names, joints)
+        lengths = [self._length(e) for e in entries]
+        blocks = Blocks(lengths, lambda k: self.library_operands(entries[k].features, idx, w))
+        self._prepared = {key: (entries, blocks)}
+        return blocks
+
+    def _names(self, entry):
+        names = entry.features.get("joint_names")
+        return [str(s) for s in names] if names is not None else list(self.JOINT_NAMES)
+
+    def _length(self, entry):
+        return len(next(iter(v for k, v in entry.features.items() if k != "joint_names")))
+
+    def search(self, query, entries, top=10, joints=None):
+        if not entries:
+            return []
+        if self.params["mode"] == "whole":
+            return self._search_whole(query, entries, top, joints)
+        if self.params["band"] is not None or top is None:
+            return self._search_plain(query, entries, top, joints)
+        blocks = self.prepare(entries, joints)
+        names = self._names(entries[0])
+        idx, w = self._joints(names, joints)
+        variants = self.query_variants(query.data, names, idx, w)
+        n = variants[0][1]
+        found = {}
+        for local_cost, _, tag in variants:
+            res = subsequence_search(blocks, local_cost, n, top, slack=n * self.cell_error(blocks, variants))
+            for k, (cost, end) in res.items():
+                if k not in found or cost < found[k][0]:
+                    found[k] = (cost, end, tag)
+        # exact float64 rescoring of the candidates, then the best `top`
+        scored = []
+        for k, (cost32, end, tag) in found.items():
+            scored.append(self._exact(query.data, entries[k], idx, w, tag) + (k,))
+        scored.sort(key=lambda t: t[0])
+        if top is not None:
+            scored = scored[:top]
+        return [self._match(entries[k], cost, n, path) for cost, path, k in scored]
+
+    def cell_error(self, blocks, variants):
+        """Bound on the float32 error of one local cost (subclasses refine it)."""
+        return 1e-5
+
+    def _exact(self, qdata, entry, idx, w, mirror):
+        C = self.plain_cost(qdata, entry.features, idx, w, mirror)
+        cost, path = dtw(C, subsequence=True, band=self.params["band"])
+        return cost, path
+
+    def _search_plain(self, query, entries, top, joints):
+        """Float64 local costs and DP clip by clip (the reference for the fast path; also the
+        path for a band and for ranking every clip)."""
+        names = self._names(entries[0])
+        idx, w = self._joints(names, joints)
+        mirrors = (False, True) if self.params["mirror"] else (False,)
+        band = self.params["band"]
+        n = query.data.frame_count
+        best = {}
+        for k, e in enumerate(entries):
+            for mi in mirrors:
+                C = self.plain_cost(query.data, e.features, idx, w, mi)
+                if band is None:
+                    acc = accumulate(C, True)
+                    cost = float(acc[-1].min())
+                    path = backtrack(acc, True) if top is None else None
+                else:
+                    cost, path = backtrack_banded(C, int(band))
+                if k not in best or cost < best[k][0]:
+                    best[k] = (cost, mi, path)
+        order = sorted(best, key=lambda k: best[k][0])
+        if top is not None:
+            order = order[:top]
+        res = []
+        for k in order:
+            cost, mi, path = best[k]
+            if path is None:
+                cost, path = self._exact(query.data, entries[k], idx, w, mi)
+            res.append(self._match(entries[k], cost, n, path))
+        return res
+
+    def _match(self, entry, cost, n, path):
+        score = cost / n
+        j0, j1 = path[0][1], path[-1][1]
+        fm = np.asarray(entry.frame_map)
+        return Match(entry.clip, score, bool(score <= self.threshold), int(fm[j0]), int(fm[j1]), entry.path)
+
+    def _search_whole(self, query, entries, top, joints):
+        names = self._names(entries[0])
+        idx, w = self._joints(names, joints)
+        mirrors = (False, True) if self.params["mirror"] else (False,)
+        n = query.data.frame_count
+        out = []
+        for e in entries:
+            best = None
+            for mi in mirrors:
+                C = self.plain_cost(query.data, e.features, idx, w, mi)
+                cost, path = dtw(C, subsequence=False, band=self.params["band"])
+                row = whole_row(cost, path)
+                score = float(self.whole_coefficients @ row)
+                if best is None or score < best[0]:
+                    best = (score, path)
+            score, path = best
+            fm = np.asarray(e.frame_map)
+            out.append(Match(e.clip, score, bool(score <= self.whole_threshold), int(fm[path[0][1]]),
+                             int(fm[path[-1][1]]), e.path))
+        out.sort(key=lambda m: m.score)
+        return out[:top] if top is not None else out
+
+
+def whole_row(cost, path):
+    """Regression inputs of a whole-clip alignment: [mean cost along the path (the thesis's
+    global warp cost GC), vertical steps / length, horizontal steps / length, length / query
+    rows, 1]."""
+    v, h, p = warp_counts(path)
+    n = path[-1][0] + 1
+    return np.array([cost / p, v / p, h / p, p / n, 1.0])

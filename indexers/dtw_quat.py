@@ -1,0 +1,156 @@
+"""DTW-Quat (thesis 4.2.2): DTW over joint rotations compared as unit quaternions.
+
+Representation: for every joint its rotation relative to its parent expressed in the common
+world rest axes, L_b = W_parent^-1 W_b (from ``MotionData.world``). This is the dof rotation M of
+the file conjugated by the bone's rest axes C (L = C M C^-1); unlike M it means the same thing on
+every CMU subject, whose ASF files give each bone its own axes. The root is kept as its tilt
+only (its world rotation with the turn about the vertical removed), so the distance does not
+depend on where the actor faces, yet lying, handstands and cartwheels still count.
+
+Local cost: ``distance="chordal"`` (default) sum_b w_b (1 - (q_b . q'_b)^2) = sum_b w_b
+sin^2(theta_b), which is the squared Frobenius distance of the rotation matrices / 8, a monotone
+function of each joint's geodesic angle theta_b, and one matrix product per block of library;
+``distance="geodesic"`` is the thesis's sum_b w_b 2/pi theta_b (exact, but an arccos per joint
+and cell: about 20 times slower at scale).
+"""
+
+import numpy as np
+
+from .base import register
+from .dtw import DTWTechnique
+from . import local_costs as lc
+
+# CMU hierarchy (joint -> parent), the skeleton of every CMU ASF file.
+CMU_PARENTS = {
+    "lhipjoint": "root", "lfemur": "lhipjoint", "ltibia": "lfemur", "lfoot": "ltibia", "ltoes": "lfoot",
+    "rhipjoint": "root", "rfemur": "rhipjoint", "rtibia": "rfemur", "rfoot": "rtibia", "rtoes": "rfoot",
+    "lowerback": "root", "upperback": "lowerback", "thorax": "upperback", "lowerneck": "thorax",
+    "upperneck": "lowerneck", "head": "upperneck", "lclavicle": "thorax", "lhumerus": "lclavicle",
+    "lradius": "lhumerus", "lwrist": "lradius", "lhand": "lwrist", "lfingers": "lhand", "lthumb": "lwrist",
+    "rclavicle": "thorax", "rhumerus": "rclavicle", "rradius": "rhumerus", "rwrist": "rradius",
+    "rhand": "rwrist", "rfingers": "rhand", "rthumb": "rwrist",
+}
+
+# Joints that carry the pose: every CMU joint with a dof except the small end effectors (hands,
+# fingers, thumbs, toes, wrists) and the fixed hip joints.
+QUAT_JOINTS = ["root", "lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head",
+               "lclavicle", "lhumerus", "lradius", "rclavicle", "rhumerus", "rradius",
+               "lfemur", "ltibia", "lfoot", "rfemur", "rtibia", "rfoot"]
+
+
+def _qmul(a, b):
+    aw, ax, ay, az = np.moveaxis(a, -1, 0)
+    bw, bx, by, bz = np.moveaxis(b, -1, 0)
+    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
+
+
+def _conj(q):
+    return q * np.array([1.0, -1.0, -1.0, -1.0])
+
+
+def without_heading(q):
+    """Remove the turn about the world z axis: q = t s with t about z; returns s."""
+    t = np.zeros_like(q)
+    t[..., 0], t[..., 3] = q[..., 0], q[..., 3]
+    norm = np.linalg.norm(t, axis=-1, keepdims=True)
+    t = np.where(norm > 1e-9, t / np.maximum(norm, 1e-12), np.array([1.0, 0, 0, 0]))
+    return _qmul(_conj(t), q)
+
+
+def mirror_names(names):
+    """Index map swapping left and right joints (lfemur <-> rfemur, ...)."""
+    pos = {n: i for i, n in enumerate(names)}
+    return [pos.get(("r" + n[1:]) if n[0] == "l" else ("l" + n[1:]) if n[0] == "r" else n, i)
+            for i, n in enumerate(names)]
+
+
+def mirror_world(world, names):
+    """World rotations of the left-right mirror image (x -> -x, left and right swapped)."""
+    q = np.asarray(world)[:, mirror_names(names)] * np.array([1.0, 1.0, -1.0, -1.0])
+    return q
+
+
+def relative_rotations(world, names):
+    """(F, J, 4) L_b = W_parent^-1 W_b (root: its tilt), hemisphere made continuous."""
+    world = np.asarray(world, np.float64)
+    index = {n: i for i, n in enumerate(names)}
+    out = np.empty_like(world)
+    for j, n in enumerate(names):
+        parent = CMU_PARENTS.get(n)
+        if n == "root" or parent not in index:
+            out[:, j] = without_heading(world[:, j])
+        else:
+            out[:, j] = _qmul(_conj(world[:, index[parent]]), world[:, j])
+    sign = np.where(out[..., :1] < 0, -1.0, 1.0)
+    return out * sign
+
+
+DISTANCES = ("rms_chordal", "chordal", "geodesic")
+
+
+@register
+class DTWQuat(DTWTechnique):
+    name = "dtw_quat"
+    title = "DTW, quaternion distance"
+    defaults = {"mode": "subsequence", "band": None, "distance": "rms_chordal", "mirror": False}
+    default_joints = QUAT_JOINTS
+    threshold = 0.040            # normalised chordal cost (mean local cost per query frame)
+    threshold_geodesic = 0.120
+    whole_coefficients = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
+    whole_threshold = 50.0
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        if self.params["distance"] not in DISTANCES:
+            raise ValueError(f"dtw_quat: distance must be one of {', '.join(DISTANCES)}, not {self.params['distance']!r}")
+        if self.params["distance"] == "geodesic":
+            self.threshold = self.threshold_geodesic
+
+    def features(self, data):
+        return {"quat": relative_rotations(data.world, data.joint_names).astype(np.float32),
+                "joint_names": np.array(data.joint_names)}
+
+    def joint_weights(self, names):
+        return np.full(len(names), 1.0 / len(names))
+
+    def _query_quats(self, qdata, idx, mirror):
+        world = mirror_world(qdata.world, qdata.joint_names) if mirror else qdata.world
+        return relative_rotations(world, qdata.joint_names)[:, idx]
+
+    def library_operands(self, features, idx, w):
+        q = np.asarray(features["quat"])[:, idx]
+        if self.params["distance"] != "geodesic":
+            return (lc.quat_embedding(q, w),)
+        return (np.ascontiguousarray(q.reshape(len(q), -1), dtype=np.float32),)
+
+    def query_variants(self, qdata, names, idx, w):
+        out = []
+        for mirror in ((False, True) if self.params["mirror"] else (False,)):
+            q = self._query_quats(qdata, idx, mirror)
+            if self.params["distance"] == "chordal":
+                e = lc.quat_embedding(q, w)
+                cost = (lambda ops, e=e: lc.chordal_from_embeddings(e, ops[0]))
+            elif self.params["distance"] == "rms_chordal":
+                e = lc.quat_embedding(q, w)
+                cost = (lambda ops, e=e: np.sqrt(lc.chordal_from_embeddings(e, ops[0]), out=None))
+            else:
+                qq = q.astype(np.float32)
+                cost = (lambda ops, qq=qq: lc.geodesic(qq, ops[0].reshape(len(ops[0]), -1, 4), w))
+            out.append((cost, len(q), mirror))
+        return out
+
+    def plain_cost(self, qdata, features, idx, w, mirror):
+        q = self._query_quats(qdata, idx, mirror)
+        lib = np.asarray(features["quat"], np.float64)[:, idx]
+        if self.params["distance"] == "chordal":
+            return lc.chordal_plain(q, lib, w)
+        if self.params["distance"] == "rms_chordal":
+            return np.sqrt(np.maximum(lc.chordal_plain(q, lib, w), 0.0))
+        return lc.geodesic_plain(q, lib, w)
+
+    def cell_error(self, blocks, variants):
+        """float32 error of 1 - e . e' (and of |q . q'|) is below 16 eps; sqrt and arccos near 1
+        (arccos(1 - d) ~ sqrt(2 d)) turn an error d into about sqrt(2 d)."""
+        eps = 16 * np.finfo(np.float32).eps
+        return eps if self.params["distance"] == "chordal" else float(np.sqrt(2 * eps))

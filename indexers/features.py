@@ -1,0 +1,170 @@
+"""The relational-features technique (thesis chapter 3, after Müller et al.), registered as "features".
+
+Per clip the index stores the frame feature codes and their F-segments (arrays only). A query is
+turned into its own segment sequence and matched against the whole library at once:
+
+* ``mode="exact"``: the thesis's exact hits by shifted inverted-list intersection (eq. 3.1);
+  clips with hits come first (score 1 / (1 + hits)), every other clip scores 1.
+* ``mode="fuzzy"``: the same on the cared features only (body part, ``care`` list): consecutive
+  library segments that agree on those bits count as one (Müller's fuzzy hits).
+* ``mode="ranked"`` (default): subsequence DTW of the query's segment sequence over every clip,
+  local cost the fraction of cared feature bits that differ (optionally each query segment
+  weighted by its share of the query's frames); score = accumulated cost / query segments (0 a
+  perfect match, lower better), so every clip gets a graded score and a best location.
+
+``technique("features", feature_set="thesis19", mode="exact", hysteresis=False)`` is the thesis's
+method; the defaults are the configuration that ranked best on the shared CMU labels.
+"""
+
+import numpy as np
+
+from .base import Match, Technique, register
+from .inverted import SegmentIndex, segment
+from . import relational
+
+
+@register
+class RelationalFeatures(Technique):
+    name = "features"
+    title = "Relational features (inverted lists, fuzzy and ranked)"
+    localises = True
+    higher_is_better = False
+    defaults = {
+        "feature_set": "thesis19",    # Table 3.1; or "mueller39" (Müller & Röder 2006)
+        "hysteresis": True,           # on/off thresholds (mueller39 only; thesis19 has one each)
+        "mode": "ranked",             # "exact" | "fuzzy" | "ranked"
+        "weighting": "segments",      # ranked: every query segment alike, or "frames" (by duration)
+        "care": None,                 # fuzzy/ranked: feature names to match (None = all of the part)
+    }
+    # One global match threshold for ranked scores (mean mismatch fraction) per feature set, never
+    # per query: the value maximising the mean over the shared CMU queries of the F1 of
+    # "score <= t" (default weighting), as printed by bench/features_map.py --sweep, rounded.
+    # Exact/fuzzy modes: a match is a clip with a hit.
+    THRESHOLDS = {"thesis19": 0.10, "mueller39": 0.15}
+    threshold = THRESHOLDS["thesis19"]
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        p = self.params
+        relational.feature_set(p["feature_set"])
+        if p["mode"] not in ("exact", "fuzzy", "ranked"):
+            raise ValueError(f"features: mode must be exact, fuzzy or ranked, not {p['mode']!r}")
+        if p["weighting"] not in ("frames", "segments"):
+            raise ValueError(f"features: weighting must be frames or segments, not {p['weighting']!r}")
+        self._index = None
+
+    def cache_key(self):
+        """Only what changes the stored arrays (thesis19 has no off thresholds: hysteresis moot)."""
+        p = self.params
+        return {"feature_set": p["feature_set"], "hysteresis": bool(p["hysteresis"]) and p["feature_set"] == "mueller39"}
+
+    @property
+    def feature_names(self):
+        return [f.name for f in relational.feature_set(self.params["feature_set"])]
+
+    def codes(self, data):
+        bits = relational.compute(data, self.params["feature_set"], self.params["hysteresis"])
+        return relational.pack(bits)
+
+    def features(self, data):
+        codes = self.codes(data)
+        starts, seg_codes = segment(codes)
+        return {"codes": codes, "seg_starts": starts, "seg_codes": seg_codes,
+                "n_features": np.array(len(self.feature_names), dtype=np.int64)}
+
+    # --- query side ---------------------------------------------------------------------------
+    def mask(self, data, joints=None):
+        """uint64 mask of the features a query cares about (body part and ``care`` list)."""
+        set_name = self.params["feature_set"]
+        if joints is None:
+            m = int(relational.full_mask(set_name))
+        else:
+            m = int(relational.part_mask(set_name, data.joint_names, self.joint_indices(data, joints)))
+        care = self.params["care"]
+        if care:
+            names = self.feature_names
+            unknown = [c for c in care if c not in names]
+            if unknown:
+                raise ValueError(f"features: unknown feature(s) {', '.join(unknown)}; known: {', '.join(names)}")
+            m &= sum(1 << names.index(c) for c in care)
+        if m == 0:
+            raise ValueError(f"features: no {set_name} feature describes the body part {joints!r}")
+        return np.uint64(m)
+
+    def _library(self, entries):
+        key = tuple((e.clip, id(e.features["seg_codes"])) for e in entries)
+        if self._index is None or self._index[0] != key:
+            n = self.feature_names
+            for e in entries:
+                nf = int(e.features.get("n_features", len(n)))
+                if nf != len(n):
+                    raise ValueError(f"features: entry {e.clip} has {nf} features, this technique "
+                                     f"{len(n)} ({self.params['feature_set']}); re-index the library")
+            index = SegmentIndex([e.features["seg_codes"] for e in entries],
+                                 [e.features["seg_starts"] for e in entries],
+                                 [len(e.features["codes"]) for e in entries])
+            # keep the arrays referenced so their ids stay valid for the key
+            self._index = (key, index, [e.features["seg_codes"] for e in entries])
+        return self._index[1]
+
+    def search(self, query, entries, top=10, joints=None):
+        entries = list(entries)
+        if not entries:
+            return []
+        if top is not None and top <= 0:  # 0 means all, as on the command line
+            top = None
+        data = query.data
+        mask = self.mask(data, joints)
+        codes = self.codes(data) & mask
+        trim = relational.edge_rows(self.params["feature_set"], data.fps)
+        if len(codes) > 4 * trim:  # drop the rows with one-sided velocities (see edge_rows)
+            codes = codes[trim:len(codes) - trim]
+        starts, qcodes = segment(codes)
+        frames = np.diff(np.append(starts, len(codes)))
+        index = self._library(entries)
+        full = relational.full_mask(self.params["feature_set"])
+        lib = index if mask == full else index.masked(mask)
+        mode = self.params["mode"]
+        if mode == "ranked":
+            w = None
+            if self.params["weighting"] == "frames":
+                w = frames * (len(frames) / max(frames.sum(), 1))
+            if top is not None and top < len(entries):  # lower bounds skip clips that cannot enter
+                best, s, f, l = lib.dtw_top(qcodes, mask, top, w)
+                score = np.full(len(entries), np.inf)
+                first = np.full(len(entries), -1, dtype=np.int64)
+                last = first.copy()
+                score[best], first[best], last[best] = s, f, l
+            else:
+                score, first, last = lib.dtw(qcodes, mask, w)
+            matched = score <= self.THRESHOLDS[self.params["feature_set"]]
+        else:
+            if mode == "fuzzy":  # Müller's fuzzy hits on the full library, masked per element
+                hits, ends = index.fuzzy_hits(qcodes, mask)
+                lib = index
+            else:  # eq. 3.1 on the library seen through the mask
+                hits = lib.exact_hits(qcodes)
+                ends = hits + len(qcodes) - 1
+            clip = lib.clip[hits]
+            count = np.bincount(clip, minlength=len(entries))
+            score = 1.0 / (1.0 + count)
+            first = np.full(len(entries), -1, dtype=np.int64)
+            last = np.full(len(entries), -1, dtype=np.int64)
+            # first hit of each clip as its location
+            order = np.argsort(clip, kind="stable")
+            u, at = np.unique(clip[order], return_index=True)
+            first[u], last[u] = hits[order][at], ends[order][at]
+            matched = count > 0
+        ranking = np.argsort(score, kind="stable")
+        if top is not None:
+            ranking = ranking[:top]
+        out = []
+        for c in ranking:
+            e = entries[c]
+            start = end = None
+            if first[c] >= 0:
+                fm = np.asarray(e.frame_map)
+                start = int(fm[lib.rows[first[c]]])
+                end = int(fm[lib.ends[last[c]]])
+            out.append(Match(e.clip, float(score[c]), bool(matched[c]), start, end, e.path))
+        return out

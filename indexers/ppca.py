@@ -1,0 +1,134 @@
+"""PPCA segmentation and segment matching (thesis 2.1.4 and 2.1.5, after Barbic et al. 2004).
+
+A Gaussian is fitted to the first n frames (from the current start; n = k, k + Delta, k + 2 Delta, ...):
+mean x̄, C = (W W^T + sigma^2 I) / (n - 1) with W = V_r (Sigma_r^2 - sigma^2 I)^(1/2) and sigma^2 the mean
+of the D - r discarded squared singular values (r fixed from the first k frames at tau). H(n) is the
+average Mahalanobis distance of the next T frames under that Gaussian. H falls while one behaviour
+goes on and rises when the next T frames belong to a new one; a boundary is cut at a peak of H that
+follows a valley and rises above it by more than R = (H_max - H_min) / 10 (H_max, H_min over the curve
+from the current start), at frame n of the peak; the search restarts there.
+
+Frame parameters (k, T, Delta) are thesis counts at 120 frames/s, scaled to the data's rate (30 frames/s
+in the library: k = T = 38, Delta = 3).
+"""
+
+import numpy as np
+
+from .base import register
+from .segments import SegmentTechnique, combined_information, ppca_mahalanobis, scale_frames
+from .pca_svd import initial_rank, information_match
+
+BLOCK = 32  # model sizes diagonalised per vectorised block
+
+
+def mahalanobis_curve(y, k, T, delta, tau):
+    """(sizes, H): H[j] = average Mahalanobis distance of rows sizes[j]..sizes[j]+T-1 under the PPCA
+    model of rows 0..sizes[j]-1 (thesis eq. 2.8). Empty when fewer than k + T rows."""
+    m, d = y.shape
+    sizes = np.arange(k, m - T + 1, delta)
+    if len(sizes) == 0:
+        return sizes, np.empty(0)
+    r = min(initial_rank(y, k, tau), d - 1)
+    c1 = np.concatenate([np.zeros((1, d)), np.cumsum(y, axis=0)])
+    h = np.empty(len(sizes))
+    c2 = y[:sizes[0]].T @ y[:sizes[0]]
+    prev = sizes[0]
+    for a in range(0, len(sizes), BLOCK):
+        blk = sizes[a:a + BLOCK]
+        stack = []
+        for n in blk:
+            c2 = c2 + y[prev:n].T @ y[prev:n]
+            prev = n
+            stack.append(c2)
+        n = blk.astype(np.float64)
+        mean = c1[blk] / n[:, None]
+        scatter = np.array(stack) - n[:, None, None] * mean[:, :, None] * mean[:, None, :]
+        w, v = np.linalg.eigh(scatter)
+        lam = w[:, ::-1][:, :r]
+        u = v[:, :, ::-1][:, :, :r]
+        trace = np.trace(scatter, axis1=1, axis2=2)
+        sigma2 = np.maximum((trace - lam.sum(axis=1)) / (d - r), 1e-12 * np.maximum(trace, 1e-300) / d)
+        z = y[blk[:, None] + np.arange(T)[None, :]] - mean[:, None, :]
+        p = np.einsum("btd,bdr->btr", z, u)
+        inside = np.sum(p * p / np.maximum(lam, sigma2[:, None])[:, None, :], axis=(1, 2))
+        outside = (np.sum(z * z, axis=(1, 2)) - np.sum(p * p, axis=(1, 2))) / sigma2
+        h[a:a + len(blk)] = (n - 1) * (inside + outside) / T
+    return sizes, h
+
+
+def valley_peak(h, divisor=10.0):
+    """Index of the first peak of ``h`` that rises above the lowest value before it by more than
+    R = (max(h) - min(h)) / divisor, or None. The peak is the maximum of the rise, which ends where ``h``
+    falls R below its running maximum (or at the end)."""
+    if len(h) < 3:
+        return None
+    big = (h.max() - h.min()) / divisor
+    if not big > 0:
+        return None
+    rise = h - np.minimum.accumulate(h)
+    up = np.nonzero(rise > big)[0]
+    if len(up) == 0:
+        return None
+    j = up[0]
+    run_max = np.maximum.accumulate(h[j:])
+    down = np.nonzero(h[j:] < run_max - big)[0]
+    end = j + (down[0] if len(down) else len(h) - j)
+    return int(j + np.argmax(h[j:end]))
+
+
+def ppca_boundaries(x, k, T, delta, tau, divisor=10.0):
+    """Segment starts (rows of ``x``) plus len(x), restarting at every boundary (thesis 2.1.4)."""
+    n = len(x)
+    bounds = [0]
+    while True:
+        s = bounds[-1]
+        sizes, h = mahalanobis_curve(x[s:] - x[s], k, T, delta, tau)
+        peak = valley_peak(h, divisor)
+        if peak is None:
+            break
+        bounds.append(s + int(sizes[peak]))
+    bounds.append(n)
+    return bounds
+
+
+@register
+class Ppca(SegmentTechnique):
+    """PPCA segments; matched by the thesis's preserved-information test (``similarity="information"``,
+    see pca_svd.PcaSvd) or by default by a symmetric PPCA Mahalanobis ratio: d = (log(H(B|A)/H(A|A)) +
+    log(H(A|B)/H(B|B))) / 2 with H(B|A) the average Mahalanobis distance of B's frames under A's PPCA
+    Gaussian (eq. 2.8 applied to a whole segment). 0 when each segment is as likely under the other's
+    model as under its own; lower is better."""
+
+    name = "ppca"
+    title = "PPCA segments"
+    defaults = {"k": 150, "T": 150, "tau": 0.95, "delta": 10, "r_divisor": 10.0,
+                "similarity": "mahalanobis", "equal_tol": 0.02}
+    threshold = 2.9  # global match threshold on the Mahalanobis log ratio, pooled-F1 optimum (notes/segmentation.md)
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        if self.params["similarity"] not in ("mahalanobis", "information"):
+            raise ValueError(f"ppca: similarity must be 'mahalanobis' or 'information', "
+                             f"not {self.params['similarity']!r}")
+
+    def cache_key(self):
+        """Only the segmentation parameters change the stored features (not the similarity)."""
+        return {key: self.params[key] for key in ("k", "T", "tau", "delta", "r_divisor")} | {"components": self.components}
+
+    def segment_rows(self, x, fps):
+        p = self.params
+        return ppca_boundaries(x, scale_frames(p["k"], fps), scale_frames(p["T"], fps),
+                               scale_frames(p["delta"], fps), p["tau"], p["r_divisor"])
+
+    def pair_distance(self, a, b):
+        if self.params["similarity"] == "information":
+            return 1.0 - min(combined_information(a, b))
+        own_a, own_b = ppca_mahalanobis(a, a), ppca_mahalanobis(b, b)
+        if not (0 < own_a < np.inf and 0 < own_b < np.inf):
+            return np.inf  # a one-frame segment has no model
+        return 0.5 * (np.log(ppca_mahalanobis(a, b) / own_a) + np.log(ppca_mahalanobis(b, a) / own_b))
+
+    def pair_match(self, a, b, distance):
+        if self.params["similarity"] == "information":
+            return information_match(a, b, self.params["tau"], self.params["equal_tol"])
+        return distance <= self.threshold

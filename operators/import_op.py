@@ -1,0 +1,156 @@
+"""File > Import > Acclaim (.asf/.amc): the operator, its drag-and-drop handler and menu entry."""
+
+import os
+
+import bpy
+from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
+                       IntProperty, StringProperty)
+from bpy_extras.io_utils import ImportHelper, poll_file_object_drop
+
+from ..io_amc import AcclaimError, find_asf
+from . import importer
+
+
+def group_files(paths):
+    """{asf_path: [amc_paths]} for a selection: one ASF takes every AMC; otherwise each AMC
+    finds its ASF beside it by subject number. An ASF without motions gives a rest armature."""
+    asfs = [p for p in paths if p.lower().endswith(".asf")]
+    amcs = [p for p in paths if p.lower().endswith(".amc")]
+    other = [p for p in paths if p not in asfs and p not in amcs]
+    if other:
+        raise AcclaimError(other[0], None, "not an .asf or .amc file")
+    groups = {os.path.abspath(a): [] for a in asfs}
+    for amc in amcs:
+        asf = asfs[0] if len(asfs) == 1 else find_asf(amc)
+        groups.setdefault(os.path.abspath(asf), []).append(amc)
+    return groups
+
+
+class IMPORT_ANIM_OT_asf_amc(bpy.types.Operator, ImportHelper):
+    """Import an Acclaim skeleton (.asf) and its motions (.amc) as an armature with actions"""
+
+    bl_idname = "import_anim.asf_amc"
+    bl_label = "Import Acclaim"
+    bl_options = {'REGISTER', 'UNDO', 'PRESET'}
+
+    filename_ext = ".asf"
+    filter_glob: StringProperty(default="*.asf;*.amc", options={'HIDDEN'})
+    files: CollectionProperty(type=bpy.types.OperatorFileListElement,
+                              options={'HIDDEN', 'SKIP_SAVE'})
+    directory: StringProperty(subtype='DIR_PATH', options={'HIDDEN', 'SKIP_SAVE'})
+
+    scale_mode: EnumProperty(
+        name="Scale", default='METERS',
+        items=(('METERS', "Meters", "Convert file units to meters (the ASF's length unit)"),
+               ('CUSTOM', "Custom", "Blender units per file unit")))
+    custom_scale: FloatProperty(name="Scale Factor", default=1.0, min=1e-6, max=1e6,
+                                description="Blender units per file unit")
+    frame_start: IntProperty(name="Start Frame", default=1, description="Frame of the first key")
+    fps_mode: EnumProperty(
+        name="Frame Rate", default='CLIP',
+        items=(('CLIP', "Clip", "Keep the clip's rate (CMU: 120 frames/s)"),
+               ('SCENE', "Scene", "Resample to the scene's frame rate"),
+               ('CUSTOM', "Custom", "Resample to a custom frame rate")))
+    fps: FloatProperty(name="FPS", default=30.0, min=1.0, max=1000.0)
+    set_scene_fps: BoolProperty(name="Set Scene Frame Rate", default=True,
+                                description="Set the scene's frame rate and range to the motion's")
+    rotation_mode: EnumProperty(
+        name="Rotation", default='QUATERNION',
+        items=(('QUATERNION', "Quaternion", "Quaternion keys (slerp-safe, default)"),
+               ('EULER', "Euler", "The AMC's own angles as Euler keys (exact)")))
+    use_limits: BoolProperty(name="Bone Limits", default=False,
+                             description="Add the ASF joint limits as Limit Rotation constraints")
+    keep_complete: BoolProperty(name="Keep complete frames", default=False,
+                                description="Import the complete frames of a truncated AMC "
+                                            "instead of rejecting it")
+
+    def draw(self, context):
+        layout = self.layout
+        layout.use_property_split = True
+        layout.use_property_decorate = False
+        layout.prop(self, "scale_mode")
+        if self.scale_mode == 'CUSTOM':
+            layout.prop(self, "custom_scale")
+        layout.prop(self, "frame_start")
+        layout.prop(self, "fps_mode")
+        if self.fps_mode == 'CUSTOM':
+            layout.prop(self, "fps")
+        layout.prop(self, "set_scene_fps")
+        layout.prop(self, "rotation_mode")
+        layout.prop(self, "use_limits")
+        layout.prop(self, "keep_complete")
+
+    def invoke(self, context, event):
+        if self.properties.is_property_set("filepath") or len(self.files):
+            return self.invoke_popup(context)  # drag and drop
+        return ImportHelper.invoke(self, context, event)
+
+    def selected_paths(self):
+        if self.files and self.directory:
+            paths = [os.path.join(self.directory, f.name) for f in self.files if f.name]
+            if paths:
+                return paths
+        return [self.filepath] if self.filepath else []
+
+    def import_options(self, context):
+        scale = None if self.scale_mode == 'METERS' else self.custom_scale
+        if self.fps_mode == 'CLIP':
+            fps = None
+        elif self.fps_mode == 'SCENE':
+            fps = context.scene.render.fps / context.scene.render.fps_base
+        else:
+            fps = self.fps
+        return dict(scale=scale, frame_start=self.frame_start, fps=fps,
+                    set_scene_fps=self.set_scene_fps, rotation_mode=self.rotation_mode,
+                    use_limits=self.use_limits)
+
+    def execute(self, context):
+        try:
+            paths = self.selected_paths()
+            if not paths:
+                raise AcclaimError(self.directory or None, None, "no file selected")
+            groups = group_files(paths)
+            parsed = [importer.parse(asf, amcs, self.keep_complete) for asf, amcs in groups.items()]
+            options = self.import_options(context)
+            created = importer.Created()
+            try:
+                results = [importer.build_import(context, skeleton, clips, created=created, **options)
+                           for skeleton, clips in parsed]
+            except BaseException:
+                created.rollback()
+                raise
+        except AcclaimError as e:
+            self.report({'ERROR'}, str(e))
+            return {'CANCELLED'}
+        except Exception as e:  # never leave half an import; say what failed
+            self.report({'ERROR'}, f"{type(e).__name__}: {e}")
+            return {'CANCELLED'}
+        n_actions = sum(len(actions) for _, actions in results)
+        self.report({'INFO'}, f"Imported {len(results)} armature(s), {n_actions} action(s)")
+        return {'FINISHED'}
+
+
+class IO_FH_acclaim(bpy.types.FileHandler):
+    bl_idname = "IO_FH_acclaim"
+    bl_label = "Acclaim ASF/AMC"
+    bl_import_operator = "import_anim.asf_amc"
+    bl_file_extensions = ".asf;.amc"
+
+    @classmethod
+    def poll_drop(cls, context):
+        return poll_file_object_drop(context)
+
+
+def menu_import(self, context):
+    self.layout.operator(IMPORT_ANIM_OT_asf_amc.bl_idname, text="Acclaim (.asf/.amc)")
+
+
+CLASSES = (IMPORT_ANIM_OT_asf_amc, IO_FH_acclaim)
+
+
+def register_menu():
+    bpy.types.TOPBAR_MT_file_import.append(menu_import)
+
+
+def unregister_menu():
+    bpy.types.TOPBAR_MT_file_import.remove(menu_import)

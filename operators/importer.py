@@ -1,0 +1,446 @@
+"""Build Blender armatures and actions from io_amc clips, and read actions back into clips.
+
+Bone convention (the same for every subject, see NOTES "Into Blender bones"): a joint with axis
+frame C gets the Blender rest matrix P = G C K^-1, where K is a signed axis permutation chosen from
+the axis of C's frame nearest to the bone's ASF direction (CMU limbs: -Y, so K = diag(1, -1, -1);
+spine: +Y, K = I; clavicles: +-X). The pose rotation is then R = K M K^-1 for the dof rotation M,
+i.e. the AMC angles about the frame's axes become angles about the bone's own axes, identical on
+every subject's armature, so actions swap between armatures joint for joint. A bone therefore
+points along its frame's nearest axis (within ~40 degrees of the ASF direction for clavicles,
+~20 for feet and necks); heads sit exactly on the ASF joints, so the motion is exact.
+
+Import parses and converts everything first (pure numpy, io_amc), then builds; a failure while
+building removes whatever was created, leaving bpy.data as it was.
+"""
+
+import os
+
+import bpy
+import numpy as np
+from mathutils import Matrix
+
+from ..io_amc import AcclaimError, Rest, read_amc, read_asf
+from ..io_amc.clip import CMU_FPS, Clip, clip_from_motion
+from ..io_amc.resample import sample_times
+from ..io_amc.rotations import (euler_matrix, make_continuous, matrix_to_quat, quat_conjugate,
+                                quat_multiply)
+from ..io_amc.skeleton import Y_UP_TO_Z_UP as G
+from . import anim_compat as ac
+
+ROOT = "root"
+ROOT_LENGTH_M = 0.1  # the root bone is drawn 10 cm long, pointing up
+MIN_LENGTH_M = 0.001  # Blender drops zero-length bones
+
+
+# ---------------------------------------------------------------- bone convention (numpy only)
+
+def convention_k(axes, direction):
+    """Signed axis permutation K (3x3) for a joint with axis frame ``axes`` (C) whose bone runs
+    along ``direction`` (world, rest): K^-1 maps the bone's Y to the frame axis nearest the bone,
+    and the bone's X to the frame's X (or, when the bone runs along X, to the frame's Y)."""
+    d = np.asarray(axes).T @ np.asarray(direction, dtype=np.float64)
+    if not np.any(d):
+        d = np.array([0.0, 1.0, 0.0])
+    k = int(np.argmax(np.abs(d)))
+    y = np.zeros(3)
+    y[k] = 1.0 if d[k] >= 0 else -1.0
+    x = np.zeros(3)
+    x[1 if k == 0 else 0] = 1.0
+    z = np.array([x[1] * y[2] - x[2] * y[1], x[2] * y[0] - x[0] * y[2], x[0] * y[1] - x[1] * y[0]])
+    return np.array([x, y, z])  # rows: the bone's axes in the joint's frame (K^-1 = K^T)
+
+
+class BlenderRest:
+    """Rest data of an armature built from ``rest`` at ``scale`` Blender units per file unit:
+    per joint (root first) the head (armature space), rest matrix P, K, the bone length and the
+    Euler order and axis signs that make pose Euler angles equal the AMC angles."""
+
+    def __init__(self, rest, scale):
+        self.rest = rest
+        self.scale = float(scale)
+        n = len(rest)
+        self.names = list(rest.names)
+        self.heads = self.scale * (rest.heads @ G.T)
+        self.k = np.empty((n, 3, 3))
+        self.p = np.empty((n, 3, 3))
+        self.lengths = np.empty(n)
+        mpu = rest.skeleton.meters_per_unit
+        for j in range(n):
+            if j == 0:
+                direction, length = np.array([0.0, 1.0, 0.0]), ROOT_LENGTH_M / mpu
+            else:
+                direction = rest.offsets[j]
+                length = float(np.linalg.norm(direction))
+            self.k[j] = convention_k(rest.axes[j], direction)
+            self.p[j] = G @ rest.axes[j] @ self.k[j].T
+            self.lengths[j] = max(length, MIN_LENGTH_M / mpu) * self.scale
+        self.k_quats = matrix_to_quat(self.k)
+
+    def euler_layout(self, j):
+        """(Blender Euler order, [(dof column, euler axis, sign)]) of joint j's rotation dofs:
+        K Rd(a) K^-1 = R_axis(sign * a), so fixed-axis Acclaim angles stay one Euler triple."""
+        dofs = self.rest.dofs[j]
+        k = self.k[j]
+        layout, order = [], []
+        for col, dof in enumerate(dofs):
+            e = np.zeros(3)
+            e["xyz".index(dof[1])] = 1.0
+            image = k @ e
+            axis = int(np.argmax(np.abs(image)))
+            layout.append((col, axis, 1.0 if image[axis] > 0 else -1.0))
+            order.append("XYZ"[axis])
+        order += [a for a in "XYZ" if a not in order]
+        return "".join(order), layout
+
+    def pose_quats(self, rotations):
+        """Pose quaternions R = K M K^-1 (F, J, 4) from dof rotations M."""
+        qk = self.k_quats[None]
+        return make_continuous(quat_multiply(quat_multiply(qk, rotations), quat_conjugate(qk)))
+
+    def root_locations(self, translation):
+        """Root bone pose location P^-1 (s G t - head) per frame (F, 3)."""
+        world = self.scale * (np.asarray(translation) @ G.T)
+        return (world - self.heads[0]) @ self.p[0]  # row form of P^T (x - h)
+
+
+# ---------------------------------------------------------------- parsing (no bpy changes)
+
+class Prepared:
+    """One clip converted to key arrays, ready to write: ``channels`` is a list of
+    (data_path, index, group, values)."""
+
+    def __init__(self, clip, name, channels, n_frames, fps, source_frames):
+        self.clip = clip
+        self.name = name
+        self.channels = channels
+        self.n_frames = n_frames
+        self.fps = fps
+        self.source_frames = source_frames
+
+
+def _euler_values(motion, skeleton, j, name, n_src, times):
+    """Raw AMC rotation angles of joint j (radians), sampled at fractional source ``times``."""
+    dof_all = skeleton.root_order if j == 0 else skeleton.bones[j - 1].dof
+    cols = [k for k, d in enumerate(dof_all) if d.startswith("r")]
+    values = motion.channels[name][:, cols]
+    if np.array_equal(times, np.arange(n_src)):
+        return values
+    i0 = np.floor(times).astype(np.int64)
+    i1 = np.minimum(i0 + 1, n_src - 1)
+    t = (times - i0)[:, None]
+    return values[i0] * (1 - t) + values[i1] * t
+
+
+def prepare_clip(clip, motion, brest, fps, rotation_mode):
+    """Key arrays for one clip at ``fps`` (resampled with io_amc's slerp when it differs)."""
+    src_n = clip.frame_count
+    target = clip.resampled(fps) if fps != clip.fps else clip
+    rest = brest.rest
+    channels = []
+    loc = brest.root_locations(target.translation)
+    for i in range(3):
+        channels.append((f'pose.bones["{ROOT}"].location', i, ROOT, loc[:, i]))
+    quats = brest.pose_quats(target.rotations) if rotation_mode == 'QUATERNION' else None
+    times = sample_times(src_n, clip.fps, fps) if quats is None else None
+    for j, name in enumerate(rest.names):
+        if not rest.dofs[j] or (j and name not in motion.channels):
+            continue
+        path = f'pose.bones["{name}"]'
+        if quats is not None:
+            for i in range(4):
+                channels.append((path + ".rotation_quaternion", i, name, quats[:, j, i]))
+        else:
+            _, layout = brest.euler_layout(j)
+            angles = _euler_values(motion, rest.skeleton, j, name, src_n, times)
+            for col, axis, sign in layout:
+                channels.append((path + ".rotation_euler", axis, name, sign * angles[:, col]))
+    return Prepared(target, clip.name, channels, target.frame_count, float(fps), src_n)
+
+
+def parse(asf_path, amc_paths, keep_complete=False):
+    """Read the skeleton and every motion; raises AcclaimError before anything is built."""
+    skeleton = read_asf(asf_path)
+    results = []
+    for path in amc_paths:
+        motion = read_amc(path, skeleton, keep_complete=keep_complete)
+        results.append((clip_from_motion(skeleton, motion, fps=CMU_FPS), motion))
+    return skeleton, results
+
+
+# ---------------------------------------------------------------- building (bpy)
+
+class Created:
+    """IDs made by one import, removed again if the import fails."""
+
+    def __init__(self):
+        self.objects, self.armatures, self.actions, self.tracks = [], [], [], []
+        self.restore = []  # (object, previous action, previous slot)
+
+    def rollback(self):
+        for obj, track in self.tracks:
+            try:
+                obj.animation_data.nla_tracks.remove(track)
+            except (ReferenceError, RuntimeError, AttributeError):
+                pass
+        for obj, action, slot in self.restore:
+            try:
+                obj.animation_data.action = action
+                if action is not None and slot is not None:
+                    obj.animation_data.action_slot = slot
+            except (ReferenceError, RuntimeError, AttributeError):
+                pass
+        for coll, kind in ((self.actions, bpy.data.actions), (self.objects, bpy.data.objects),
+                           (self.armatures, bpy.data.armatures)):
+            for idb in coll:
+                try:
+                    kind.remove(idb, do_unlink=True)
+                except (ReferenceError, RuntimeError):
+                    pass
+
+
+def _object_mode(context):
+    obj = context.view_layer.objects.active if context.view_layer else None
+    if obj is not None and obj.mode != 'OBJECT':
+        bpy.ops.object.mode_set(mode='OBJECT')
+
+
+def build_armature(context, name, brest, rotation_mode='QUATERNION', use_limits=False,
+                   created=None):
+    """An armature object in the active collection with one bone per joint, in rest pose."""
+    data = bpy.data.armatures.new(name)
+    if created is not None:
+        created.armatures.append(data)
+    obj = bpy.data.objects.new(name, data)
+    if created is not None:
+        created.objects.append(obj)
+    collection = context.collection or context.scene.collection
+    collection.objects.link(obj)
+    _object_mode(context)
+    for other in context.view_layer.objects:
+        other.select_set(False)
+    context.view_layer.objects.active = obj
+    obj.select_set(True)
+    rest = brest.rest
+    bpy.ops.object.mode_set(mode='EDIT')
+    try:
+        edit = data.edit_bones
+        for j, bone_name in enumerate(rest.names):
+            eb = edit.new(bone_name)
+            eb.head = (0.0, 0.0, 0.0)
+            eb.tail = (0.0, float(brest.lengths[j]), 0.0)
+            m = Matrix(brest.p[j].tolist()).to_4x4()
+            m.translation = brest.heads[j].tolist()
+            eb.matrix = m
+            if j:
+                eb.parent = edit[rest.names[rest.parents[j]]]
+                eb.use_connect = False
+    finally:
+        bpy.ops.object.mode_set(mode='OBJECT')
+    data["motion_index_scale"] = brest.scale
+    data["motion_index_skeleton"] = rest.skeleton.subject
+    obj["asf_path"] = rest.skeleton.path
+    for j, bone_name in enumerate(rest.names):
+        pb = obj.pose.bones[bone_name]
+        pb.rotation_mode = 'QUATERNION' if rotation_mode == 'QUATERNION' else brest.euler_layout(j)[0]
+        if use_limits:
+            _add_limits(pb, brest, j)
+    return obj
+
+
+def _add_limits(pb, brest, j):
+    """Limit Rotation (local space) from the ASF limits; axes without a dof are locked."""
+    skeleton = brest.rest.skeleton
+    if j == 0:
+        return
+    bone = skeleton.bones[j - 1]
+    if not bone.limits or not brest.rest.dofs[j]:
+        return
+    rot_limits = [lim for d, lim in zip(bone.dof, bone.limits) if d.startswith("r")]
+    order, layout = brest.euler_layout(j)
+    lo, hi = np.zeros(3), np.zeros(3)
+    for (col, axis, sign), (a, b) in zip(layout, rot_limits):
+        lo[axis], hi[axis] = (a, b) if sign > 0 else (-b, -a)
+    c = pb.constraints.new('LIMIT_ROTATION')
+    c.name = "ASF limits"
+    c.owner_space = 'LOCAL'
+    c.euler_order = order
+    for i, axis in enumerate("xyz"):
+        setattr(c, f"use_limit_{axis}", True)
+        setattr(c, f"min_{axis}", float(max(lo[i], -np.pi)))
+        setattr(c, f"max_{axis}", float(min(hi[i], np.pi)))
+
+
+def build_action(prepared, frame_start, created=None):
+    """A layered action with the clip's keys (slot ``anim_compat.SLOT_NAME``)."""
+    action, slot, bag = ac.new_action(bpy.data, prepared.name)
+    if created is not None:
+        created.actions.append(action)
+    frames = frame_start + np.arange(prepared.n_frames, dtype=np.float64)
+    groups = {}
+    for data_path, index, group, values in prepared.channels:
+        if group not in groups:
+            groups[group] = ac.ensure_group(bag, group)
+        ac.add_fcurve(bag, data_path, index, frames, values, groups[group])
+    clip = prepared.clip
+    action["source_path"] = clip.path
+    action["frame_count"] = prepared.n_frames
+    action["frame_rate"] = prepared.fps
+    action["source_frames"] = prepared.source_frames
+    action["source_frame_rate"] = CMU_FPS
+    action["complete"] = bool(clip.complete)
+    action.use_fake_user = False
+    return action, slot
+
+
+def _layout_matches(obj, rest):
+    bones = obj.data.bones if obj and obj.type == 'ARMATURE' else None
+    return bones is not None and all(name in bones for name in rest.names)
+
+
+def _scale_for(skeleton, scale):
+    return skeleton.meters_per_unit if scale is None else float(scale)
+
+
+def import_clips(context, asf_path, amc_paths=(), *, scale=None, frame_start=1, fps=None,
+                 set_scene_fps=False, rotation_mode='QUATERNION', use_limits=False,
+                 keep_complete=False, armature=None, name=None):
+    """Import one skeleton and any number of its motions.
+
+    ``scale``: Blender units per file unit (default meters: ``skeleton.meters_per_unit``);
+    ``fps``: target frame rate (None keeps the clip's 120; others resample by slerp);
+    ``rotation_mode``: 'QUATERNION' or 'EULER' (the AMC's own angles, exact);
+    ``armature``: an existing armature of the same layout to receive the actions (no new bones).
+    Returns (armature_object, [actions]); the first action is active, the rest are muted NLA
+    strips. Raises AcclaimError (or other errors) with bpy.data left unchanged.
+    """
+    amc_paths = [os.fspath(p) for p in amc_paths]
+    skeleton, parsed = parse(os.fspath(asf_path), amc_paths, keep_complete)
+    return build_import(context, skeleton, parsed, scale=scale, frame_start=frame_start, fps=fps,
+                        set_scene_fps=set_scene_fps, rotation_mode=rotation_mode,
+                        use_limits=use_limits, armature=armature, name=name)
+
+
+def build_import(context, skeleton, parsed, *, scale=None, frame_start=1, fps=None,
+                 set_scene_fps=False, rotation_mode='QUATERNION', use_limits=False,
+                 armature=None, name=None, created=None):
+    """Build from :func:`parse` output; rolls back on failure (its own ``created`` unless given)."""
+    rest = parsed[0][0].rest if parsed else Rest(skeleton)
+    if rotation_mode not in ('QUATERNION', 'EULER'):
+        raise ValueError(f"rotation mode must be QUATERNION or EULER, not {rotation_mode!r}")
+    if armature is not None:
+        if not _layout_matches(armature, rest):
+            raise ValueError(f"armature {armature.name!r} does not have the bones of skeleton "
+                             f"{skeleton.subject!r}")
+        scale = armature.data.get("motion_index_scale", scale)
+        root_mode = armature.pose.bones[ROOT].rotation_mode
+        rotation_mode = 'QUATERNION' if root_mode == 'QUATERNION' else 'EULER'
+    brest = BlenderRest(rest, _scale_for(skeleton, scale))
+    prepared = [prepare_clip(clip, motion, brest, float(fps or clip.fps), rotation_mode)
+                for clip, motion in parsed]
+    own = created is None
+    created = created or Created()
+    try:
+        if armature is None:
+            obj = build_armature(context, name or skeleton.subject, brest, rotation_mode,
+                                 use_limits, created)
+        else:
+            obj = armature
+            adt = obj.animation_data
+            created.restore.append((obj, adt.action if adt else None, adt.action_slot if adt else None))
+        actions = []
+        for k, prep in enumerate(prepared):
+            action, slot = build_action(prep, frame_start, created)
+            actions.append(action)
+            if k == 0:
+                ac.assign_action(obj, action, slot)
+            else:
+                track, _ = ac.park_on_nla(obj, action, frame_start, slot)
+                created.tracks.append((obj, track))
+        if set_scene_fps and prepared:
+            _set_scene_rate(context.scene, prepared[0].fps, frame_start,
+                            max(p.n_frames for p in prepared))
+    except BaseException:
+        if own:
+            created.rollback()
+        raise
+    return obj, actions
+
+
+def _set_scene_rate(scene, fps, frame_start, n_frames):
+    whole = max(1, int(round(fps)))
+    scene.render.fps = whole
+    scene.render.fps_base = whole / fps
+    scene.frame_start = int(frame_start)
+    scene.frame_end = max(scene.frame_end, int(frame_start + n_frames - 1))
+
+
+# ---------------------------------------------------------------- action -> clip
+
+def clip_from_action(action, armature_obj, skeleton, frame_start=None, frame_end=None, fps=None):
+    """The io_amc Clip an action encodes on ``armature_obj`` (built from ``skeleton``'s layout).
+
+    Samples the F-curves at every frame of frame_start..frame_end (default: the action's range),
+    turns pose rotations back into dof rotations M = K^-1 R K (K from the armature's own rest
+    matrices) and the root location into the CMU translation, so io_amc FK reproduces the pose.
+    """
+    rest = Rest(skeleton)
+    bones = armature_obj.data.bones
+    scale = float(armature_obj.data.get("motion_index_scale", skeleton.meters_per_unit))
+    if frame_start is None or frame_end is None:
+        lo, hi = action.frame_range
+        frame_start = int(round(lo)) if frame_start is None else frame_start
+        frame_end = int(round(hi)) if frame_end is None else frame_end
+    frames = np.arange(int(frame_start), int(frame_end) + 1, dtype=np.float64)
+    n = len(frames)
+    adt = armature_obj.animation_data
+    slot = adt.action_slot if adt is not None and adt.action == action else None
+    curves = ac.fcurves(action, slot)
+
+    def channel(path, count, default):
+        out = np.empty((n, count))
+        for i in range(count):
+            fc = ac.find_fcurve(curves, path, i)
+            out[:, i] = ac.sample_fcurve(fc, frames) if fc is not None else default[i]
+        return out
+
+    rotations = np.zeros((n, len(rest), 4))
+    rotations[..., 0] = 1.0
+    translation = np.tile(np.asarray(skeleton.root_position, dtype=np.float64), (n, 1))
+    for j, name in enumerate(rest.names):
+        bone = bones.get(name)
+        if bone is None:
+            continue
+        p = np.array(bone.matrix_local, dtype=np.float64)[:3, :3]
+        k = p.T @ G @ rest.axes[j]
+        pb = armature_obj.pose.bones[name]
+        path = f'pose.bones["{name}"]'
+        mode = pb.rotation_mode
+        if mode == 'QUATERNION':
+            r = channel(path + ".rotation_quaternion", 4, (1.0, 0.0, 0.0, 0.0))
+            r = r / np.linalg.norm(r, axis=1, keepdims=True)
+            r_mat = None
+        elif mode in ('XYZ', 'XZY', 'YXZ', 'YZX', 'ZXY', 'ZYX'):
+            e = channel(path + ".rotation_euler", 3, (0.0, 0.0, 0.0))
+            cols = ["XYZ".index(a) for a in mode]
+            r_mat = euler_matrix(e[:, cols], mode)
+        else:
+            raise ValueError(f"bone {name!r}: rotation mode {mode} is not supported")
+        if r_mat is None:
+            qk = matrix_to_quat(k)[None]
+            rotations[:, j] = quat_multiply(quat_multiply(quat_conjugate(qk), r), qk)
+        else:
+            rotations[:, j] = matrix_to_quat(k.T @ r_mat @ k)
+        if j == 0:
+            loc = channel(path + ".location", 3, (0.0, 0.0, 0.0))
+            head = np.array(bone.head_local, dtype=np.float64)
+            world = loc @ p.T + head
+            translation = (world / scale) @ G  # G^-1 = G^T, row form
+    rotations = make_continuous(rotations / np.linalg.norm(rotations, axis=-1, keepdims=True))
+    if fps is None:
+        fps = float(action.get("frame_rate", CMU_FPS))
+    return Clip(action.name, skeleton, rest, translation, rotations, float(fps),
+                str(action.get("source_path", "")), True)
+
+
+__all__ = ["import_clips", "build_import", "parse", "clip_from_action", "BlenderRest",
+           "convention_k", "Created", "AcclaimError"]

@@ -1,0 +1,205 @@
+"""Preview a result: solo its track, set the preview range to the matched segment and play it.
+
+Before the first change the scene's state is written to ``settings.preview_state`` (JSON: preview
+range, current frame, every results track's mute/solo, the results armature's matrix), and
+Stop Preview puts exactly that back. Optionally the results armature is moved and turned so the
+result's root starts where the query's root starts, facing the same way.
+"""
+
+import json
+import math
+
+import bpy
+import numpy as np
+from bpy.props import IntProperty
+
+from . import root_motion
+from .results_nla import ResultsError, result_track
+
+
+class PreviewError(Exception):
+    """Why a preview cannot start (one clear sentence)."""
+
+
+def _can_play(context):
+    return not bpy.app.background and getattr(context, "screen", None) is not None
+
+
+def is_previewing(settings):
+    return bool(settings.preview_state)
+
+
+def save_state(context, settings, obj):
+    scene = context.scene
+    adt = obj.animation_data
+    state = {
+        "use_preview_range": bool(scene.use_preview_range),
+        "frame_preview_start": int(scene.frame_preview_start),
+        "frame_preview_end": int(scene.frame_preview_end),
+        "frame_current": int(scene.frame_current),
+        "object": obj.name,
+        "matrix": [list(row) for row in obj.matrix_world],
+        "tracks": {t.name: [bool(t.mute), bool(t.is_solo)] for t in adt.nla_tracks} if adt else {},
+    }
+    settings.preview_state = json.dumps(state)
+    return state
+
+
+def restore_state(context, settings):
+    """Put back what :func:`save_state` recorded; returns False when nothing was recorded."""
+    if not settings.preview_state:
+        return False
+    state = json.loads(settings.preview_state)
+    scene = context.scene
+    obj = bpy.data.objects.get(state.get("object", ""))
+    if obj is not None:
+        adt = obj.animation_data
+        if adt is not None:
+            tracks = state.get("tracks", {})
+            for t in adt.nla_tracks:  # solo first off everywhere, then each track's own flags
+                if t.is_solo:
+                    t.is_solo = False
+            for t in adt.nla_tracks:
+                if t.name in tracks:
+                    mute, solo = tracks[t.name]
+                    t.mute = mute
+                    if solo:
+                        t.is_solo = True
+        from mathutils import Matrix
+        obj.matrix_world = Matrix(state["matrix"])
+    scene.frame_preview_start = state["frame_preview_start"]
+    scene.frame_preview_end = state["frame_preview_end"]
+    scene.use_preview_range = state["use_preview_range"]
+    scene.frame_set(state["frame_current"])
+    settings.preview_state = ""
+    return True
+
+
+def _query_pose(settings):
+    if not settings.query_has_root:
+        return None
+    return np.array(settings.query_root, dtype=np.float64), float(settings.query_heading)
+
+
+def align_to_query(settings, obj, strip):
+    """Move and turn the results armature so the strip's first root pose sits on the query's."""
+    query = _query_pose(settings)
+    if query is None or strip.action is None:
+        return False
+    q_pos, q_yaw = query
+    pos, yaw = root_motion.root_pose(obj, strip.action, [strip.action_frame_start], strip.action_slot)
+    turn = q_yaw - float(yaw[0])
+    rz = root_motion.yaw_matrix(turn)
+    p = rz @ pos[0]
+    from mathutils import Matrix
+    m = np.eye(4)
+    m[:3, :3] = rz
+    m[0, 3] = q_pos[0] - p[0]
+    m[1, 3] = q_pos[1] - p[1]
+    m[2, 3] = 0.0
+    obj.matrix_world = Matrix(m.tolist())
+    return True
+
+
+def start_preview(context, settings, index, play=True):
+    """Solo result ``index``'s track, set the preview range to its strip and (with a window) play."""
+    try:
+        obj, track, strip = result_track(settings, index)
+    except ResultsError as e:
+        raise PreviewError(str(e)) from None
+    if not settings.preview_state:
+        save_state(context, settings, obj)
+    adt = obj.animation_data
+    adt.action = None
+    for t in adt.nla_tracks:
+        t.mute = t != track
+    track.is_solo = True
+    scene = context.scene
+    start = int(math.floor(strip.frame_start))
+    end = max(int(math.ceil(strip.frame_end)), start + 1)
+    scene.use_preview_range = True
+    scene.frame_preview_start = start
+    scene.frame_preview_end = end
+    if settings.align_preview:
+        align_to_query(settings, obj, strip)
+    scene.frame_set(start)
+    playing = False
+    if play and _can_play(context):
+        try:
+            if not context.screen.is_animation_playing:
+                bpy.ops.screen.animation_play()
+            playing = True
+        except RuntimeError as e:  # e.g. called where the screen cannot play
+            print(f"Motion Index: cannot play: {e}")
+    return obj, track, strip, playing
+
+
+def stop_preview(context, settings):
+    """Stop playback and restore the scene (no-op when not previewing)."""
+    if _can_play(context) and context.screen.is_animation_playing:
+        bpy.ops.screen.animation_cancel(restore_frame=False)
+    return restore_state(context, settings)
+
+
+class MOTIONINDEX_OT_preview(bpy.types.Operator):
+    """Play the chosen result: solo its track over the matched frames (Stop Preview puts things back)"""
+
+    bl_idname = "motion_index.preview"
+    bl_label = "Preview Result"
+    bl_options = {"REGISTER"}
+
+    index: IntProperty(name="Result", default=-1, description="Result number (-1: the active one)")
+
+    @classmethod
+    def poll(cls, context):
+        settings = getattr(context.scene, "motion_index", None)
+        if settings is None or not len(settings.results):
+            cls.poll_message_set("Search first: there are no results")
+            return False
+        return True
+
+    def execute(self, context):
+        settings = context.scene.motion_index
+        index = self.index if self.index >= 0 else settings.results_index
+        if index < 0 and len(settings.results):
+            index = 0
+        try:
+            _, _, strip, playing = start_preview(context, settings, index)
+        except PreviewError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        item = settings.results[index]
+        if settings.results_index != index:
+            settings.lock_updates = True
+            settings.results_index = index
+            settings.lock_updates = False
+        self.report({"INFO"}, f"Previewing {item.clip} frames {item.start}-{item.end} "
+                              f"(scene {int(strip.frame_start)}-{int(math.ceil(strip.frame_end))})"
+                              + ("" if playing else "; not playing: no window"))
+        return {"FINISHED"}
+
+
+class MOTIONINDEX_OT_stop_preview(bpy.types.Operator):
+    """Stop the preview and put the scene back as it was (range, frame, tracks, armature placement)"""
+
+    bl_idname = "motion_index.stop_preview"
+    bl_label = "Stop Preview"
+    bl_options = {"REGISTER"}
+
+    @classmethod
+    def poll(cls, context):
+        settings = getattr(context.scene, "motion_index", None)
+        if settings is None or not settings.preview_state:
+            cls.poll_message_set("No preview is running")
+            return False
+        return True
+
+    def execute(self, context):
+        if not stop_preview(context, context.scene.motion_index):
+            self.report({"WARNING"}, "No preview was running")
+            return {"CANCELLED"}
+        self.report({"INFO"}, "Preview stopped; scene restored")
+        return {"FINISHED"}
+
+
+CLASSES = (MOTIONINDEX_OT_preview, MOTIONINDEX_OT_stop_preview)

@@ -1,0 +1,317 @@
+"""Search results on the NLA: one muted track per result on a results armature.
+
+Each matched clip is imported once as an action (found again by its ``source_path`` custom
+property and the ``motion_index_result`` mark, so an action the user imported and edited is never
+mistaken for the library clip) and placed as a strip cut to its matched range, all strips starting
+at the query's frame, so the NLA editor shows the whole ranked list and a result is previewed by
+soloing its track.
+"""
+
+import os
+
+import bpy
+import numpy as np
+
+from ..io_amc import AcclaimError, find_asf
+from . import anim_compat as ac
+
+RESULTS_NAME = "Motion Index Results"
+RESULT_MARK = "motion_index_result"  # custom property on actions imported for results
+RESULTS_MARK = "motion_index_results"  # custom property on the results armature
+
+
+class ResultsError(Exception):
+    """A result that cannot be shown (one clear sentence)."""
+
+
+def _real(path):
+    return os.path.normcase(os.path.realpath(path)) if path else ""
+
+
+# ---------------------------------------------------------------- frames
+
+def first_key(action):
+    """The action's first keyed frame (the frame of the clip's first source frame)."""
+    starts = []
+    for fc in ac.fcurves(action):
+        if len(fc.keyframe_points):
+            starts.append(fc.keyframe_points[0].co[0])
+    if starts:
+        return float(min(starts))
+    return float(action.frame_range[0])
+
+
+def frames_per_source(action):
+    """Action frames per source (AMC) frame: frame_rate / source_frame_rate (1 when not resampled)."""
+    rate = float(action.get("frame_rate", 0) or 0)
+    src = float(action.get("source_frame_rate", 0) or 0)
+    return rate / src if rate > 0 and src > 0 else 1.0
+
+
+def action_frame(action, source_frame):
+    """Action frame of a 1-based source file frame."""
+    return first_key(action) + (float(source_frame) - 1.0) * frames_per_source(action)
+
+
+def source_frame(action, frame):
+    """1-based source file frame of an action frame (rounded)."""
+    return int(round(1.0 + (float(frame) - first_key(action)) / frames_per_source(action)))
+
+
+# ---------------------------------------------------------------- importing results
+
+def _keep_selection(context):
+    view_layer = context.view_layer
+    active = view_layer.objects.active
+    selected = [o for o in view_layer.objects if o.select_get()]
+    return active, selected
+
+
+def _restore_selection(context, active, selected):
+    view_layer = context.view_layer
+    for o in view_layer.objects:
+        o.select_set(o in selected)
+    try:
+        view_layer.objects.active = active
+    except ReferenceError:
+        pass
+
+
+def cached_action(path):
+    """An action imported earlier for this clip file (marked as a result), else None."""
+    want = _real(path)
+    for action in bpy.data.actions:
+        if action.get(RESULT_MARK) and _real(action.get("source_path", "")) == want:
+            return action
+    return None
+
+
+def results_armature(context, settings, path):
+    """The results armature (created from this clip's skeleton on first use)."""
+    from .importer import import_clips
+    obj = settings.results_object
+    if obj is not None and obj.name in context.scene.objects and obj.type == "ARMATURE":
+        return obj, None
+    active, selected = _keep_selection(context)
+    try:
+        obj, actions = import_clips(context, find_asf(path), [path], name=RESULTS_NAME)
+    finally:
+        _restore_selection(context, active, selected)
+    obj[RESULTS_MARK] = True
+    settings.results_object = obj
+    action = actions[0]
+    action[RESULT_MARK] = True
+    obj.animation_data.action = None
+    return obj, action
+
+
+def import_result_action(context, obj, path):
+    """The action of a clip file for the results armature (imported once, then reused)."""
+    from .importer import import_clips
+    action = cached_action(path)
+    if action is not None:
+        return action
+    active, selected = _keep_selection(context)
+    adt = obj.animation_data
+    before = adt.action if adt else None
+    try:
+        _, actions = import_clips(context, find_asf(path), [path], armature=obj)
+    except (AcclaimError, ValueError, OSError) as e:
+        raise ResultsError(str(e)) from None
+    finally:
+        _restore_selection(context, active, selected)
+    action = actions[0]
+    action[RESULT_MARK] = True
+    obj.animation_data.action = before
+    return action
+
+
+def clear_tracks(obj):
+    adt = obj.animation_data
+    if adt is None:
+        return
+    for track in list(adt.nla_tracks):
+        adt.nla_tracks.remove(track)
+
+
+def place_strip(obj, action, name, frame, a_start, a_end, mute=True, prev=None):
+    """A new track holding ``action`` cut to action frames a_start..a_end, starting at ``frame``."""
+    adt = obj.animation_data or obj.animation_data_create()
+    track = adt.nla_tracks.new(prev=prev)
+    track.name = name
+    strip = track.strips.new(name, int(round(frame)), action)
+    slot = ac.action_slot(action)
+    if slot is not None and strip.action_slot != slot:
+        strip.action_slot = slot
+    strip.action_frame_start = float(a_start)
+    strip.action_frame_end = float(a_end)
+    strip.frame_start = float(frame)  # keep the start where asked (the length follows the range)
+    strip.extrapolation = "NOTHING"
+    strip.blend_type = "REPLACE"
+    track.mute = mute
+    return track, strip
+
+
+def matched_range(action, start, end, whole=False):
+    """(action start, action end) of source frames start..end (the whole action when not localised)."""
+    n = int(action.get("source_frames", 0) or 0)
+    if whole or not start or not end:
+        start, end = 1, n or None
+    a0 = action_frame(action, start)
+    if end is None:
+        a1 = float(action.frame_range[1])
+    else:
+        a1 = action_frame(action, end)
+    if a1 <= a0:
+        a1 = a0 + 1.0
+    return a0, a1
+
+
+def populate(context, settings, matches, query_frame, whole=False, labels=None):
+    """Fill ``settings.results`` and the results armature's NLA from ranked matches.
+
+    Tracks are stacked so rank 1 is the top track in the NLA editor. Returns (results armature,
+    [warning lines]); results whose clip cannot be imported stay in the list without a track
+    (their warning says why)."""
+    from . import preview
+    preview.stop_preview(context, settings)
+    warnings = []
+    if not matches:
+        obj = None
+    else:
+        try:
+            obj, _ = results_armature(context, settings, matches[0].path)
+        except (AcclaimError, ValueError, OSError) as e:
+            raise ResultsError(f"Cannot import the best result {matches[0].clip}: {e}") from None
+    settings.lock_updates = True
+    try:
+        settings.results.clear()
+        settings.results_index = -1
+        if obj is None:
+            return settings.results_object, warnings
+        clear_tracks(obj)
+        adt = obj.animation_data or obj.animation_data_create()
+        adt.action = None
+        placed = []
+        for rank, m in enumerate(matches, start=1):
+            item = settings.results.add()
+            item.rank = rank
+            item.clip = m.clip
+            item.path = m.path
+            item.score = float(m.score)
+            item.match = bool(m.match)
+            item.start = int(m.start or 0)
+            item.end = int(m.end or 0)
+            if labels is not None and m.clip in labels:
+                item.description = labels[m.clip].description
+                item.classes = ", ".join(labels[m.clip].classes)
+            try:
+                placed.append((rank - 1, import_result_action(context, obj, m.path)))
+            except ResultsError as e:
+                warnings.append(f"{m.clip}: not placed on the NLA: {e}")
+        # rows are looked up again by index: adding to a collection moves its items in memory
+        for i, action in reversed(placed):  # each new track goes on top: rank 1 ends up highest
+            item = settings.results[i]
+            a0, a1 = matched_range(action, item.start, item.end, whole)
+            track, _ = place_strip(obj, action, f"{item.rank:02d} {item.clip}", query_frame, a0, a1)
+            item.action_name = action.name
+            item.track_name = track.name
+    finally:
+        settings.lock_updates = False
+    return obj, warnings
+
+
+def result_track(settings, index):
+    """(results armature, track, strip) of result ``index``; ResultsError when it has none."""
+    if not (0 <= index < len(settings.results)):
+        raise ResultsError(f"No result number {index + 1} (there are {len(settings.results)})")
+    item = settings.results[index]
+    obj = settings.results_object
+    if obj is None or obj.animation_data is None:
+        raise ResultsError("The results armature is gone: search again")
+    track = obj.animation_data.nla_tracks.get(item.track_name) if item.track_name else None
+    if track is None or not len(track.strips):
+        raise ResultsError(f"Result {item.clip} has no NLA track (it could not be imported)")
+    return obj, track, track.strips[0]
+
+
+def forget_results(context, settings, delete_armature=True):
+    """Empty the list and remove the results tracks (and the results armature, when ours)."""
+    from . import preview
+    preview.stop_preview(context, settings)
+    settings.lock_updates = True
+    try:
+        settings.results.clear()
+        settings.results_index = -1
+    finally:
+        settings.lock_updates = False
+    obj = settings.results_object
+    if obj is None:
+        return
+    clear_tracks(obj)
+    if delete_armature and obj.get(RESULTS_MARK):
+        data = obj.data
+        settings.results_object = None
+        bpy.data.objects.remove(obj, do_unlink=True)
+        if data is not None and data.users == 0:
+            bpy.data.armatures.remove(data)
+
+
+class MOTIONINDEX_OT_clear_results(bpy.types.Operator):
+    """Empty the results list and remove the results armature and its tracks"""
+
+    bl_idname = "motion_index.clear_results"
+    bl_label = "Clear Results"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        settings = getattr(context.scene, "motion_index", None)
+        if settings is None or (not len(settings.results) and settings.results_object is None):
+            cls.poll_message_set("There are no results")
+            return False
+        return True
+
+    def execute(self, context):
+        settings = context.scene.motion_index
+        n = len(settings.results)
+        forget_results(context, settings)
+        self.report({"INFO"}, f"Cleared {n} result(s)")
+        return {"FINISHED"}
+
+
+class MOTIONINDEX_OT_import_result(bpy.types.Operator):
+    """Import the chosen result's whole clip as a new armature with its action"""
+
+    bl_idname = "motion_index.import_result"
+    bl_label = "Import Result"
+    bl_options = {"REGISTER", "UNDO"}
+
+    index: bpy.props.IntProperty(name="Result", default=-1, description="Result number (-1: the active one)")
+
+    @classmethod
+    def poll(cls, context):
+        settings = getattr(context.scene, "motion_index", None)
+        if settings is None or not len(settings.results):
+            cls.poll_message_set("Search first: there are no results")
+            return False
+        return True
+
+    def execute(self, context):
+        from .importer import import_clips
+        settings = context.scene.motion_index
+        index = self.index if self.index >= 0 else settings.results_index
+        if not (0 <= index < len(settings.results)):
+            self.report({"ERROR"}, "Choose a result in the list first")
+            return {"CANCELLED"}
+        item = settings.results[index]
+        try:
+            obj, actions = import_clips(context, find_asf(item.path), [item.path], name=item.clip)
+        except (AcclaimError, ValueError, OSError) as e:
+            self.report({"ERROR"}, f"Cannot import {item.clip}: {e}")
+            return {"CANCELLED"}
+        self.report({"INFO"}, f"Imported {item.clip} as {obj.name} with action {actions[0].name}")
+        return {"FINISHED"}
+
+
+CLASSES = (MOTIONINDEX_OT_clear_results, MOTIONINDEX_OT_import_result)

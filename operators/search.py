@@ -1,0 +1,267 @@
+"""Find Similar: a query from the selected NLA strip, the active action or a library clip, ranked
+against the library index, the results listed and placed on the NLA.
+
+An armature query is sampled from the action's F-curves through the io_amc skeleton
+(``importer.clip_from_action``), so an action edited after import is searched as it is now.
+"""
+
+import os
+import time
+
+import bpy
+import numpy as np
+
+from ..indexers.base import Query
+from ..indexers.cache import CATALOGUE
+from ..indexers.library import LibraryError
+from ..indexers.motion_data import INDEX_FPS, motion_data
+from ..io_amc import AcclaimError, find_asf, read_asf
+from . import anim_compat as ac
+from . import build_index, results_nla, root_motion
+
+_SKELETONS = {}  # asf path -> (mtime_ns, Skeleton)
+
+
+class QueryError(Exception):
+    """Why a query cannot be made (one clear sentence)."""
+
+
+def skeleton_for(obj, action):
+    """The io_amc Skeleton the armature was built from (its ``asf_path``, else the ASF beside the
+    action's source file)."""
+    path = obj.get("asf_path") if obj is not None else None
+    if not path and action is not None and action.get("source_path"):
+        try:
+            path = find_asf(action["source_path"])
+        except AcclaimError:
+            path = None
+    if not path:
+        raise QueryError(f"Armature {obj.name!r} was not imported from an ASF skeleton "
+                         "(File > Import > Acclaim): its bones cannot be read as CMU joints")
+    try:
+        mtime = os.stat(path).st_mtime_ns
+    except OSError:
+        raise QueryError(f"The skeleton file of {obj.name!r} is missing: {path}") from None
+    cached = _SKELETONS.get(path)
+    if cached is None or cached[0] != mtime:
+        try:
+            cached = (mtime, read_asf(path))
+        except AcclaimError as e:
+            raise QueryError(str(e)) from None
+        _SKELETONS[path] = cached
+    return cached[1]
+
+
+def active_armature(context):
+    obj = context.active_object
+    if obj is None or obj.type != "ARMATURE":
+        raise QueryError("Make an imported armature active (the query is taken from it)")
+    return obj
+
+
+def selected_strip(obj):
+    """(track, strip) of the selected NLA strip (the active one when several are selected)."""
+    adt = obj.animation_data
+    if adt is None:
+        return None
+    chosen = None
+    for track in adt.nla_tracks:
+        for strip in track.strips:
+            if strip.select and (chosen is None or strip.active):
+                chosen = (track, strip)
+    return chosen
+
+
+def animated_cmu_bones(action, skeleton, slot=None):
+    names = {"root", *skeleton.bone_names}
+    return sorted({b for b in (root_motion.bone_of(fc.data_path) for fc in ac.fcurves(action, slot))
+                   if b in names})
+
+
+def library_clip_of(index, action):
+    """The library clip id the action was imported from ('' when none)."""
+    src = action.get("source_path", "") if action is not None else ""
+    if not src:
+        return ""
+    real = os.path.realpath(src)
+    for clip in index.clips().values():
+        if os.path.realpath(clip.path) == real:
+            return clip.clip
+    return ""
+
+
+def armature_query(context, settings, index):
+    """A Query from the active armature's selected strip or active action, and where it is."""
+    obj = active_armature(context)
+    if settings.query_source == "STRIP":
+        found = selected_strip(obj)
+        if found is None:
+            raise QueryError(f"Select an NLA strip of {obj.name!r} (or choose Query: Active action)")
+        track, strip = found
+        action, slot = strip.action, strip.action_slot
+        if action is None:
+            raise QueryError(f"Strip {strip.name!r} has no action")
+        a0, a1, frame = strip.action_frame_start, strip.action_frame_end, strip.frame_start
+        where = f"strip {strip.name!r}"
+    else:
+        adt = obj.animation_data
+        action = adt.action if adt else None
+        if action is None:
+            raise QueryError(f"{obj.name!r} has no active action (or choose Query: Selected strip)")
+        slot = adt.action_slot
+        a0, a1 = action.frame_range
+        frame = a0
+        where = f"action {action.name!r}"
+    skeleton = skeleton_for(obj, action)
+    if not animated_cmu_bones(action, skeleton, slot):
+        raise QueryError(f"Action {action.name!r} animates none of the CMU bones of {obj.name!r} "
+                         "(nothing to compare)")
+    a0, a1 = int(round(a0)), int(round(a1))
+    if a1 - a0 < 2:
+        raise QueryError(f"The {where} is too short to search ({a1 - a0 + 1} frames)")
+    from .importer import clip_from_action
+    try:
+        clip = clip_from_action(action, obj, skeleton, a0, a1)
+    except ValueError as e:
+        raise QueryError(f"Cannot read {where}: {e}") from None
+    data = motion_data(clip, INDEX_FPS)
+    own = library_clip_of(index, action)
+    s0, s1 = results_nla.source_frame(action, a0), results_nla.source_frame(action, a1)
+    query = Query(data, clip=own, start=s0, end=s1, label=f"{obj.name}: {where} frames {a0}-{a1}")
+    pos, yaw = root_motion.root_pose(obj, action, [a0], slot)
+    mw = np.array(obj.matrix_world, dtype=np.float64)
+    world = mw[:3, :3] @ pos[0] + mw[:3, 3]
+    obj_yaw = float(np.arctan2(mw[1, 0], mw[0, 0]))
+    return query, {"frame": int(round(frame)), "root": world, "heading": float(yaw[0]) + obj_yaw,
+                   "object": obj}
+
+
+def clip_query(settings, index):
+    clip = settings.query_clip.strip()
+    if not clip:
+        raise QueryError("Type a library clip id (e.g. 35_01) for Query: Library clip")
+    try:
+        end = settings.query_end or _frames(index, clip)
+        query = index.query(f"{clip}:{settings.query_start}-{end}")
+    except (LibraryError, AcclaimError, ValueError) as e:
+        raise QueryError(str(e)) from None
+    return query, {"frame": bpy.context.scene.frame_start, "root": None, "heading": 0.0, "object": None}
+
+
+def _frames(index, clip):
+    row = index.store.clips().get(clip)
+    if row is not None and row.frames:
+        return row.frames
+    from ..io_amc import load_clip
+    f = index.clip_path(clip)
+    return load_clip(f.path, f.asf).frame_count
+
+
+def mode_params(name, mode):
+    """Technique parameters that select whole-clip or subsequence matching, when it has one
+    (the DTW techniques' ``mode``: "subsequence" | "whole")."""
+    from ..indexers import TECHNIQUES
+    defaults = getattr(TECHNIQUES.get(name), "defaults", {})
+    if defaults.get("mode") in ("subsequence", "whole"):
+        return {"mode": "subsequence" if mode == "SUBSEQUENCE" else "whole"}
+    return {}
+
+
+def run_search(context, settings):
+    """Search and place the results; returns (matches, info, warnings). Raises QueryError."""
+    if build_index.is_building():
+        raise QueryError("The index is being built: wait for it or cancel it")
+    try:
+        index = build_index.open_index(settings)
+    except build_index.IndexProblem as e:
+        raise QueryError(str(e)) from None
+    from ..indexers import technique
+    from ..ui.properties import technique_params
+    name = settings.technique
+    params = {**technique_params(settings, name), **mode_params(name, settings.mode)}
+    try:
+        tech = technique(name, **params)
+    except ValueError as e:
+        raise QueryError(str(e)) from None
+    no_index = QueryError(f"No {name} index of {index.library} yet: press Build Index first")
+    if not os.path.isfile(os.path.join(index.cache_dir, CATALOGUE)):
+        raise no_index  # checked first so a search never creates an empty cache
+    entries = index.entries(tech, update=False)
+    if not entries:
+        raise no_index
+    if settings.query_source == "CLIP":
+        query, info = clip_query(settings, index)
+    else:
+        query, info = armature_query(context, settings, index)
+    joints = None if settings.body_part == "all" else settings.body_part
+    exclude = query.clip if (query.clip and not settings.include_self) else ""
+    top = settings.top_k + (1 if exclude else 0)
+    try:
+        matches = index.search(query, tech, top=top, joints=joints, entries=entries)
+    except (LibraryError, ValueError) as e:
+        raise QueryError(f"Search failed: {e}") from None
+    matches = [m for m in matches if m.clip != exclude][:settings.top_k]
+    whole = settings.mode == "WHOLE" and not mode_params(name, settings.mode)
+    settings.query_has_root = info["root"] is not None
+    if info["root"] is not None:
+        settings.query_root = [float(v) for v in info["root"]]
+        settings.query_heading = info["heading"]
+    settings.query_frame = info["frame"]
+    try:
+        obj, warnings = results_nla.populate(context, settings, matches, info["frame"], whole=whole,
+                                             labels=index.labels)
+    except results_nla.ResultsError as e:
+        raise QueryError(str(e)) from None
+    settings.results_query = query.label
+    settings.results_technique = name
+    settings.results_higher_is_better = bool(getattr(tech, "higher_is_better", False))
+    if info["object"] is not None and settings.splice_target is None:
+        settings.splice_target = info["object"]
+    return matches, info, warnings
+
+
+class MOTIONINDEX_OT_search(bpy.types.Operator):
+    """Find clips similar to the query (selected strip, active action or a library clip)"""
+
+    bl_idname = "motion_index.search"
+    bl_label = "Find Similar"
+    bl_options = {"REGISTER", "UNDO"}
+
+    @classmethod
+    def poll(cls, context):
+        settings = getattr(context.scene, "motion_index", None)
+        if settings is None:
+            return False
+        if build_index.is_building():
+            cls.poll_message_set("The index is being built")
+            return False
+        if settings.query_source != "CLIP":
+            obj = context.active_object
+            if obj is None or obj.type != "ARMATURE":
+                cls.poll_message_set("Make an imported armature active")
+                return False
+        return True
+
+    def execute(self, context):
+        settings = context.scene.motion_index
+        t0 = time.perf_counter()
+        try:
+            matches, info, warnings = run_search(context, settings)
+        except QueryError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        for w in warnings:
+            self.report({"WARNING"}, w)
+        seconds = time.perf_counter() - t0
+        if not matches:
+            msg = f"No results for {settings.results_query}"
+        else:
+            best = matches[0]
+            msg = (f"{len(matches)} result(s) for {settings.results_query} with {settings.technique} "
+                   f"in {seconds:.1f} s; best {best.clip} ({best.score:.3g})")
+        settings.results_note = msg
+        self.report({"INFO"}, msg)
+        return {"FINISHED"}
+
+
+CLASSES = (MOTIONINDEX_OT_search,)

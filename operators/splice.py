@@ -1,0 +1,220 @@
+"""Splice a result onto an armature's NLA: the matched segment as a new strip at the current frame.
+
+The strip goes on a new track above the existing ones (nothing is overwritten), with blend in/out
+and REPLACE or COMBINE. A body-part splice uses a derived action holding only that part's F-curves
+(NLA has no bone masks; a strip overrides only the channels its action has), e.g. the upper body
+of a punch over a walk. Root alignment moves and turns the derived action's root so the segment
+starts where the strip before it ends. An active action is pushed down onto its own track first
+(an active action is evaluated above every track and would hide the splice). One undo step.
+"""
+
+import math
+
+import bpy
+from bpy.props import IntProperty
+
+from ..indexers.body_parts import PARTS
+from . import anim_compat as ac
+from . import root_motion
+from .results_nla import RESULT_MARK, ResultsError, place_strip, result_track
+
+SPLICE_MARK = "motion_index_splice"
+
+
+class SpliceError(Exception):
+    """Why a splice cannot be made (one clear sentence)."""
+
+
+def target_armature(context, settings):
+    obj = settings.splice_target or context.active_object
+    if obj is None or obj.type != "ARMATURE":
+        raise SpliceError("Choose the armature to splice onto (Target, or make it active)")
+    if obj == settings.results_object:
+        raise SpliceError("The target is the results armature: choose the armature you animate")
+    return obj
+
+
+def part_bones(part):
+    if part in (None, "", "all"):
+        return None
+    if part not in PARTS:
+        raise SpliceError(f"Unknown body part {part!r}; parts: {', '.join(PARTS)}")
+    return set(PARTS[part])
+
+
+def derived_action(source, part, name):
+    """A copy of ``source`` keeping only the F-curves of ``part``'s bones (all when part is None)."""
+    bones = part_bones(part)
+    action = source.copy()
+    action.name = name
+    for key in (RESULT_MARK,):
+        if key in action:
+            del action[key]
+    action[SPLICE_MARK] = True
+    kept = 0
+    bag = ac.channelbag(action)
+    if bag is not None:
+        for fc in list(bag.fcurves):
+            bone = root_motion.bone_of(fc.data_path)
+            if bones is not None and bone not in bones:
+                bag.fcurves.remove(fc)
+            else:
+                kept += 1
+    if not kept:
+        bpy.data.actions.remove(action)
+        raise SpliceError(f"{source.name!r} has no channels for the {part} bones")
+    return action
+
+
+def _strip_action_frame(strip, frame):
+    """The action frame a strip plays at scene ``frame`` (scale and repeat taken into account)."""
+    span = strip.action_frame_end - strip.action_frame_start
+    t = (frame - strip.frame_start) / (strip.scale or 1.0)
+    if span > 0 and strip.repeat > 1 and frame < strip.frame_end:
+        t = math.fmod(t, span)
+    return strip.action_frame_start + min(max(t, 0.0), span)
+
+
+def previous_strip(obj, frame):
+    """(strip, scene frame) where the motion before ``frame`` is: the strip playing at ``frame``,
+    else the one ending last before it; only unmuted strips whose action moves the root."""
+    adt = obj.animation_data
+    best = None
+    for track in (adt.nla_tracks if adt else ()):
+        if track.mute:
+            continue
+        for s in track.strips:
+            if s.mute or s.action is None or not root_motion.has_root_motion(obj, s.action, s.action_slot):
+                continue
+            if s.frame_start <= frame <= s.frame_end:
+                return s, float(frame)
+            if s.frame_end < frame and (best is None or s.frame_end > best[1]):
+                best = (s, float(s.frame_end))
+    return best if best else (None, None)
+
+
+def align_root(obj, action, a_start, frame):
+    """Move and turn ``action``'s root so its pose at ``a_start`` continues the previous strip.
+    Returns a sentence saying what was done (or why not)."""
+    if not root_motion.has_root_motion(obj, action):
+        return "root not aligned: the spliced channels do not include the root"
+    strip, at = previous_strip(obj, frame)
+    if strip is None:
+        return "root not aligned: no strip before this frame"
+    af = _strip_action_frame(strip, at)
+    p_t, yaw_t = root_motion.root_pose(obj, strip.action, [af], strip.action_slot)
+    p_s, yaw_s = root_motion.root_pose(obj, action, [a_start])
+    turn = float(yaw_t[0] - yaw_s[0])
+    turn = math.atan2(math.sin(turn), math.cos(turn))
+    offset = p_t[0] - p_s[0]
+    offset[2] = 0.0  # keep the segment's own height
+    root_motion.transform_root(obj, action, turn, p_s[0], offset)
+    return (f"root aligned to {strip.name!r} at frame {at:g} "
+            f"(moved {math.hypot(offset[0], offset[1]):.2f} m, turned {math.degrees(turn):.0f} deg)")
+
+
+def push_down(obj):
+    """Put the active action on its own NLA track (above the others), as Blender's Push Down does."""
+    adt = obj.animation_data
+    action = adt.action if adt else None
+    if action is None:
+        return None
+    slot = adt.action_slot
+    top = adt.nla_tracks[-1] if len(adt.nla_tracks) else None
+    track = adt.nla_tracks.new(prev=top)
+    track.name = action.name
+    lo, _ = action.frame_range
+    strip = track.strips.new(action.name, int(round(lo)), action)
+    if slot is not None and strip.action_slot != slot:
+        strip.action_slot = slot
+    adt.action = None
+    return track
+
+
+def splice(context, settings, index, frame=None):
+    """Do the splice; returns (track, strip, sentence). Raises SpliceError before changing anything."""
+    try:
+        _, _, source_strip = result_track(settings, index)
+    except ResultsError as e:
+        raise SpliceError(str(e)) from None
+    item = settings.results[index]
+    target = target_armature(context, settings)
+    source = source_strip.action
+    bones = {root_motion.bone_of(fc.data_path) for fc in ac.fcurves(source)}
+    bones.discard(None)
+    if not bones & set(target.data.bones.keys()):
+        raise SpliceError(f"{target.name!r} has none of the bones {source.name!r} animates")
+    part = settings.splice_part
+    part_bones(part)  # validate before changing anything
+    frame = context.scene.frame_current if frame is None else frame
+    a0, a1 = source_strip.action_frame_start, source_strip.action_frame_end
+    notes = []
+    if part != "all" or settings.align_root:
+        tag = part if part != "all" else "aligned"
+        action = derived_action(source, None if part == "all" else part, f"{source.name} {tag}")
+    else:
+        action = source
+    adt = target.animation_data or target.animation_data_create()
+    pushed = push_down(target)
+    if pushed is not None:
+        notes.append(f"active action pushed down to track {pushed.name!r}")
+    if settings.align_root and action is not source:
+        notes.append(align_root(target, action, a0, frame))
+    top = adt.nla_tracks[-1] if len(adt.nla_tracks) else None
+    name = f"{item.clip} {item.start}-{item.end}" if item.end else item.clip
+    track, strip = place_strip(target, action, name, frame, a0, a1, mute=False, prev=top)
+    strip.blend_type = settings.blend_type
+    strip.use_auto_blend = False
+    length = strip.frame_end - strip.frame_start
+    bi = min(settings.blend_in, length / 2)
+    bo = min(settings.blend_out, length / 2)
+    strip.blend_in = bi
+    strip.blend_out = bo
+    if part != "all":
+        notes.append(f"{part} channels only")
+    sentence = (f"Spliced {item.clip} frames {item.start}-{item.end} onto {target.name!r} at frame {frame} "
+                f"on track {track.name!r} ({settings.blend_type}, blend {bi:g}/{bo:g})")
+    if notes:
+        sentence += "; " + "; ".join(notes)
+    return track, strip, sentence
+
+
+class MOTIONINDEX_OT_splice(bpy.types.Operator):
+    """Add the chosen result's matched segment to the target armature's NLA at the current frame"""
+
+    bl_idname = "motion_index.splice"
+    bl_label = "Splice Result"
+    bl_options = {"REGISTER", "UNDO"}
+
+    index: IntProperty(name="Result", default=-1, description="Result number (-1: the active one)")
+
+    @classmethod
+    def poll(cls, context):
+        settings = getattr(context.scene, "motion_index", None)
+        if settings is None or not len(settings.results):
+            cls.poll_message_set("Search first: there are no results")
+            return False
+        target = settings.splice_target or context.active_object
+        if target is None or target.type != "ARMATURE":
+            cls.poll_message_set("Choose the armature to splice onto")
+            return False
+        return True
+
+    def execute(self, context):
+        from . import preview
+        settings = context.scene.motion_index
+        index = self.index if self.index >= 0 else settings.results_index
+        if not (0 <= index < len(settings.results)):
+            self.report({"ERROR"}, "Choose a result in the list first")
+            return {"CANCELLED"}
+        preview.stop_preview(context, settings)
+        try:
+            _, _, sentence = splice(context, settings, index)
+        except SpliceError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        self.report({"INFO"}, sentence)
+        return {"FINISHED"}
+
+
+CLASSES = (MOTIONINDEX_OT_splice,)

@@ -1,0 +1,184 @@
+"""The on-disk store: corrupt, truncated, foreign and pickled cache files are detected and rebuilt."""
+
+import importlib.util
+import os
+import pathlib
+import shutil
+import sqlite3
+import sys
+
+import numpy as np
+import pytest
+
+from motion_index.indexers.cache import (CATALOGUE, FORMAT_VERSION, CorruptEntry, FeatureStore, canonical_json,
+                                         read_npz, technique_key)
+from motion_index.indexers.entries import entries_from_paths
+from motion_index.indexers.library import LibraryIndex
+
+
+def _toy():
+    name = "motion_index_test_toy"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, pathlib.Path(__file__).with_name("toy_technique.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+toy = _toy()
+CLIPS = ("07_09", "07_10", "07_11")
+
+
+@pytest.fixture
+def built(cmu, tmp_path):
+    """(index, technique, direct entries) for a three-clip library copied into tmp_path."""
+    lib = tmp_path / "lib" / "07"
+    lib.mkdir(parents=True)
+    shutil.copyfile(cmu / "asfamc" / "07" / "07.asf", lib / "07.asf")
+    for c in CLIPS:
+        shutil.copyfile(cmu / "asfamc" / "07" / f"{c}.amc", lib / f"{c}.amc")
+    tech = toy.ToyMean()
+    index = LibraryIndex(tmp_path / "lib", cache=tmp_path / "cache")
+    assert len(index.update([tech], workers=1).computed) == 3
+    direct = {e.clip: e for e in entries_from_paths(tech, sorted(lib.glob("*.amc")))}
+    return index, tech, direct
+
+
+def npz_of(index, clip):
+    (path,) = (pathlib.Path(index.cache_dir) / "arrays").rglob(f"{clip}.*.npz")
+    return path
+
+
+def assert_complete(index, tech, direct):
+    got = {e.clip: e for e in LibraryIndex(index.library, cache=index.cache_dir).entries(tech, update=False)}
+    assert sorted(got) == sorted(direct)
+    for clip, e in direct.items():
+        for k in e.features:
+            assert np.array_equal(got[clip].features[k], e.features[k])
+
+
+def test_truncated_npz_is_rebuilt_on_update(built):
+    index, tech, direct = built
+    path = npz_of(index, "07_10")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 2])
+    report = LibraryIndex(index.library, cache=index.cache_dir).update([tech], workers=1)
+    assert report.computed == ["07_10"] and report.reused == 2
+    assert_complete(index, tech, direct)
+
+
+def test_garbage_npz_of_the_right_size_is_rebuilt_on_load(built):
+    index, tech, direct = built
+    path = npz_of(index, "07_11")
+    path.write_bytes(os.urandom(path.stat().st_size))
+    fresh = LibraryIndex(index.library, cache=index.cache_dir)
+    entries = {e.clip: e for e in fresh.entries(tech)}  # loads, finds it corrupt, recomputes
+    assert sorted(entries) == sorted(CLIPS)
+    assert np.array_equal(entries["07_11"].features["mean"], direct["07_11"].features["mean"])
+    assert_complete(index, tech, direct)
+
+
+class Boom:
+    """Unpickling this would create the marker file: proof that code in a cache ran."""
+
+    def __init__(self, marker):
+        self.marker = marker
+
+    def __reduce__(self):
+        return (open, (self.marker, "w"))
+
+
+def test_pickled_object_array_is_rejected_not_executed(built, tmp_path):
+    index, tech, direct = built
+    path = npz_of(index, "07_09")
+    marker = tmp_path / "executed"
+    evil = np.empty(1, dtype=object)
+    evil[0] = Boom(str(marker))
+    with open(path, "wb") as f:  # same keys as a real entry, but an object array
+        np.savez(f, frame_map=np.arange(3), f__mean=evil)
+    with pytest.raises(CorruptEntry, match="object|pickle"):
+        read_npz(path)
+    con = sqlite3.connect(os.path.join(index.cache_dir, CATALOGUE))  # make the cheap size check pass
+    with con:
+        con.execute("UPDATE features SET nbytes=? WHERE clip='07_09'", (path.stat().st_size,))
+    con.close()
+    entries = {e.clip: e for e in LibraryIndex(index.library, cache=index.cache_dir).entries(tech)}
+    assert not marker.exists()
+    assert entries["07_09"].features["mean"].dtype == np.float64
+    assert_complete(index, tech, direct)
+
+
+def test_garbage_catalogue_is_rebuilt(built):
+    index, tech, direct = built
+    index.close()
+    db = os.path.join(index.cache_dir, CATALOGUE)
+    with open(db, "wb") as f:
+        f.write(b"this is not a database" * 100)
+    fresh = LibraryIndex(index.library, cache=index.cache_dir)
+    report = fresh.update([tech], workers=1)
+    assert report.reset_reason and "unreadable" in report.reset_reason
+    assert sorted(report.computed) == sorted(CLIPS)
+    assert_complete(index, tech, direct)
+
+
+def test_damaged_catalogue_page_is_rebuilt(built):
+    index, tech, direct = built
+    index.close()
+    db = os.path.join(index.cache_dir, CATALOGUE)
+    data = bytearray(open(db, "rb").read())
+    data[100:len(data)] = os.urandom(len(data) - 100)  # keep the header, wreck every page
+    open(db, "wb").write(bytes(data))
+    report = LibraryIndex(index.library, cache=index.cache_dir).update([tech], workers=1)
+    assert report.reset_reason and sorted(report.computed) == sorted(CLIPS)
+    assert_complete(index, tech, direct)
+
+
+def test_other_format_version_is_rebuilt(built):
+    index, tech, direct = built
+    index.close()
+    con = sqlite3.connect(os.path.join(index.cache_dir, CATALOGUE))
+    with con:
+        con.execute("UPDATE meta SET value=? WHERE key='format'", (str(FORMAT_VERSION + 1),))
+    con.close()
+    stale = npz_of(index, "07_09").with_name("left_over_from_old_format.npz")
+    shutil.copyfile(npz_of(index, "07_09"), stale)
+    report = LibraryIndex(index.library, cache=index.cache_dir).update([tech], workers=1)
+    assert "format version" in report.reset_reason
+    assert sorted(report.computed) == sorted(CLIPS)
+    assert_complete(index, tech, direct)
+    assert not stale.exists()  # the old format's arrays went with its catalogue
+
+
+def test_missing_array_file_is_recomputed(built):
+    index, tech, direct = built
+    npz_of(index, "07_09").unlink()
+    assert LibraryIndex(index.library, cache=index.cache_dir).update([tech], workers=1).computed == ["07_09"]
+    assert_complete(index, tech, direct)
+
+
+def test_store_round_trip_and_refusals(tmp_path):
+    store = FeatureStore(tmp_path / "c")
+    feats = {"a": np.arange(12.0).reshape(3, 4), "b": np.array([True, False]), "c": np.int32(7)}
+    rel = store.write_features("x/1", "k" * 64, "t", "{}", "h" * 64, np.arange(1, 4), feats)
+    row = store.feature_rows("k" * 64)["x/1"]
+    assert row.file == rel and store.row_is_intact(row)
+    frame_map, got = store.load_features(row)
+    assert np.array_equal(frame_map, [1, 2, 3]) and got.keys() == feats.keys()
+    for k in feats:
+        assert np.array_equal(got[k], feats[k]) and got[k].dtype == np.asarray(feats[k]).dtype
+    with pytest.raises(TypeError, match="object array"):
+        store.write_features("y", "k" * 64, "t", "{}", "h" * 64, np.arange(3), {"bad": np.array([None, 1])})
+    assert not [p for p in tmp_path.rglob("*") if p.name.startswith(".tmp-")]
+    (tmp_path / "c" / "plain.npy").write_bytes(b"\x93NUMPY garbage")
+    with pytest.raises(CorruptEntry):
+        read_npz(tmp_path / "c" / "plain.npy")
+
+
+def test_technique_key_is_canonical():
+    a = toy.ToyMean(scale=2.0, threshold=0.1)
+    b = toy.ToyMean(threshold=0.1, scale=2.0)
+    assert technique_key(a, 30) == technique_key(b, 30)
+    assert technique_key(a, 30)[0] != technique_key(toy.ToyMean(), 30)[0]
+    assert technique_key(a, 30)[0] != technique_key(a, 60)[0]
+    assert canonical_json({"b": np.float64(1.5), "a": (1, 2)}) == '{"a":[1,2],"b":1.5}'

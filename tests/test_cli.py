@@ -1,0 +1,115 @@
+"""The command line end to end, in subprocesses, on the real shared library."""
+
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+TESTS = pathlib.Path(__file__).resolve().parent
+# the CLI with the toy technique registered (tests/toy_technique.py), in a fresh interpreter
+TOY_CLI = ("import sys; sys.path.insert(0, sys.argv.pop(1)); import toy_technique; toy_technique.register_toy(); "
+           "from motion_index.cli import main; sys.exit(main(sys.argv[1:]))")
+
+
+def run(*args, toy=False, env=None):
+    cmd = [sys.executable, "-c", TOY_CLI, str(TESTS)] if toy else [sys.executable, "-m", "motion_index"]
+    e = dict(os.environ, **(env or {}))
+    return subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, timeout=300, env=e)
+
+
+@pytest.fixture(scope="module")
+def toy_cache(cmu, tmp_path_factory):
+    """The real library indexed once with the toy technique."""
+    cache = tmp_path_factory.mktemp("toy_cache")
+    r = run("index", "--library", cmu / "asfamc", "--technique", "toy_mean", "--cache", cache, toy=True)
+    assert r.returncode == 0, r.stderr
+    assert "95 clips" in r.stdout and "indexed 95 clip(s)" in r.stdout
+    return cache
+
+
+def _error(r, *words):
+    assert r.returncode == 2, (r.stdout, r.stderr)
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1, r.stderr
+    for w in words:
+        assert w in lines[0], lines[0]
+    return lines[0]
+
+
+def test_error_cases(cmu, tmp_path, toy_cache):
+    lib = cmu / "asfamc"
+    _error(run("search", "--library", tmp_path / "nowhere", "--technique", "toy_mean", "--query", "35_01",
+               "--cache", tmp_path / "c", toy=True), "library folder not found", "nowhere")
+    (tmp_path / "empty").mkdir()
+    _error(run("index", "--library", tmp_path / "empty", "--technique", "toy_mean", "--cache", tmp_path / "c",
+               toy=True), "no .amc files", "empty")
+    broken = tmp_path / "broken" / "07"
+    broken.mkdir(parents=True)
+    (broken / "07.asf").write_bytes((lib / "07" / "07.asf").read_bytes())
+    (broken / "07_12.amc").write_bytes((cmu / "broken" / "07_12_truncated.amc").read_bytes())
+    _error(run("index", "--library", broken.parent, "--technique", "toy_mean", "--cache", tmp_path / "c2",
+               toy=True), "no readable clip", "07_12.amc:7352", "truncated")
+    _error(run("search", "--library", lib, "--technique", "toy_mean", "--query", "99_99", "--cache", toy_cache,
+               toy=True), "99_99", "not in the library")
+    _error(run("search", "--library", lib, "--technique", "toy_mean", "--query", "35_01:300-400",
+               "--cache", toy_cache, toy=True), "300-400", "outside clip 35_01", "1-358")
+    _error(run("search", "--library", lib, "--technique", "no_such", "--query", "35_01", "--cache", toy_cache),
+           "unknown technique 'no_such'")
+    _error(run("search", "--library", lib, "--technique", "toy_mean", "--query", "35_01", "--joints", "tail",
+               "--cache", toy_cache, toy=True), "tail")
+    _error(run("index", "--library", lib, "--technique", "toy_mean", "--param", "nope=1", "--cache", toy_cache,
+               toy=True), "unknown parameter", "nope")
+
+
+def test_index_twice_reuses_everything(cmu, toy_cache):
+    r = run("index", "--library", cmu / "asfamc", "--technique", "toy_mean", "--cache", toy_cache, toy=True)
+    assert r.returncode == 0, r.stderr
+    assert "indexed 0 clip(s), reused 95" in r.stdout
+
+
+def test_search_json_with_toy(cmu, toy_cache):
+    r = run("search", "--library", cmu / "asfamc", "--technique", "toy_mean", "--query", "35_01:1-240",
+            "--top", "5", "--json", "--cache", toy_cache, toy=True)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout)
+    assert out["query"] == "35_01:1-240" and out["technique"] == "toy_mean"
+    ms = out["matches"]
+    assert len(ms) == 5 and [m["score"] for m in ms] == sorted(m["score"] for m in ms)
+    for m in ms:
+        assert set(m) >= {"clip", "path", "score", "match", "start", "end"}
+        assert pathlib.Path(m["path"]).name == m["clip"] + ".amc" and 1 <= m["start"] <= m["end"]
+    table = run("search", "--library", cmu / "asfamc", "--technique", "toy_mean", "--query", "35_01",
+                "--top", "3", "--cache", toy_cache, toy=True)
+    assert table.returncode == 0 and len(table.stdout.strip().splitlines()) == 2 + 3
+
+
+def test_evaluate_and_bench_pairs(cmu, tmp_path, toy_cache):
+    r = run("evaluate", "--library", cmu / "asfamc", "--technique", "toy_mean", "--labels", cmu / "labels.tsv",
+            "--queries", cmu / "queries.tsv", "--out", tmp_path / "report", "--cache", toy_cache, toy=True)
+    assert r.returncode == 0, r.stderr
+    data = json.loads((tmp_path / "report" / "report.json").read_text())
+    assert [q["query"] for q in data["techniques"]["toy_mean"]["queries"]] == \
+        [line.split("\t")[0] for line in (cmu / "queries.tsv").read_text().splitlines()[1:] if line.strip()]
+    assert "<svg" in (tmp_path / "report" / "report.html").read_text()
+    r = run("bench-pairs", "--library", cmu / "asfamc", "--technique", "toy_mean", "--cache", toy_cache,
+            "--json", toy=True)
+    assert r.returncode == 0, r.stderr
+    assert "100 ordered pairs" in r.stdout and "toy_mean" in r.stdout
+    rows = json.loads(r.stdout[r.stdout.index("["):])
+    assert rows[0]["pairs"] == 100 and rows[0]["seconds"] > 0
+
+
+def test_search_with_a_real_technique(cmu, tmp_path):
+    from motion_index.indexers import TECHNIQUES, load_all
+    load_all()
+    name = next((n for n in ("features", "dtw_3d") if n in TECHNIQUES), None)
+    if name is None:
+        pytest.skip("no fast technique module present yet")
+    r = run("search", "--library", cmu / "asfamc", "--technique", name, "--query", "35_01:1-240", "--top", "0",
+            "--json", "--cache", tmp_path / "cache")
+    assert r.returncode == 0, r.stderr
+    ms = json.loads(r.stdout)["matches"]
+    assert len(ms) == 95 and len({m["clip"] for m in ms}) == 95  # every clip ranked once

@@ -1,0 +1,238 @@
+"""DTW against the textbook O(nm) recurrence, the fast row method and block search against the
+plain per-clip computation, and subsequence search finding planted queries in real clips."""
+
+import numpy as np
+import pytest
+
+from motion_index.indexers import dtw as D
+from motion_index.indexers import technique, Query
+from motion_index.indexers.entries import entries_from_paths
+from motion_index.indexers.motion_data import motion_data
+from motion_index.io_amc.clip import load_clip
+
+INF = float("inf")
+
+
+def textbook(C, subsequence=False, allowed=None):
+    """Pure Python double loop: accumulated costs as nested lists."""
+    n, m = len(C), len(C[0])
+    ok = allowed or (lambda i, j: True)
+    acc = [[INF] * m for _ in range(n)]
+    for i in range(n):
+        for j in range(m):
+            if not ok(i, j):
+                continue
+            c = float(C[i][j])
+            if i == 0 and (subsequence or j == 0):
+                acc[i][j] = c
+                continue
+            best = INF
+            if i > 0 and j > 0:
+                best = min(best, acc[i - 1][j - 1])
+            if i > 0:
+                best = min(best, acc[i - 1][j])
+            if j > 0:
+                best = min(best, acc[i][j - 1])
+            acc[i][j] = c + best
+    return acc
+
+
+def textbook_path(acc, subsequence):
+    n, m = len(acc), len(acc[0])
+    i = n - 1
+    j = min(range(m), key=lambda k: acc[i][k]) if subsequence else m - 1
+    path = [(i, j)]
+    while i > 0 or (j > 0 and not subsequence):
+        cands = []
+        if i > 0 and j > 0:
+            cands.append((acc[i - 1][j - 1], 0, (i - 1, j - 1)))
+        if i > 0:
+            cands.append((acc[i - 1][j], 1, (i - 1, j)))
+        if j > 0:
+            cands.append((acc[i][j - 1], 2, (i, j - 1)))
+        i, j = min(cands)[2]
+        path.append((i, j))
+    return path[::-1]
+
+
+def brute_banded_subsequence(C, r):
+    """Best banded subsequence cost by trying every start column s separately."""
+    n, m = C.shape
+    best = INF
+    for s in range(m):
+        acc = textbook(C[:, s:], subsequence=False, allowed=lambda i, j: abs(j - i) <= r)
+        best = min(best, min(acc[n - 1]))
+    return best
+
+
+@pytest.mark.parametrize("subsequence", [False, True])
+def test_matches_textbook_recurrence(subsequence):
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        n, m = rng.integers(1, 9), rng.integers(1, 14)
+        if subsequence is False and n > m:
+            n, m = m, n
+        C = rng.random((n, m))
+        ref = np.array(textbook(C.tolist(), subsequence))
+        acc = D.accumulate(C, subsequence)
+        assert np.allclose(acc, ref, rtol=1e-12, atol=1e-12)
+        cost, path = D.dtw(C, subsequence)
+        want = textbook_path(ref.tolist(), subsequence)
+        assert path == want
+        assert cost == pytest.approx(sum(C[i, j] for i, j in path), rel=1e-12)
+        if not subsequence:
+            assert path[0] == (0, 0) and path[-1] == (n - 1, m - 1)
+
+
+def test_fast_rows_on_larger_inputs():
+    rng = np.random.default_rng(2)
+    C = rng.random((25, 300))
+    for sub in (False, True):
+        ref = np.array(textbook(C.tolist(), sub))
+        assert np.allclose(D.accumulate(C, sub), ref, rtol=1e-10)
+
+
+def test_whole_band_matches_masked_textbook():
+    rng = np.random.default_rng(3)
+    for n, m, r in [(6, 9, 2.0), (10, 10, 1.0), (7, 20, 4.0), (12, 15, 3.0)]:
+        C = rng.random((n, m))
+        slope = (m - 1) / (n - 1)
+        ref = textbook(C.tolist(), False, lambda i, j: abs(j - i * slope) <= r + 1e-9)
+        cost, path = D.dtw(C, subsequence=False, band=r)
+        assert cost == pytest.approx(ref[n - 1][m - 1], rel=1e-12)
+        assert all(abs(j - i * slope) <= r + 1e-9 for i, j in path)
+        assert cost == pytest.approx(sum(C[i, j] for i, j in path), rel=1e-12)
+        # a band can only raise the cost
+        assert cost >= D.dtw(C)[0] - 1e-12
+
+
+def test_subsequence_band_matches_brute_force_over_starts():
+    rng = np.random.default_rng(4)
+    for n, m, r in [(4, 9, 1), (6, 12, 2), (5, 15, 0), (7, 10, 3)]:
+        C = rng.random((n, m))
+        cost, path = D.dtw(C, subsequence=True, band=r)
+        assert cost == pytest.approx(brute_banded_subsequence(C, r), rel=1e-12)
+        s = path[0][1]
+        assert path[0][0] == 0 and path[-1][0] == n - 1
+        assert all(abs(j - s - i) <= r for i, j in path)
+        assert cost == pytest.approx(sum(C[i, j] for i, j in path), rel=1e-12)
+        # r large enough means no constraint at all
+    C = rng.random((5, 12))
+    assert D.dtw(C, True, band=20)[0] == pytest.approx(D.dtw(C, True)[0], rel=1e-12)
+
+
+def test_block_search_matches_per_clip_dtw():
+    rng = np.random.default_rng(5)
+    n, dim = 12, 6
+    q = rng.random((n, dim)).astype(np.float32)
+    clips = [rng.random((int(k), dim)).astype(np.float32) for k in rng.integers(5, 200, size=40)]
+
+    def local(a, b):
+        return np.sqrt(np.maximum(((a[:, None, :] - b[None, :, :]) ** 2).sum(-1), 0))
+
+    blocks = D.Blocks([len(c) for c in clips], lambda k: (clips[k],), max_cells=600)
+    assert sum(len(b[0]) for b in blocks.blocks) == len(clips)
+
+    def cost(ops):
+        return local(q, ops[0]).astype(np.float32)
+
+    ref = [D.dtw(local(q.astype(np.float64), c.astype(np.float64)), True) for c in clips]
+    every = D.subsequence_search(blocks, cost, n, top=None)
+    for k, (c, path) in enumerate(ref):
+        assert every[k][0] == pytest.approx(c, rel=1e-5)
+        assert every[k][1] == path[-1][1]
+    top = D.subsequence_search(blocks, cost, n, top=5)
+    want = sorted(range(len(clips)), key=lambda k: ref[k][0])[:5]
+    assert set(want) <= set(top)
+    got = sorted(top, key=lambda k: top[k][0])[:5]
+    assert got == want
+
+
+def test_warp_counts_and_regression():
+    path = [(0, 0), (1, 0), (1, 1), (2, 2), (2, 3)]
+    assert D.warp_counts(path) == (1, 2, 5)
+    rng = np.random.default_rng(6)
+    A = np.column_stack([rng.random((30, 4)), np.ones(30)])
+    truth = np.array([50.0, -3.0, 2.0, 1.0, 10.0])
+    B = A @ truth
+    rel = B < np.median(B)
+    x = D.fit_warp_regression(A, rel)
+    assert np.allclose(x, np.linalg.lstsq(A, np.where(rel, 0.0, 100.0), rcond=None)[0])
+
+
+@pytest.fixture(scope="module")
+def real_entries(amc_path):
+    names = ["35_01", "16_15", "05_04", "09_06", "60_01", "131_07"]
+    paths = [amc_path(n) for n in names]
+    out = {}
+    for tname in ("dtw_3d", "dtw_quat"):
+        tech = technique(tname)
+        out[tname] = (tech, entries_from_paths(tech, paths))
+    return out, {n: load_clip(p) for n, p in zip(names, paths)}
+
+
+@pytest.mark.parametrize("tname", ["dtw_3d", "dtw_quat"])
+def test_planted_query_found_at_its_frames(real_entries, tname):
+    (techs, clips) = real_entries
+    tech, entries = techs[tname]
+    clip = clips["60_01"]
+    start, end = 1 + 4 * 150, 4 * 150 + 240          # rows of the 30 frames/s library align
+    qd = motion_data(clip, 30, start, end)
+    plain = tech.search(Query(qd), entries, top=3)[0]
+    if tname == "dtw_3d":                           # turned and moved: the cost must not change
+        a = 1.0
+        R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        qd.positions = qd.positions @ R.T + np.array([3.0, -2.0, 0.0])
+    best = tech.search(Query(qd), entries, top=3)[0]
+    assert best.score == pytest.approx(plain.score, abs=1e-9)
+    assert best.clip == "60_01"
+    # only the query's first and last windows differ (they repeat the segment's end frames)
+    assert best.score == pytest.approx(0.0, abs=1e-3 if tname == "dtw_3d" else 1e-4)
+    assert best.start == start
+    assert abs(best.end - end) <= 3                 # the last row maps to a frame <= end
+
+
+@pytest.mark.parametrize("tname,params", [("dtw_3d", {}), ("dtw_quat", {}), ("dtw_3d", {"mirror": True}),
+                                          ("dtw_quat", {"distance": "geodesic"})])
+def test_fast_search_equals_plain_on_real_clips(real_entries, tname, params, amc_path):
+    (techs, clips) = real_entries
+    entries = techs[tname][1]
+    tech = technique(tname, **params)
+    qd = motion_data(clips["35_01"], 30, 41, 280)
+    fast = tech.search(Query(qd), entries, top=4)
+    plain = tech._search_plain(Query(qd), entries, 4, None)
+    assert [m.clip for m in fast] == [m.clip for m in plain]
+    for a, b in zip(fast, plain):
+        assert a.score == pytest.approx(b.score, rel=1e-9)
+        assert (a.start, a.end) == (b.start, b.end)
+    # the fast path itself (float32 block search) agrees with the float64 plain costs
+    names = tech._names(entries[0])
+    idx, w = tech._joints(names, None)
+    variants = tech.query_variants(qd, names, idx, w)
+    cost, n, _ = variants[0]
+    blocks = tech.prepare(entries)
+    slack = n * tech.cell_error(blocks, variants)
+    res = D.subsequence_search(blocks, cost, n, top=None)
+    for k, e in enumerate(entries):
+        ref = D.dtw(tech.plain_cost(qd, e.features, idx, w, False), True)[0]
+        assert abs(res[k][0] - ref) <= slack + 1e-4 * ref
+
+
+def test_whole_mode_and_joint_subset(real_entries):
+    (techs, clips) = real_entries
+    entries = techs["dtw_quat"][1]
+    tech = technique("dtw_quat", mode="whole")
+    qd = motion_data(clips["35_01"], 30)
+    ms = tech.search(Query(qd), entries, top=None)
+    assert len(ms) == len(entries) and ms[0].clip == "35_01"
+    assert (ms[0].start, ms[0].end) == (1, int(entries[0].frame_map[-1]))
+    legs = technique("dtw_quat").search(Query(qd), entries, top=None, joints="legs")
+    assert len(legs) == len(entries) and legs[0].clip == "35_01"
+    assert legs[1].score != ms[1].score
+
+
+def test_features_are_plain_arrays(real_entries):
+    (techs, _) = real_entries
+    for tech, entries in techs.values():
+        for v in entries[0].features.values():
+            assert isinstance(v, np.ndarray) and v.dtype != object

@@ -1,0 +1,133 @@
+"""Evaluation measures against hand-computed values, the random baseline against enumeration,
+and the report files."""
+
+import importlib.util
+import itertools
+import json
+import pathlib
+import re
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from motion_index.indexers.evaluate import (average_precision, decision_measures, random_average_precision,
+                                            run_evaluation, score_ranking, summarise)
+from motion_index.indexers.labels import LabelsError, read_labels, read_queries
+from motion_index.indexers.library import LibraryIndex
+from motion_index.indexers.report import svg_bars, write_report
+
+
+def _toy():
+    name = "motion_index_test_toy"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, pathlib.Path(__file__).with_name("toy_technique.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+toy = _toy()
+
+
+def test_average_precision_by_hand():
+    # relevant at ranks 1, 3 and 6: (1/1 + 2/3 + 3/6) / 3
+    assert average_precision([1, 0, 1, 0, 0, 1]) == pytest.approx((1 + 2 / 3 + 0.5) / 3)
+    assert average_precision([0, 0, 1]) == pytest.approx(1 / 3)
+    assert average_precision([1, 1, 0, 0]) == 1.0
+    assert average_precision([0, 0, 0]) is None
+
+
+def test_decision_measures_by_hand():
+    # 10 clips: 4 relevant; the technique says yes to 3 of them and to 2 irrelevant ones
+    relevant = [1, 1, 1, 1, 0, 0, 0, 0, 0, 0]
+    decided = [1, 1, 1, 0, 1, 1, 0, 0, 0, 0]
+    m = decision_measures(decided, relevant)
+    assert (m["tp"], m["fp"], m["fn"], m["tn"]) == (3, 2, 1, 4)
+    assert m["precision"] == pytest.approx(3 / 5)
+    assert m["recall"] == pytest.approx(3 / 4)
+    assert m["f1"] == pytest.approx(2 * 0.6 * 0.75 / (0.6 + 0.75))
+    # thesis 5.2: FP / annotated positives, FN / annotated negatives
+    assert m["thesis_fp_ratio"] == pytest.approx(2 / 4)
+    assert m["thesis_fn_ratio"] == pytest.approx(1 / 6)
+    assert m["fp_rate"] == pytest.approx(2 / 6) and m["fn_rate"] == pytest.approx(1 / 4)
+    # the thesis's FP ratio can exceed 1: many false alarms, few positives
+    assert decision_measures([1] * 6, [1, 0, 0, 0, 0, 0])["thesis_fp_ratio"] == pytest.approx(5.0)
+    none = decision_measures([0, 0, 0], [1, 0, 0])
+    assert none["precision"] is None and none["recall"] == 0 and none["f1"] == 0
+
+
+def test_random_ap_matches_enumeration_and_shuffles():
+    for n, r in [(1, 1), (2, 1), (5, 2), (6, 3), (7, 7), (8, 1)]:
+        aps = []
+        for pos in itertools.combinations(range(n), r):  # every placement of the relevant items
+            rel = np.zeros(n, bool)
+            rel[list(pos)] = True
+            aps.append(average_precision(rel))
+        assert random_average_precision(n, r) == pytest.approx(np.mean(aps), abs=1e-12)
+    rng = np.random.default_rng(1)
+    rel = np.zeros(94, bool)
+    rel[:43] = True
+    shuffled = np.mean([average_precision(rng.permutation(rel)) for _ in range(4000)])
+    assert random_average_precision(94, 43) == pytest.approx(shuffled, abs=0.005)
+    assert random_average_precision(10, 0) is None
+
+
+def test_score_ranking_leaves_out_own_and_unlabelled_clips():
+    M = lambda clip, match: SimpleNamespace(clip=clip, match=match)
+    ranking = [M("q", True), M("a", True), M("x", True), M("b", False), M("c", True), M("unlabelled", True)]
+    classes = {"q": ("walk",), "a": ("walk", "run"), "b": ("walk",), "c": ("jump",), "x": ("run",)}
+    s = score_ranking(ranking, classes, "walk", own_clip="q")
+    assert s["ranked"] == 4 and s["relevant"] == 2 and s["matched"] == 3
+    assert (s["tp"], s["fp"], s["fn"], s["tn"]) == (1, 2, 1, 0)
+    assert s["ap"] == pytest.approx((1 / 1 + 2 / 3) / 2)  # ranking a, x, b, c
+    assert s["random_ap"] == pytest.approx(random_average_precision(4, 2))
+    total = summarise([dict(s, seconds=1.0), dict(s, seconds=2.0)])
+    assert (total["tp"], total["fp"]) == (2, 4) and total["map"] == pytest.approx(s["ap"])
+    assert total["seconds"] == 3.0
+
+
+def test_labels_and_queries_files(cmu, tmp_path):
+    labels = read_labels(cmu / "labels.tsv")
+    assert len(labels) == 95 and labels["01_03"].classes == ("climb",)
+    assert labels["35_01"].frames == 358 and "walk" in labels["35_01"].classes
+    queries = read_queries(cmu / "queries.tsv")
+    assert [(q.name, q.clip, q.start, q.end, q.cls) for q in queries][0] == ("walk", "35_01", 1, 240, "walk")
+    bad = tmp_path / "q.tsv"
+    bad.write_text("query\tclip\tstart_frame\tend_frame\tclass\nwalk\t35_01\tten\t20\twalk\n")
+    with pytest.raises(LabelsError, match=r"q.tsv:2: start_frame"):
+        read_queries(bad)
+
+
+def test_evaluation_on_the_real_library(cmu, tmp_path):
+    """A whole evaluation with the toy technique: the counts must follow the labels file."""
+    index = LibraryIndex(cmu / "asfamc", cache=tmp_path / "cache")
+    tech = toy.ToyMean()
+    index.update([tech])
+    labels = read_labels(cmu / "labels.tsv")
+    queries = read_queries(cmu / "queries.tsv")[:3]
+    result = run_evaluation(index, [tech], queries, labels)
+    rows = result["techniques"]["toy_mean"]["queries"]
+    for q, row in zip(queries, rows):
+        others = [c for c in labels if c != q.clip]
+        assert row["ranked"] == len(others) == 94
+        assert row["relevant"] == sum(q.cls in labels[c].classes for c in others)
+        assert row["tp"] + row["fp"] + row["fn"] + row["tn"] == 94
+        assert q.clip not in [m["clip"] for m in row["top"]]
+    js, page = write_report(result, tmp_path / "out")
+    data = json.loads(pathlib.Path(js).read_text())
+    assert data["techniques"]["toy_mean"]["queries"][0]["query"] == "walk"
+    text = pathlib.Path(page).read_text()
+    # overall charts + 3 charts per technique, all inline
+    assert text.count("<svg") == 4 + 3 and "<script" not in text and "http://" not in text.replace(
+        'xmlns="http://www.w3.org/2000/svg"', "")
+    assert "False negatives for Toy mean pose" in text and "False positives for Toy mean pose" in text
+
+
+def test_svg_bars_heights_follow_values():
+    svg = svg_bars("t", ["a", "b", "c"], [("s", [0.5, None, 1.0])], ymax=1.0, height=260)
+    heights = [float(h) for h in re.findall(r'height="([\d.]+)" fill="#\w+"><title>', svg)]  # bars, not legend
+    assert len(heights) == 2 and heights[1] == pytest.approx(2 * heights[0])
+    assert "n/a" in svg

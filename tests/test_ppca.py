@@ -1,0 +1,104 @@
+"""PPCA segmentation (thesis 2.1.4): H against the textbook Mahalanobis distance, real-data boundaries."""
+
+import numpy as np
+import pytest
+
+from motion_index.indexers.base import Query, technique
+from motion_index.indexers.entries import Entry
+from motion_index.indexers.motion_data import MotionData, motion_data
+from motion_index.indexers.ppca import mahalanobis_curve, ppca_boundaries, valley_peak
+from motion_index.indexers.segments import ppca_mahalanobis, segment_models, summarise
+from motion_index.io_amc.clip import load_clip
+from motion_index.io_amc.rotations import make_continuous
+
+
+def ppca_gaussian(frames, r):
+    """Textbook PPCA: mean and C = (W W^T + sigma^2 I) / (n - 1), W = V_r (S_r^2 - sigma^2 I)^(1/2)."""
+    n, d = frames.shape
+    mean = frames.mean(axis=0)
+    _, s, vt = np.linalg.svd(frames - mean, full_matrices=True)
+    s2 = np.zeros(d)
+    s2[:len(s)] = s ** 2
+    sigma2 = s2[r:].sum() / (d - r)
+    w = vt[:r].T * np.sqrt(s2[:r] - sigma2)
+    return mean, (w @ w.T + sigma2 * np.eye(d)) / (n - 1)
+
+
+def textbook_h(frames, mean, cov):
+    z = frames - mean
+    return float(np.mean(np.einsum("td,de,te->t", z, np.linalg.inv(cov), z)))
+
+
+def rank_at(frames, tau):
+    s = np.linalg.svd(frames - frames.mean(axis=0), compute_uv=False) ** 2
+    return int(np.argmax(np.cumsum(s) / s.sum() > tau) + 1)
+
+
+def structured(rng, n, d, rank):
+    basis = np.linalg.qr(rng.normal(size=(d, rank)))[0]
+    t = np.linspace(0, 8, n)[:, None]
+    return 1.0 + np.sin(t * rng.uniform(0.5, 2, rank)) @ basis.T + 0.05 * rng.normal(size=(n, d))
+
+
+@pytest.mark.parametrize("d", [6, 40])  # more frames than dims, and fewer (sigma^2 keeps C invertible)
+def test_h_equals_textbook_mahalanobis(d):
+    rng = np.random.default_rng(5)
+    y = structured(rng, 100, d, 3)
+    k, T, delta, tau = 20, 15, 4, 0.95
+    sizes, h = mahalanobis_curve(y, k, T, delta, tau)
+    r = rank_at(y[:k], tau)
+    want = [textbook_h(y[n:n + T], *ppca_gaussian(y[:n], r)) for n in sizes]
+    assert list(sizes) == list(range(k, 100 - T + 1, delta))
+    np.testing.assert_allclose(h, want, rtol=1e-8)
+
+
+def test_segment_mahalanobis_equals_textbook():
+    rng = np.random.default_rng(6)
+    p, q = structured(rng, 80, 8, 2), structured(rng, 50, 8, 3)
+    a, b = segment_models(summarise(np.concatenate([p, q]), [0, 80, 130], 8), None, 0.95)
+    assert ppca_mahalanobis(a, b) == pytest.approx(textbook_h(q, *ppca_gaussian(p, a.r)), rel=1e-5)
+    assert ppca_mahalanobis(b, a) == pytest.approx(textbook_h(p, *ppca_gaussian(q, b.r)), rel=1e-5)
+    assert ppca_mahalanobis(a, a) == pytest.approx(textbook_h(p, *ppca_gaussian(p, a.r)), rel=1e-5)
+
+
+def test_valley_then_peak():
+    h = np.array([9.0, 6, 4, 3, 3.2, 3.1, 5, 8, 7.5, 4, 3, 3.5])
+    assert valley_peak(h) == 7                         # valley 3 at 3, peak 8 at 7
+    assert valley_peak(np.array([9.0, 7, 5, 4, 3.5, 3.6, 3.4, 3.3])) is None  # wiggle below R
+    assert valley_peak(np.full(8, 2.0)) is None
+
+
+@pytest.fixture(scope="module")
+def walk_then_salsa(amc_path):
+    a = motion_data(load_clip(amc_path("35_01")), 30)
+    b = motion_data(load_clip(amc_path("60_01")), 30, 1, 600)
+    local = make_continuous(np.concatenate([a.local, b.local]))
+    data = MotionData(a.joint_names, np.concatenate([a.positions, b.positions]), local, local, 30.0,
+                      np.arange(1, len(local) + 1), a.rest_offsets, "walk+salsa")
+    return data, a.frame_count
+
+
+def test_boundary_at_walk_salsa_join(walk_then_salsa):
+    data, join = walk_then_salsa
+    bounds = technique("ppca").features(data)["boundaries"]
+    assert bounds[0] == 0 and bounds[-1] == data.frame_count
+    assert np.min(np.abs(bounds[1:-1] - join)) <= 30, (bounds, join)  # within one second
+
+
+def test_no_boundary_in_a_short_steady_signal():
+    rng = np.random.default_rng(7)
+    assert ppca_boundaries(structured(rng, 60, 8, 2), 38, 38, 3, 0.95) == [0, 60]
+
+
+def test_search_ranks_all_and_localises(amc_path):
+    t = technique("ppca")
+    names = ["35_01", "35_02", "60_01", "05_04"]
+    datas = [motion_data(load_clip(amc_path(n)), 30) for n in names]
+    entries = [Entry(n, "", t.features(d), d.frame_map, d.frame_count) for n, d in zip(names, datas)]
+    q = motion_data(load_clip(amc_path("60_01")), 30, 601, 1200)
+    res = t.search(Query(q, "60_01", 601, 1200, "dance_salsa"), entries, top=None)
+    assert len(res) == 4 and res[0].clip == "60_01"
+    assert res[0].start <= 1200 and res[0].end >= 601  # the best segment overlaps the query
+    assert all(res[i].score <= res[i + 1].score for i in range(3))
+    arms = t.search(Query(q), entries, top=None, joints="arms")
+    assert arms[0].clip == "60_01"

@@ -1,0 +1,206 @@
+"""Bad input through the panel's operators: each gets a clear message and changes nothing.
+
+An operator that reports an error raises RuntimeError from bpy.ops (with the message); every test
+compares bpy.data, every object's NLA and the results list before and after.
+"""
+
+import os
+import shutil
+
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+pytestmark = pytest.mark.blender
+
+
+@pytest.fixture(scope="module")
+def registered():
+    import motion_index
+    motion_index.register()
+    yield motion_index
+    motion_index.unregister()
+
+
+@pytest.fixture(scope="module")
+def small_library(cmu, tmp_path_factory):
+    """Three real clips (two walks, one salsa) linked into a temporary library folder."""
+    root = tmp_path_factory.mktemp("small_library")
+    for subject, clips in (("35", ("35_01", "35_02")), ("60", ("60_01",))):
+        folder = root / subject
+        folder.mkdir()
+        os.symlink(cmu / "asfamc" / subject / f"{subject}.asf", folder / f"{subject}.asf")
+        for clip in clips:
+            os.symlink(cmu / "asfamc" / subject / f"{clip}.amc", folder / f"{clip}.amc")
+    return root
+
+
+@pytest.fixture(scope="module")
+def small_cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("small_cache")
+
+
+def fresh(library, cache):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    settings = bpy.context.scene.motion_index
+    settings.library_path = str(library)
+    settings.cache_path = str(cache)
+    settings.technique = "features"
+    return settings
+
+
+def snapshot():
+    """Names in every data collection, each object's NLA, the results list."""
+    data = {}
+    for attr in ("objects", "actions", "armatures", "collections", "meshes", "scenes"):
+        data[attr] = sorted(i.name for i in getattr(bpy.data, attr))
+    nla = {}
+    for obj in bpy.data.objects:
+        adt = obj.animation_data
+        if adt is not None:
+            nla[obj.name] = (adt.action.name if adt.action else None,
+                             [(t.name, t.mute, t.is_solo, [(s.name, s.frame_start, s.frame_end, s.action_frame_start,
+                                                            s.action_frame_end) for s in t.strips])
+                              for t in adt.nla_tracks])
+    s = bpy.context.scene.motion_index
+    results = [(r.clip, r.start, r.end, r.track_name) for r in s.results]
+    return data, nla, results, s.results_object.name if s.results_object else None
+
+
+def import_clip(amc):
+    before = set(bpy.data.objects)
+    assert bpy.ops.import_anim.asf_amc(filepath=str(amc)) == {"FINISHED"}
+    (obj,) = [o for o in bpy.data.objects if o not in before]
+    return obj
+
+
+def fails(op, match, **kw):
+    before = snapshot()
+    with pytest.raises(RuntimeError, match=match):
+        op(**kw)
+    assert snapshot() == before
+
+
+def test_library_folder_missing(registered, tmp_path):
+    settings = fresh(tmp_path / "no such folder", tmp_path / "cache")
+    fails(bpy.ops.motion_index.build_index, "Library folder not found: .*no such folder")
+    settings.query_source = "CLIP"
+    settings.query_clip = "35_01"
+    fails(bpy.ops.motion_index.search, "Library folder not found")
+    assert not (tmp_path / "cache").exists()
+
+
+def test_library_folder_empty_or_unset(registered, tmp_path):
+    empty = tmp_path / "empty"
+    (empty / "sub").mkdir(parents=True)
+    (empty / "notes.txt").write_text("no motions here")
+    settings = fresh(empty, tmp_path / "cache")
+    fails(bpy.ops.motion_index.build_index, r"No \.amc files found under .*empty")
+    assert not (tmp_path / "cache").exists()  # nothing written for an empty folder
+    settings.library_path = ""
+    assert not bpy.ops.motion_index.build_index.poll()
+
+
+def test_library_of_broken_files(registered, cmu, tmp_path):
+    lib = tmp_path / "broken" / "07"
+    lib.mkdir(parents=True)
+    shutil.copy(cmu / "asfamc" / "07" / "07.asf", lib)
+    shutil.copy(cmu / "broken" / "07_12_truncated.amc", lib)
+    (lib / "07_99.amc").write_text(":FULLY-SPECIFIED\n:DEGREES\n1\nroot 0 0 banana 0 0 0\n")
+    fresh(lib.parent, tmp_path / "cache")
+    before = snapshot()
+    with pytest.raises(RuntimeError) as e:
+        bpy.ops.motion_index.build_index()
+    msg = str(e.value)
+    assert "No clip could be indexed" in msg
+    assert "07_12_truncated.amc:" in msg and "07_99.amc:" in msg  # file:line for each
+    assert "truncated" in msg
+    assert snapshot() == before
+    # an AMC without its skeleton beside it: named, nothing built
+    lonely = tmp_path / "lonely"
+    lonely.mkdir()
+    shutil.copy(cmu / "broken" / "64_golf_01_last_frame_partial.amc", lonely)
+    fresh(lonely, tmp_path / "cache2")
+    fails(bpy.ops.motion_index.build_index, "64_golf_01_last_frame_partial.amc.*no skeleton found")
+
+
+def test_search_before_any_index(registered, cmu, amc_path, tmp_path):
+    settings = fresh(cmu / "asfamc", tmp_path / "empty cache")
+    import_clip(amc_path("35_01"))
+    settings.query_source = "ACTION"
+    fails(bpy.ops.motion_index.search, "No features index of .* yet: press Build Index first")
+    assert settings.results_object is None and not len(settings.results)
+    assert not (tmp_path / "empty cache").exists()
+
+
+def test_strip_without_cmu_bones(registered, small_library, small_cache, amc_path):
+    settings = fresh(small_library, small_cache)
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    arm = import_clip(amc_path("35_01"))
+    # an action that animates no CMU bone: object location and a bone the skeleton lacks
+    from motion_index.operators import anim_compat as ac
+    action, slot, bag = ac.new_action(bpy.data, "not a mocap action")
+    ac.add_fcurve(bag, "location", 0, [1, 50], [0.0, 1.0])
+    ac.add_fcurve(bag, 'pose.bones["tail"].location', 2, [1, 50], [0.0, 1.0])
+    adt = arm.animation_data
+    track = adt.nla_tracks.new()
+    strip = track.strips.new("odd", 1, action)
+    strip.select = True
+    settings.query_source = "STRIP"
+    fails(bpy.ops.motion_index.search, "animates none of the CMU bones")
+
+    # a strip-less armature, and an armature that was not imported from an ASF
+    strip.select = False
+    fails(bpy.ops.motion_index.search, "Select an NLA strip")
+    data = bpy.data.armatures.new("plain")
+    plain = bpy.data.objects.new("plain", data)
+    bpy.context.scene.collection.objects.link(plain)
+    bpy.context.view_layer.objects.active = plain
+    plain.animation_data_create().action = action
+    settings.query_source = "ACTION"
+    fails(bpy.ops.motion_index.search, "was not imported from an ASF skeleton")
+
+    # a library clip that is not there, or a range outside the clip
+    settings.query_source = "CLIP"
+    settings.query_clip = "99_99"
+    fails(bpy.ops.motion_index.search, "clip 99_99 is not in the library")
+    settings.query_clip = "35_01"
+    settings.query_start, settings.query_end = 300, 9000
+    fails(bpy.ops.motion_index.search, "outside clip 35_01")
+
+
+def test_result_operators_need_results(registered, small_library, small_cache, amc_path):
+    settings = fresh(small_library, small_cache)
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    for op in (bpy.ops.motion_index.preview, bpy.ops.motion_index.splice, bpy.ops.motion_index.stop_preview,
+               bpy.ops.motion_index.import_result, bpy.ops.motion_index.clear_results,
+               bpy.ops.motion_index.cancel_build):
+        assert not op.poll(), op
+    arm = import_clip(amc_path("35_01"))
+    settings.query_source = "ACTION"
+    settings.top_k = 2
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    assert len(settings.results) == 2 and settings.results_index == -1
+    fails(bpy.ops.motion_index.preview, "No result number 8", index=7)
+    fails(bpy.ops.motion_index.splice, "Choose a result", index=-1)
+    # splicing onto the results armature is refused
+    settings.splice_target = settings.results_object
+    fails(bpy.ops.motion_index.splice, "results armature", index=0)
+    # a result whose track was deleted by the user
+    settings.splice_target = arm
+    res = settings.results_object
+    res.animation_data.nla_tracks.remove(res.animation_data.nla_tracks[settings.results[1].track_name])
+    fails(bpy.ops.motion_index.splice, "has no NLA track", index=1)
+    fails(bpy.ops.motion_index.preview, "has no NLA track", index=1)
+    # an upper-body splice keeps only the upper body's channels (and leaves the root alone)
+    from motion_index.indexers.body_parts import PARTS
+    from motion_index.operators import anim_compat as ac
+    from motion_index.operators.root_motion import bone_of
+    settings.splice_part = "upper"
+    assert bpy.ops.motion_index.splice(index=0) == {"FINISHED"}
+    spliced = arm.animation_data.nla_tracks[-1].strips[0].action
+    bones = {bone_of(fc.data_path) for fc in ac.fcurves(spliced)}
+    assert bones and bones <= set(PARTS["upper"]) and "root" not in bones
+    # an unknown technique parameter value is reported by the technique
+    settings.params_features.mode = "telepathy"
+    fails(bpy.ops.motion_index.build_index, "features: mode must be exact, fuzzy or ranked")

@@ -251,7 +251,8 @@ def test_comments_and_blank_lines_anywhere_change_nothing(cmu):
     assert np.array_equal(a.frames, b.frames)
     for name in a.channels:
         assert np.array_equal(a.channels[name], b.channels[name])
+    bad = noisy.replace(b"rtibia", b"rtibiaX", 1)
     with pytest.raises(AcclaimError) as err:
-        parse_amc(noisy.replace(b"rtibia", b"rtibiaX", 1), skel, "noisy.amc")
-    lines = noisy.decode("latin-1").splitlines()
+        parse_amc(bad, skel, "noisy.amc")
+    lines = bad.decode("latin-1").splitlines()
     assert lines[err.value.line - 1].startswith("rtibiaX")

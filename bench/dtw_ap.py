@@ -72,12 +72,36 @@ def best_threshold(rows):
     return best
 
 
+def fit_whole(tech, labels, clips, datas, queries):
+    """Rows [GC, vertical/p, horizontal/p, p/n, 1] of every (query, clip) whole-clip alignment,
+    the least-squares fit to 0 (relevant) / 100 (not), set on ``tech`` for the evaluation."""
+    from motion_index.indexers.dtw import dtw, whole_row
+    names = list(datas)
+    idx, w = tech._joints(names and datas[names[0]].joint_names, None)
+    A, rel = [], []
+    for q in queries:
+        qd = motion_data(clips[q.clip], 30, q.start, q.end)
+        for n in names:
+            if n == q.clip:
+                continue
+            feats = tech.features(datas[n])
+            cost, path = dtw(tech.plain_cost(qd, feats, idx, w, False), subsequence=False)
+            A.append(whole_row(cost, path))
+            rel.append(q.cls in labels[n].classes)
+    from motion_index.indexers.dtw import fit_warp_regression
+    x = fit_warp_regression(A, rel)
+    print("whole-clip regression coefficients x =", np.array2string(x, precision=5, separator=", "))
+    tech.whole_coefficients = x
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("name")
     ap.add_argument("params", nargs="*", help="key=value technique parameters")
     ap.add_argument("--thresholds", action="store_true", help="print the F1-best global threshold")
     ap.add_argument("--joints", default=None)
+    ap.add_argument("--fit-whole", action="store_true",
+                    help="whole-clip mode: fit the thesis's warp regression (section 4.1) and print it")
     args = ap.parse_args(argv)
     params = {}
     for kv in args.params:
@@ -86,12 +110,16 @@ def main(argv=None):
             params[k] = ast.literal_eval(v)
         except (ValueError, SyntaxError):
             params[k] = v
+    if args.fit_whole:
+        params["mode"] = "whole"
     tech = technique(args.name, **params)
     t0 = time.perf_counter()
     labels, clips = load_library()
     datas = {n: motion_data(c) for n, c in clips.items()}
     queries = read_queries(DATA / "queries.tsv")
     print(f"{len(clips)} clips loaded in {time.perf_counter() - t0:.1f} s; {tech.name} {tech.params}")
+    if args.fit_whole:
+        fit_whole(tech, labels, clips, datas, queries)
     m, r, rows = evaluate(tech, labels, clips, datas, queries, joints=args.joints)
     print(f"mean AP {m:.3f} (random {r:.3f}) over queries with relevant clips")
     if args.thresholds:

@@ -16,6 +16,7 @@ dependencies: `make bench-deps`), and their costs are compared.
 """
 
 import argparse
+import ast
 import json
 import os
 import pathlib
@@ -126,9 +127,9 @@ def peak_mb():
 
 # ---------------------------------------------------------------------------- one technique
 
-def run_technique(name, frames, nq, check):
+def run_technique(name, frames, nq, check, params=None):
     try:
-        tech = technique(name)
+        tech = technique(name, **(params or {}))
     except ValueError as e:
         return {"name": name, "missing": str(e)}
     sources = source_clips()
@@ -221,8 +222,9 @@ def run_compare(frames, nq, skip):
             try:
                 from dtaidistance.subsequence.dtw import subsequence_alignment
                 t = time.perf_counter()
-                res = sorted((float(subsequence_alignment(q64, f.astype(np.float64), penalty=0.0, use_c=True)
-                                    .best_match().distance), k) for k, f in enumerate(feats))
+                # the raw matching function (best_match() adds a minimum match length)
+                res = sorted((float(np.min(subsequence_alignment(q64, f.astype(np.float64), penalty=0.0, use_c=True)
+                                           .matching_function()) * len(q64)), k) for k, f in enumerate(feats))
                 row["dtai_s"] = time.perf_counter() - t
                 row["dtai_top"] = res[:10]
             except ImportError as e:
@@ -237,7 +239,7 @@ def run_compare(frames, nq, skip):
 def child(args, what):
     cmd = [sys.executable, __file__, "--frames", str(args.frames), "--queries", str(args.queries),
            "--one", what] + (["--no-check"] if args.no_check else []) + (["--skip", args.skip] if args.skip else []) \
-        + (["--compare-queries", str(args.compare_queries)])
+        + (["--compare-queries", str(args.compare_queries)]) + sum((["--params", p] for p in args.params), [])
     try:
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
     except subprocess.TimeoutExpired:
@@ -260,7 +262,9 @@ def main(argv=None):
     ap.add_argument("--techniques", default=",".join(TECHNIQUES))
     ap.add_argument("--skip", default="", help="comma list among: compare, tslearn, dtaidistance")
     ap.add_argument("--no-check", action="store_true", help="skip the exactness check against the plain search")
-    ap.add_argument("--timeout", type=float, default=900.0, help="seconds allowed per technique")
+    ap.add_argument("--timeout", type=float, default=300.0, help="seconds allowed per technique")
+    ap.add_argument("--params", action="append", default=[],
+                    help="technique parameters, e.g. dtw_3d:rho=0 (repeatable)")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     skip = set(filter(None, args.skip.split(",")))
@@ -268,7 +272,16 @@ def main(argv=None):
         if args.one == "compare":
             res = run_compare(args.frames, args.compare_queries, skip)
         else:
-            res = run_technique(args.one, args.frames, args.queries, not args.no_check)
+            params = {}
+            for spec in args.params:
+                tname, _, kv = spec.partition(":")
+                if tname == args.one:
+                    k, _, v = kv.partition("=")
+                    try:
+                        params[k] = ast.literal_eval(v)
+                    except (ValueError, SyntaxError):
+                        params[k] = v
+            res = run_technique(args.one, args.frames, args.queries, not args.no_check, params)
         print(json.dumps(res))
         return 0
 
@@ -278,6 +291,8 @@ def main(argv=None):
     hdr = f"{'technique':10s} {'frames':>9s} {'clips':>6s} {'build s':>8s} {'frames/s':>10s} {'peak MB':>8s} {'query s (median)':>17s} {'exact top 10':>13s}"
     print(hdr)
     print("-" * len(hdr))
+    if args.params:
+        print("parameters: " + ", ".join(args.params))
     for name in args.techniques.split(","):
         r = child(args, name)
         if "missing" in r:
@@ -287,7 +302,7 @@ def main(argv=None):
             print(f"{name:10s} failed: {r['error'][:100]}")
             continue
         ex = {None: "n/a", True: "yes", False: "NO"}[r["exact"]]
-        print(f"{name:10s} {r['frames']:9,d} {r['clips']:6d} {r['build_s'] + r['prepare_s']:8.1f} {r['fps']:10,.0f} "
+        print(f"{name[:10]:10s} {r['frames']:9,d} {r['clips']:6d} {r['build_s'] + r['prepare_s']:8.1f} {r['fps']:10,.0f} "
               f"{r['peak_mb']:8.0f} {r['query_median_s']:17.3f} {ex:>13s}")
         sys.stdout.flush()
     if "compare" in skip:

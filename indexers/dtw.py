@@ -206,32 +206,51 @@ class Blocks:
         lens = np.array([lengths[k] for k in group])
         self.blocks.append((np.array(group), lens, width, ops))
 
+    def attach_bounds(self, fn):
+        """Add to every block the bound operands ``fn(ops)`` (rows as the block's)."""
+        self.blocks = [b[:4] + (bound_operands(fn(b[3])),) for b in self.blocks]
+
     @property
     def nbytes(self):
-        return sum(o.nbytes for b in self.blocks for o in b[3])
+        return sum(o.nbytes for b in self.blocks for o in b[3]) + sum(b[4].nbytes for b in self.blocks if len(b) > 4)
 
 
-def subsequence_search(blocks, local_cost, n, top=10, pad_cost=1e4, tolerance=1e-3, slack=0.0):
+def subsequence_search(blocks, local_cost, n, top=10, pad_cost=1e4, tolerance=1e-3, slack=0.0,
+                       clip_bounds=None):
     """Subsequence DTW of an n-frame query over every clip of ``blocks``.
 
-    ``local_cost(ops)`` returns the (n, clips * width) float32 local costs of a block. Returns
-    {clip index: (cost, end column)} for every clip when ``top`` is None, else for the clips that
-    may be among the ``top`` best (each skipped clip provably costs more than the top-th best:
-    its lower bound sum_i min_j C[i, j] or a partial row minimum already exceeds it). ``slack``
-    bounds the float32 error of a path cost: clips within twice that (and a relative
-    ``tolerance``) of the top-th best are kept for exact rescoring."""
+    ``local_cost(ops)`` returns the (n, clips * width) float32 local costs of a block's operands.
+    Returns {clip index: (cost, end column)} for every clip when ``top`` is None, else for the
+    clips that may be among the ``top`` best. A clip is skipped only when it provably costs more
+    than the top-th best found so far: by ``clip_bounds`` (one array per block of lower bounds
+    on each clip's DTW cost, computed without its local costs; blocks are visited in the order of
+    their smallest bound), by sum_i min_j C[i, j], or by a partial row minimum (rows of
+    subsequence DTW never get cheaper). ``slack`` bounds the float32 error of a path cost: clips
+    within twice that (and a relative ``tolerance``) of the top-th best are kept for exact
+    rescoring."""
     best = []                                   # max-heap (negated) of the top costs so far
     out = {}
 
     def bound():
         return -best[0] * (1 + tolerance) + 2 * slack + 1e-6 if top is not None and len(best) >= top else INF
 
-    for idx, lens, width, ops in blocks.blocks:
+    order = range(len(blocks.blocks))
+    if clip_bounds is not None and top is not None:
+        order = np.argsort([b.min() for b in clip_bounds], kind="stable")
+    for b in order:
+        idx, lens, width, ops = blocks.blocks[b][:4]
+        limit = bound()
+        if clip_bounds is not None and np.isfinite(limit):
+            keep = np.nonzero(clip_bounds[b] < limit)[0]
+            if not len(keep):
+                continue
+            if len(keep) < len(idx):
+                ops = tuple(o.reshape(len(idx), width, -1)[keep].reshape(len(keep) * width, -1) for o in ops)
+                idx, lens = idx[keep], lens[keep]
         c = local_cost(ops).reshape(n, len(idx), width)
         pad = np.arange(width)[None, :] >= lens[:, None]
         if pad.any():
             c[:, pad] = pad_cost
-        limit = bound()
         if np.isfinite(limit):
             lower = c.min(axis=2).sum(axis=0)
             keep = np.nonzero(lower < limit)[0]
@@ -267,6 +286,42 @@ def subsequence_search(blocks, local_cost, n, top=10, pad_cost=1e4, tolerance=1e
     return out
 
 
+def projection_basis(rows, rank):
+    """Orthonormal (d, rank) basis of the leading principal directions of ``rows`` (any
+    orthonormal basis gives a valid lower bound ||P (x - y)|| <= ||x - y||; principal directions
+    make it tight)."""
+    x = np.asarray(rows, np.float64)
+    x = x - x.mean(axis=0)
+    vals, vecs = np.linalg.eigh(x.T @ x)
+    return vecs[:, ::-1][:, :rank].astype(np.float32)
+
+
+def bound_operands(f):
+    """Right operand [f, 1, |f|^2] so that [-2 g, |g|^2, 1] @ it.T = |g - f|^2 in one product."""
+    f = np.asarray(f, np.float32)
+    sq = np.einsum("ij,ij->i", f.astype(np.float64), f.astype(np.float64))[:, None]
+    return np.concatenate([f, np.ones((len(f), 1), np.float32), sq.astype(np.float32)], axis=1)
+
+
+def bound_query(g):
+    g = np.asarray(g, np.float32)
+    sq = np.einsum("ij,ij->i", g.astype(np.float64), g.astype(np.float64))[:, None]
+    return np.concatenate([-2.0 * g, sq.astype(np.float32), np.ones((len(g), 1), np.float32)], axis=1)
+
+
+def clip_lower_bounds(blocks, left, to_cost, n):
+    """Per block, a lower bound on each clip's subsequence DTW cost: sum over query rows of
+    to_cost(min over the clip's frames of |g_i - f_j|^2), from the blocks' bound operands."""
+    out = []
+    for idx, lens, width, ops, right in blocks.blocks:
+        v = np.matmul(left, right.T).reshape(n, len(idx), width)
+        pad = np.arange(width)[None, :] >= lens[:, None]
+        if pad.any():
+            v[:, pad] = np.inf
+        out.append(to_cost(np.maximum(v.min(axis=2), 0.0)).sum(axis=0))
+    return out
+
+
 # ---------------------------------------------------------------------------- technique base
 
 class DTWTechnique(Technique):
@@ -289,7 +344,18 @@ class DTWTechnique(Technique):
 
     def _joints(self, names, joints):
         idx = self.joint_indices_for(names, joints)
-        return np.asarray(idx), self.joint_weights([names[i] for i in idx])
+        self._selected = [names[i] for i in idx]
+        return np.asarray(idx), self.joint_weights(self._selected)
+
+    def query_indices(self, qdata, idx):
+        """Columns of the query's arrays for the selected library joints (matched by name)."""
+        names = getattr(self, "_selected", None)
+        if names is None or len(names) != len(idx):
+            return idx
+        missing = [n for n in names if n not in qdata.joint_names]
+        if missing:
+            raise ValueError(f"{self.name}: the query has no joint(s) {', '.join(missing)}")
+        return np.array([qdata.joint_names.index(n) for n in names])
 
     def joint_indices_for(self, names, joints):
         from .body_parts import resolve_joints
@@ -305,6 +371,11 @@ class DTWTechnique(Technique):
         idx, w = self._joints(names, joints)
         lengths = [self._length(e) for e in entries]
         blocks = Blocks(lengths, lambda k: self.library_operands(entries[k].features, idx, w))
+        self._bound_weights = w
+        sample = np.concatenate([self.bound_rows(b[3])[:: max(1, sum(lengths) // 20000)] for b in blocks.blocks])
+        self._basis = projection_basis(sample, self.bound_rank)
+        blocks.attach_bounds(lambda ops: self.bound_features(ops, self._basis))
+        blocks.basis = self._basis
         self._prepared = {key: (entries, blocks)}
         return blocks
 
@@ -328,8 +399,12 @@ class DTWTechnique(Technique):
         variants = self.query_variants(query.data, names, idx, w)
         n = variants[0][1]
         found = {}
+        slack = n * self.cell_error(blocks, variants)
         for local_cost, _, tag in variants:
-            res = subsequence_search(blocks, local_cost, n, top, slack=n * self.cell_error(blocks, variants))
+            lb = clip_lower_bounds(blocks, bound_query(self.bound_features(local_cost.ops, blocks.basis)),
+                                   self.bound_to_cost, n)
+            lb = [np.maximum(b - slack, 0.0) for b in lb]
+            res = subsequence_search(blocks, local_cost, n, top, slack=slack, clip_bounds=lb)
             for k, (cost, end) in res.items():
                 if k not in found or cost < found[k][0]:
                     found[k] = (cost, end, tag)

@@ -32,8 +32,12 @@ class DTW3D(DTWTechnique):
     title = "DTW, 3-D point cloud distance"
     defaults = {"mode": "subsequence", "band": None, "rho": 1, "mirror": False, "normalise_size": True}
     default_joints = CLOUD_JOINTS
-    threshold = 0.120            # normalised cost: mean RMS distance in meters per query frame
-    whole_coefficients = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
+    # Global threshold on the normalised cost (mean RMS distance in meters per query frame), the
+    # F1-best over all (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds).
+    threshold = 0.095
+    # Whole-clip mode: the thesis's regression (section 4.1) fitted on the same pairs
+    # (bench/dtw_ap.py dtw_3d --fit-whole), threshold (Y+ + Y-) / 2 as in the thesis.
+    whole_coefficients = np.array([116.04494, 38.9434, 9.60839, 0.2427, 44.97548])
     whole_threshold = 50.0
 
     def features(self, data):
@@ -44,6 +48,9 @@ class DTW3D(DTWTechnique):
 
     def joint_weights(self, names):
         return np.full(len(names), 1.0 / len(names))
+
+    def _query_clouds(self, qdata, idx, mirror):
+        return self._clouds(self._query_positions(qdata, mirror), self.query_indices(qdata, idx))
 
     def _clouds(self, positions, idx):
         return lc.window_clouds(np.asarray(positions, np.float64)[:, idx], self.params["rho"])
@@ -63,12 +70,30 @@ class DTW3D(DTWTechnique):
         cw = lc.cloud_weights(w, self.params["rho"])
         out = []
         for mirror in ((False, True) if self.params["mirror"] else (False,)):
-            hor, ver = lc.cloud_operands(self._clouds(self._query_positions(qdata, mirror), idx), cw, Z0)
+            hor, ver = lc.cloud_operands(self._query_clouds(qdata, idx, mirror), cw, Z0)
             lh, lv = lc.cloud_query_operands(hor, ver)
             cost = (lambda ops, lh=lh, lv=lv: lc.cloud_distance_from_operands(lh, lv, ops[0], ops[1]))
             cost.spread = float(ver[:, -1].max())
+            cost.ops = (hor, ver)
             out.append((cost, len(hor), mirror))
         return out
+
+    bound_rank = 12
+
+    def bound_rows(self, ops):
+        k = ops[0].shape[1] // 2
+        return ops[1][:, :k]
+
+    def bound_features(self, ops, basis):
+        """[|h|, P z]: the squared distance is |h|^2 + |h'|^2 - 2 |sum w conj(u) u'| + |z - z'|^2
+        >= (|h| - |h'|)^2 + |P (z - z')|^2 (h the centred ground-plane part, z = sqrt(w) heights)."""
+        hor, ver = ops
+        k = hor.shape[1] // 2
+        radius = np.sqrt(np.einsum("ij,ij->i", hor.astype(np.float64), hor.astype(np.float64)))
+        return np.concatenate([radius[:, None].astype(np.float32), ver[:, :k] @ basis], axis=1)
+
+    def bound_to_cost(self, v):
+        return np.sqrt(v)
 
     def cell_error(self, blocks, variants):
         """|sqrt(d) - sqrt(d')| <= sqrt(|d - d'|), and the float32 error of d = P + P' - 2 zz -
@@ -80,7 +105,7 @@ class DTW3D(DTWTechnique):
     def plain_cost(self, qdata, features, idx, w, mirror):
         """float64 closed-form costs for every pair (vectorised over pairs, not via BLAS)."""
         cw = lc.cloud_weights(w, self.params["rho"])
-        return cloud_distance_f64(self._clouds(self._query_positions(qdata, mirror), idx),
+        return cloud_distance_f64(self._query_clouds(qdata, idx, mirror),
                                   self._clouds(features["positions"], idx), cw)
 
 
@@ -98,21 +123,23 @@ def body_scale(data):
 
 
 def cloud_distance_f64(ca, cb, w):
-    """Closed-form point cloud distance in float64 from centred coordinates (n, K, 3) x (m, K, 3)."""
+    """Closed-form point cloud distance in float64 from centred coordinates, (n, K, 3) x (m, K, 3):
+    sqrt(P + P' - 2 sum w z z' - 2 sqrt(a^2 + b^2)) with a, b the weighted dot and cross sums of
+    the ground-plane coordinates (the plain reference of the fast float32 products)."""
     w = lc.normalise_weights(w)
-    ca, cb = np.asarray(ca, np.float64), np.asarray(cb, np.float64)
 
-    def centred(c):
-        cen = c[:, :, :2].transpose(0, 2, 1) @ w                # (F, 2)
-        h = c[:, :, :2] - cen[:, None, :]
-        spread = np.einsum("k,fkd->f", w, h ** 2) + np.einsum("k,fk->f", w, c[:, :, 2] ** 2)
-        return h, c[:, :, 2], spread
+    def parts(c):
+        c = np.asarray(c, np.float64)
+        x, y, z = (np.ascontiguousarray(c[:, :, d]) for d in range(3))
+        x -= (x @ w)[:, None]
+        y -= (y @ w)[:, None]
+        return x, y, z, (x * x + y * y + z * z) @ w
 
-    ha, za, pa = centred(ca)
-    hb, zb, pb = centred(cb)
-    wa = ha * w[None, :, None]
-    a = wa[:, :, 0] @ hb[:, :, 0].T + wa[:, :, 1] @ hb[:, :, 1].T
-    b = wa[:, :, 0] @ hb[:, :, 1].T - wa[:, :, 1] @ hb[:, :, 0].T
+    xa, ya, za, pa = parts(ca)
+    xb, yb, zb, pb = parts(cb)
+    xw, yw = xa * w, ya * w
+    a = xw @ xb.T + yw @ yb.T
+    b = xw @ yb.T - yw @ xb.T
     zz = (za * w) @ zb.T
-    d = pa[:, None] + pb[None, :] - 2 * zz - 2 * np.hypot(a, b)
+    d = pa[:, None] + pb[None, :] - 2 * zz - 2 * np.sqrt(a * a + b * b)
     return np.sqrt(np.maximum(d, 0.0))

@@ -95,17 +95,20 @@ class DTWQuat(DTWTechnique):
     title = "DTW, quaternion distance"
     defaults = {"mode": "subsequence", "band": None, "distance": "rms_chordal", "mirror": False}
     default_joints = QUAT_JOINTS
-    threshold = 0.040            # normalised chordal cost (mean local cost per query frame)
-    threshold_geodesic = 0.120
-    whole_coefficients = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
+    # One global threshold per distance on the normalised cost (DTW cost / query frames), the
+    # F1-best over all 7 x 94 (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds).
+    THRESHOLDS = {"rms_chordal": 0.154, "chordal": 0.029, "geodesic": 0.074}
+    threshold = THRESHOLDS["rms_chordal"]
+    # Whole-clip mode: the thesis's regression (section 4.1) fitted on the same pairs
+    # (bench/dtw_ap.py dtw_quat --fit-whole), threshold (Y+ + Y-) / 2 as in the thesis.
+    whole_coefficients = np.array([272.71333, 53.7207, 16.02773, 0.59743, 2.08339])
     whole_threshold = 50.0
 
     def __init__(self, **params):
         super().__init__(**params)
         if self.params["distance"] not in DISTANCES:
             raise ValueError(f"dtw_quat: distance must be one of {', '.join(DISTANCES)}, not {self.params['distance']!r}")
-        if self.params["distance"] == "geodesic":
-            self.threshold = self.threshold_geodesic
+        self.threshold = self.THRESHOLDS[self.params["distance"]]
 
     def features(self, data):
         return {"quat": relative_rotations(data.world, data.joint_names).astype(np.float32),
@@ -116,7 +119,7 @@ class DTWQuat(DTWTechnique):
 
     def _query_quats(self, qdata, idx, mirror):
         world = mirror_world(qdata.world, qdata.joint_names) if mirror else qdata.world
-        return relative_rotations(world, qdata.joint_names)[:, idx]
+        return relative_rotations(world, qdata.joint_names)[:, self.query_indices(qdata, idx)]
 
     def library_operands(self, features, idx, w):
         q = np.asarray(features["quat"])[:, idx]
@@ -137,8 +140,33 @@ class DTWQuat(DTWTechnique):
             else:
                 qq = q.astype(np.float32)
                 cost = (lambda ops, qq=qq: lc.geodesic(qq, ops[0].reshape(len(ops[0]), -1, 4), w))
+            cost.ops = ((lc.quat_embedding(q, w) if self.params["distance"] != "geodesic"
+                         else np.ascontiguousarray(q.reshape(len(q), -1), dtype=np.float32)),)
+            cost.weights = w
             out.append((cost, len(q), mirror))
         return out
+
+    bound_rank = 16
+
+    def bound_rows(self, ops, weights=None):
+        """The weighted embeddings e of the operands (geodesic operands hold raw quaternions)."""
+        if self.params["distance"] != "geodesic":
+            return ops[0]
+        q = ops[0]
+        n_j = q.shape[1] // 4
+        w = self._bound_weights if weights is None else weights
+        return lc.quat_embedding(q.reshape(len(q), n_j, 4), w)
+
+    def bound_features(self, ops, basis):
+        """Projection of the weighted embedding e: |P (e - e')|^2 <= |e - e'|^2 = 2 chordal."""
+        return self.bound_rows(ops) @ basis
+
+    def bound_to_cost(self, v):
+        """Lower bound of the local cost from v <= |e - e'|^2 = 2 sum w sin^2 theta; the geodesic
+        cost 2/pi theta is >= sin^2 theta too."""
+        if self.params["distance"] == "rms_chordal":
+            return np.sqrt(v / 2.0)
+        return v / 2.0
 
     def plain_cost(self, qdata, features, idx, w, mirror):
         q = self._query_quats(qdata, idx, mirror)

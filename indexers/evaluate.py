@@ -55,6 +55,30 @@ def average_precision(relevant_in_rank_order):
     return float(np.mean(hits[r] / ranks[r]))
 
 
+def tie_aware_average_precision(scores, relevant):
+    """Expected AP when items of equal score come in random order (McSherry and Najork 2008).
+
+    ``scores`` and ``relevant`` are in rank order; equal scores form one tied group. Without ties
+    this equals :func:`average_precision`; a technique that cannot tell clips apart gets no credit
+    from the order they happen to be listed in."""
+    r = np.asarray(relevant, dtype=bool)
+    total = int(r.sum())
+    if total == 0:
+        return None
+    s = np.asarray(scores, dtype=np.float64)
+    cut = np.nonzero(np.diff(s) != 0)[0] + 1
+    ap, n_before, r_before = 0.0, 0, 0
+    for group in np.split(np.arange(len(s)), cut):
+        n, k = len(group), int(r[group].sum())
+        if k:
+            j = np.arange(1, n + 1)
+            within = (j - 1) * (k - 1) / (n - 1) if n > 1 else np.zeros(1)
+            ap += float(np.sum(k / n * (r_before + 1 + within) / (n_before + j)))
+        n_before += n
+        r_before += k
+    return ap / total
+
+
 def random_average_precision(n, relevant):
     """Exact expected AP of a uniformly random ranking of ``n`` items, ``relevant`` of them relevant.
 
@@ -75,7 +99,8 @@ def score_ranking(matches, classes_of, cls, own_clip=""):
     relevant = [cls in classes_of[m.clip] for m in ranked]
     decisions = [bool(m.match) for m in ranked]
     out = decision_measures(decisions, relevant)
-    out["ap"] = average_precision(relevant)
+    scores = [getattr(m, "score", k) for k, m in enumerate(ranked)]  # no score: every rank distinct
+    out["ap"] = tie_aware_average_precision(scores, relevant)
     out["random_ap"] = random_average_precision(len(ranked), sum(relevant))
     out["ranked"] = len(ranked)
     out["relevant"] = int(sum(relevant))

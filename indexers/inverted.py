@@ -52,6 +52,145 @@ def _bits(codes, n):
     return ((np.asarray(codes, dtype=np.uint64)[:, None] >> shifts) & np.uint64(1)).astype(np.float64)
 
 
+_POPCOUNT16 = (_POPCOUNT8[:, None] + _POPCOUNT8[None, :]).reshape(-1)  # index = high byte * 256 + low
+
+
+def hamming(query, codes, mask):
+    """(N, m) uint8 Hamming distances on the bits of ``mask`` between query codes and library
+    codes: XOR, then a 16-bit popcount table per 16-bit chunk in use."""
+    x = (np.asarray(query, dtype=np.uint64)[:, None] ^ np.asarray(codes, dtype=np.uint64)[None, :]) & np.uint64(mask)
+    chunks = np.ascontiguousarray(x, dtype="<u8").view("<u2").reshape(x.shape + (4,))
+    out = _POPCOUNT16[chunks[..., 0]]
+    for k in range(1, max(1, (int(mask).bit_length() + 15) // 16)):
+        out += _POPCOUNT16[chunks[..., k]]
+    return out
+
+
+def _weighted(bits, weights):
+    """Float costs: bits, times a per-row weight when given (the same products on every path)."""
+    cost = bits.astype(np.float64)
+    if weights is not None:
+        cost *= np.asarray(weights, dtype=np.float64)[:, None]
+    return cost
+
+
+_BALLS = {}
+
+
+def hamming_ball(mask, limit=2500):
+    """XOR patterns of up to R of the mask's bits and their weights, R the largest radius whose
+    ball holds at most ``limit`` codes (at least 1). Cached per mask."""
+    mask = int(mask)
+    if (mask, limit) not in _BALLS:
+        from itertools import combinations
+        from math import comb
+        bits = [1 << b for b in range(64) if (mask >> b) & 1]
+        radius, size = 0, 1
+        while radius < len(bits) and (size + comb(len(bits), radius + 1) <= limit or radius == 0):
+            radius += 1
+            size += comb(len(bits), radius)
+        pats, rad = [0], [0]
+        for r in range(1, radius + 1):
+            for c in combinations(bits, r):
+                pats.append(sum(c))
+                rad.append(r)
+        _BALLS[mask, limit] = (np.array(pats, dtype=np.uint64), np.array(rad, dtype=np.uint8), radius)
+    return _BALLS[mask, limit]
+
+
+def _dtw_groups(row_cost, n_q, first, cmax):
+    """Last row of the subsequence-DTW accumulated cost over columns split into groups (``first``
+    marks each group's first column; a path never crosses groups) and the column where each best
+    path starts. ``row_cost(i)`` gives query row i's float costs over the columns; ``cmax`` bounds
+    them. Steps (1,0), (0,1), (1,1); one numpy pass per query row."""
+    m = len(first)
+    idx = np.arange(m)
+    starts = np.flatnonzero(first)
+    longest = int(np.diff(np.append(starts, m)).max())
+    big = 4.0 * (n_q + longest + 1) * max(1.0, float(cmax))  # > any in-group spread
+    offset = (np.cumsum(first) - 1) * big  # makes one running minimum restart at every group
+    prev = np.array(row_cost(0), dtype=np.float64)
+    pstart = idx.copy()
+    left = np.empty(m)
+    lstart = np.zeros(m, dtype=np.int64)
+    for i in range(1, n_q):
+        d = row_cost(i)
+        # a_j = min(c[i-1, j-1], c[i-1, j]), no diagonal step into a group's first column
+        left[1:] = prev[:-1]
+        left[first] = np.inf
+        lstart[1:] = pstart[:-1]
+        use_left = left < prev
+        a = np.where(use_left, left, prev)
+        astart = np.where(use_left, lstart, pstart)
+        # c[i, j] = S_j + min over k <= j in the group of (a_k - S_(k-1)), S the running sum of d
+        s = np.cumsum(d)
+        v = a - s + d - offset
+        run = np.minimum.accumulate(v)
+        arg = np.maximum.accumulate(np.where(v <= run, idx, 0))
+        prev = a[arg] + (s - s[arg] + d[arg])  # recomputed without the offsets
+        pstart = astart[arg]
+    return prev, pstart
+
+
+def _dtw_abandoning(cost, first, cmax, rest, can):
+    """:func:`_dtw_groups` on a (N, m) cost matrix with early abandoning: after each row i an
+    island (group) g is dropped unless ``can(b, g)`` for b its cheapest accumulated cost plus
+    ``rest[i, g]`` (a lower bound of the later rows' costs). The surviving islands' results are
+    those of the full computation. Returns (surviving column positions, final costs, start
+    positions)."""
+    n_q, m = cost.shape
+    pos = np.arange(m)
+    island = np.cumsum(first) - 1
+    starts = np.flatnonzero(first)
+    longest = int(np.diff(np.append(starts, m)).max())
+    big = 4.0 * (n_q + longest + 1) * max(1.0, float(cmax))
+    prev = cost[0].copy()
+    pstart = pos.copy()
+    fst = first.copy()
+    for i in range(n_q):
+        if i:
+            d = cost[i][pos] if len(pos) < m else cost[i]
+            idx = np.arange(len(pos))
+            left = np.empty(len(pos))
+            left[1:] = prev[:-1]
+            left[fst] = np.inf
+            lstart = np.empty(len(pos), dtype=np.int64)
+            lstart[1:] = pstart[:-1]
+            use_left = left < prev
+            a = np.where(use_left, left, prev)
+            astart = np.where(use_left, lstart, pstart)
+            s = np.cumsum(d)
+            v = a - s + d - (np.cumsum(fst) - 1) * big
+            run = np.minimum.accumulate(v)
+            arg = np.maximum.accumulate(np.where(v <= run, idx, 0))
+            prev = a[arg] + (s - s[arg] + d[arg])
+            pstart = astart[arg]
+        if i < n_q - 1:
+            at = np.flatnonzero(fst)
+            g = island[pos[at]]
+            ok = can(np.minimum.reduceat(prev, at) + rest[i, g], g)
+            if not ok.all():
+                if not ok.any():
+                    return pos[:0], prev[:0], pstart[:0]
+                keep = np.repeat(ok, np.diff(np.append(at, len(pos))))
+                pos, prev, pstart, fst = pos[keep], prev[keep], pstart[keep], fst[keep]
+    return pos, prev, pstart
+
+
+def _best_per_clip(final, start, clip, cols, start_cols=None):
+    """Per clip present in ``clip`` (non-decreasing): (clip, best final cost, first segment, last
+    segment) of its first column reaching the minimum. ``cols`` maps final's positions to
+    segments, ``start_cols`` (default ``cols``) the start positions."""
+    new = np.r_[True, clip[1:] != clip[:-1]]
+    bounds = np.flatnonzero(new)
+    best = np.minimum.reduceat(final, bounds)
+    run = np.cumsum(new) - 1
+    at = np.flatnonzero(final <= best[run])
+    _, firsts = np.unique(run[at], return_index=True)
+    ends = at[firsts]
+    return clip[ends], final[ends], (cols if start_cols is None else start_cols)[start[ends]], cols[ends]
+
+
 class SegmentIndex:
     """The segment sequences of many clips, concatenated, with their inverted lists.
 
@@ -181,33 +320,23 @@ class SegmentIndex:
             pos = end + 1
         return start, end
 
-    def ubits(self, n):
-        """(U, n) float bits of the distinct codes, computed once per n."""
-        if getattr(self, "_ubits", None) is None or self._ubits.shape[1] != n:
-            self._ubits = _bits(self.ucodes, n)
-        return self._ubits
-
     # --- ranked ---------------------------------------------------------------------------------
+    def code_bits(self, query, mask, codes):
+        """(N, len(codes)) uint8 number of the mask's bits in which query segment n and each
+        library code differ (16-bit popcount tables)."""
+        return hamming(np.asarray(query, dtype=np.uint64), np.asarray(codes, dtype=np.uint64), mask)
+
     def local_costs(self, query, mask, weights=None):
         """(N, U) fraction of the mask's bits in which query segment n and distinct library code u
         differ, optionally times a per-query-segment weight."""
-        mask = np.uint64(mask)
-        care = max(int(popcount(np.array([mask]))[0]), 1)
-        # mismatches on the mask: |q| + |u & mask| - 2 q.u over the bits, one matrix product
-        top = int(self.ucodes.max()) if len(self.ucodes) else 0
-        u = self.ubits(max(int(mask).bit_length(), top.bit_length(), 1))
-        keep = _bits(np.array([mask]), u.shape[1])[0]
-        q = _bits(query, u.shape[1]) * keep
-        cost = q.sum(axis=1)[:, None] + (u @ keep)[None, :] - 2.0 * (q @ u.T)  # whole numbers
-        if weights is not None:
-            cost = cost * np.asarray(weights, dtype=np.float64)[:, None]
-        return cost / care
+        care = max(int(popcount(np.array([np.uint64(mask)]))[0]), 1)
+        return _weighted(self.code_bits(query, mask, self.ucodes), weights) / care
 
     def dtw(self, query, mask, weights=None, clips=None):
         """Subsequence DTW (open begin and end, steps (1,0), (0,1), (1,1)) of the query's segment
         codes against every clip (or the clip numbers ``clips``) at once. Returns per clip of the
         index (cost / N, first segment, last segment); inf and -1 for clips without segments or
-        not evaluated."""
+        not evaluated. This is the plain full computation the pruned search is checked against."""
         query = np.asarray(query, dtype=np.uint64)
         score = np.full(self.n_clips, np.inf)
         first_seg = np.full(self.n_clips, -1, dtype=np.int64)
@@ -215,61 +344,30 @@ class SegmentIndex:
         if len(self.codes) == 0 or len(query) == 0:
             return score, first_seg, last_seg
         care = max(int(popcount(np.array([np.uint64(mask)]))[0]), 1)
-        cost = self.local_costs(query, mask, weights) * care  # in bits: exact sums when unweighted
+        cost = _weighted(self.code_bits(query, mask, self.ucodes), weights)  # in bits: exact sums when unweighted
         if clips is None:
-            cols = None
+            cols = np.arange(len(self.codes))
         else:
             clips = np.unique(np.asarray(clips, dtype=np.int64))
             cols = _ranges(self.offsets[clips], self.offsets[clips + 1])
-        final, start = self._dtw_columns(cost, cols)
-        final /= len(query) * care
-        cols = np.arange(len(self.codes)) if cols is None else cols
         if len(cols) == 0:
             return score, first_seg, last_seg
-        clip = self.clip[cols]
-        bounds = np.flatnonzero(np.r_[True, clip[1:] != clip[:-1]])
-        best = np.minimum.reduceat(final, bounds)
-        run = np.cumsum(np.r_[True, clip[1:] != clip[:-1]]) - 1
-        at = np.flatnonzero(final <= best[run])
-        _, firsts = np.unique(run[at], return_index=True)
-        ends = at[firsts]
-        score[clip[ends]] = final[ends]
-        last_seg[clip[ends]] = cols[ends]
-        first_seg[clip[ends]] = cols[start[ends]]
+        c, s, f, l = self._dtw_bits(query, cost, cols, self._cmax(mask, weights))
+        score[c], first_seg[c], last_seg[c] = s / (len(query) * care), f, l
         return score, first_seg, last_seg
 
-    def _dtw_columns(self, cost, cols=None):
-        """Last row of the accumulated cost over library columns ``cols`` (all when None, else
-        whole clips in order) and the column (position in cols) where each best path starts."""
-        inv = self.uinverse if cols is None else self.uinverse[cols]
-        first = self.first if cols is None else self.first[cols]
-        clip = self.clip if cols is None else self.clip[cols]
-        n_q, m = cost.shape[0], len(inv)
-        idx = np.arange(m)
-        longest = int(np.max(np.diff(self.offsets)))
-        big = 4.0 * (n_q + longest + 1) * max(1.0, float(cost.max(initial=1.0)))  # > any in-clip spread
-        offset = clip * big  # makes one running minimum restart at every clip
-        prev = cost[0][inv]
-        pstart = idx.copy()
-        left = np.empty(m)
-        lstart = np.zeros(m, dtype=np.int64)
-        for i in range(1, n_q):
-            d = cost[i][inv]
-            # a_j = min(c[i-1, j-1], c[i-1, j]), no diagonal step into a clip's first segment
-            left[1:] = prev[:-1]
-            left[first] = np.inf
-            lstart[1:] = pstart[:-1]
-            use_left = left < prev
-            a = np.where(use_left, left, prev)
-            astart = np.where(use_left, lstart, pstart)
-            # c[i, j] = S_j + min over k <= j in the clip of (a_k - S_(k-1)), S the running sum of d
-            s = np.cumsum(d)
-            v = a - s + d - offset
-            run = np.minimum.accumulate(v)
-            arg = np.maximum.accumulate(np.where(v <= run, idx, 0))
-            prev = a[arg] + (s - s[arg] + d[arg])  # recomputed without the offsets
-            pstart = astart[arg]
-        return prev, pstart
+    def _cmax(self, mask, weights):
+        care = int(popcount(np.array([np.uint64(mask)]))[0])
+        return care * (float(np.max(weights)) if weights is not None and len(weights) else 1.0)
+
+    def _dtw_bits(self, query, cost, cols, cmax):
+        """DTW of whole clips given by their columns ``cols`` (in order), ``cost`` (N, U) per
+        distinct code: (clips, accumulated cost, first segment, last segment)."""
+        inv = self.uinverse[cols]
+        first = self.first[cols].copy()
+        first[0] = True
+        final, start = _dtw_groups(lambda i: cost[i][inv], len(query), first, cmax)
+        return _best_per_clip(final, start, self.clip[cols], cols)
 
     def clip_codes(self):
         """Distinct (clip, code) pairs: (clip numbers, code ids, first pair of each clip)."""
@@ -295,27 +393,165 @@ class SegmentIndex:
         lb[has] = total / len(query)
         return lb
 
+    def codes_clips(self):
+        """Inverted lists at clip level: the clips holding distinct code u are
+        ``clips[bounds[u]:bounds[u + 1]]`` (sorted)."""
+        if getattr(self, "_code_clips", None) is None:
+            pc, pu, _ = self.clip_codes()
+            order = np.argsort(pu, kind="stable")
+            self._code_clips = (pc[order], np.searchsorted(pu[order], np.arange(len(self.ucodes) + 1)))
+        return self._code_clips
+
+    def near_codes(self, query, mask):
+        """Library codes within Hamming distance R of each query code on the mask's bits (R from
+        :func:`hamming_ball`): (query row, distinct code id, distance) triples, and R."""
+        query = np.asarray(query, dtype=np.uint64)
+        pats, rad, radius = hamming_ball(mask)
+        outside = getattr(self, "_outside", None)
+        if outside is None:
+            outside = self._outside = np.bitwise_or.reduce(self.ucodes) if len(self.ucodes) else np.uint64(0)
+        if int(outside) & ~int(mask) or len(pats) * 4 > len(self.ucodes):
+            # library bits outside the mask, or a ball bigger than the library: measure every code
+            bits = hamming(query, self.ucodes, mask)
+            n, u = np.nonzero(bits <= radius)
+            return n, u, bits[n, u], radius
+        cand = query[:, None] ^ pats[None, :]
+        pos = np.minimum(np.searchsorted(self.ucodes, cand), len(self.ucodes) - 1)
+        n, k = np.nonzero(self.ucodes[pos] == cand)
+        return n, pos[n, k], rad[k], radius
+
+    def capped_bounds(self, query, mask, weights=None, near=None):
+        """Per clip (in bits, weighted), a lower bound of its DTW cost found through the inverted
+        lists alone: every query segment n costs at least w_n * min(d_n, R + 1), d_n the smallest
+        distance of n's code to a code of the clip, known exactly up to R. inf for empty clips."""
+        n_q, n_c = len(query), self.n_clips
+        n, u, r, radius = near if near is not None else self.near_codes(query, mask)
+        clips, bounds = self.codes_clips()
+        dist = np.full(n_q * n_c, radius + 1, dtype=np.uint8)
+        for level in range(radius, -1, -1):  # smaller distances overwrite larger ones
+            at = r == level
+            lo, hi = bounds[u[at]], bounds[u[at] + 1]
+            dist[np.repeat(n[at] * n_c, hi - lo) + clips[_ranges(lo, hi)]] = level
+        lb = _weighted(dist.reshape(n_q, n_c), weights).sum(axis=0)
+        lb[self.offsets[1:] == self.offsets[:-1]] = np.inf
+        return lb
+
     def dtw_top(self, query, mask, top, weights=None, batch=None):
-        """The ``top`` best clips by DTW score, evaluating only clips whose lower bound can beat
-        the top-th score found so far. Returns (clip numbers best first, scores, first, last)."""
-        lb = self.lower_bounds(query, mask, weights)
-        order = np.argsort(lb, kind="stable")
-        order = order[np.isfinite(lb[order])]
-        batch = batch or max(4 * top, 32)
-        score = np.full(self.n_clips, np.inf)
-        first = np.full(self.n_clips, -1, dtype=np.int64)
-        last = np.full(self.n_clips, -1, dtype=np.int64)
-        done = 0
-        while done < len(order):
-            chunk = order[done:done + batch]
-            s, f, l = self.dtw(query, mask, weights, clips=chunk)
-            score[chunk], first[chunk], last[chunk] = s[chunk], f[chunk], l[chunk]
-            done += len(chunk)
-            kth = np.sort(score)[min(top, self.n_clips) - 1]
-            rest = order[done:]
-            if len(rest) == 0 or lb[rest[0]] > kth:
-                break
-            batch = int(np.searchsorted(lb[rest], kth, side="right"))  # every clip that may still beat it
-        best = np.argsort(score, kind="stable")[:top]
-        best = best[np.isfinite(score[best])]
-        return best, score[best], first[best], last[best]
+        """The ``top`` best clips by DTW score, exactly as the full computation ranks them (ties by
+        clip number), evaluating only stretches of clips that can hold a path of cost <= K:
+
+        1. bounds from the inverted lists (:meth:`capped_bounds`) give every clip a lower bound;
+           the top-th smallest, K0, is a lower bound of the top-th cost;
+        2. islands at K0 (see :meth:`_islands`): if at least ``top`` clips cost <= K0, done;
+        3. otherwise the ``batch`` clips with the cheapest islands (an island's cost bounds its
+           clip's from above) are evaluated whole; their top-th cost K is an upper bound of the
+           answer's, and islands at K, with early abandoning against K, give every clip that
+           can still enter.
+
+        Returns (clip numbers best first, scores, first segments, last segments)."""
+        query = np.asarray(query, dtype=np.uint64)
+        none = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+        if len(query) == 0 or len(self.codes) == 0 or top <= 0:
+            return none
+        n_q = len(query)
+        care = max(int(popcount(np.array([np.uint64(mask)]))[0]), 1)
+        cmax = self._cmax(mask, weights)
+        w = np.ones(n_q) if weights is None else np.asarray(weights, dtype=np.float64)
+        exact = weights is None  # integer costs compare exactly: ties can be broken by clip number
+
+        def slack(K):
+            return 0.0 if exact else 1e-9 * max(1.0, K)
+
+        def done(c, t, f, l):
+            best = np.lexsort((c, t))[:top]
+            return c[best], t[best] / (n_q * care), f[best], l[best]
+
+        near = self.near_codes(query, mask)
+        lb = self.capped_bounds(query, mask, weights, near)
+        finite = np.flatnonzero(np.isfinite(lb))
+        if len(finite) == 0:
+            return none
+        top = min(top, len(finite))
+        self.last_stats = []
+        K = np.sort(lb[finite])[top - 1]
+        eps = slack(K)
+        c, t, f, l = self._islands(query, mask, w, weights, np.flatnonzero(lb <= K + eps), K, eps, near, cmax)
+        found = t <= K + eps  # below K an island's cost is its clip's exact cost
+        if found.sum() >= top:
+            return done(c[found], t[found], f[found], l[found])
+        # whole-clip DTW of the clips with the cheapest islands (then the lowest bounds)
+        batch = max(batch or top, top)
+        pick = list(c[np.lexsort((c, t))[:batch]])
+        if len(pick) < batch:
+            seen = set(pick)
+            pick += [k for k in finite[np.lexsort((finite, lb[finite]))] if k not in seen][:batch - len(pick)]
+        pick = np.sort(np.array(pick, dtype=np.int64))
+        cols = _ranges(self.offsets[pick], self.offsets[pick + 1])
+        used = np.unique(self.uinverse[cols])
+        cost = np.zeros((n_q, len(self.ucodes)))
+        cost[:, used] = _weighted(hamming(query, self.ucodes[used], mask), weights)
+        c0, t0, f0, l0 = self._dtw_bits(query, cost, cols, cmax)
+        kth = np.lexsort((c0, t0))[top - 1]
+        K, K_clip = t0[kth], (c0[kth] if exact else None)
+        eps = slack(K)
+        cand = np.flatnonzero(lb <= K + eps)
+        cand = cand[~np.isin(cand, c0)]
+        c, t, f, l = self._islands(query, mask, w, weights, cand, K, eps, near, cmax, K_clip)
+        found = t <= K + eps
+        return done(*(np.concatenate([a, b[found]]) for a, b in zip((c0, t0, f0, l0), (c, t, f, l))))
+
+    def _islands(self, query, mask, w, weights, cand, K, eps, near, cmax, K_clip=None):
+        """Islands at K over the clips ``cand``: a segment whose every query row costs more than
+        K cannot lie on a path of cost <= K, so such segments split the clips into islands; an
+        island whose bound (each query row's cheapest segment in it, summed) exceeds K is
+        dropped and DTW runs on the others (with early abandoning when ``K_clip`` is given: then
+        K is an upper bound of the answer, and a clip tying K with a higher number than
+        ``K_clip`` cannot enter either). A clip whose best island costs <= K has that exact cost;
+        any island's cost bounds its clip's from above. Returns per clip with a finished island
+        (clip, best island cost, first segment, last segment)."""
+        n_q = len(query)
+        n, u, r, radius = near
+        empty = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
+        # cheapest row of every distinct code, known up to R from the inverted lists
+        colmin_u = np.full(len(self.ucodes), float(np.min(w)) * (radius + 1))
+        np.minimum.at(colmin_u, u, w[n] * r)
+        cols = _ranges(self.offsets[cand], self.offsets[cand + 1])
+        stats = {"K": K, "clips": len(cand), "columns": len(cols)}
+        self.last_stats.append(stats)
+        cols = cols[colmin_u[self.uinverse[cols]] <= K + eps]
+        stats["near"] = len(cols)
+        if len(cols) == 0:
+            return empty
+        cost = _weighted(hamming(query, self.codes[cols], mask), weights)
+        keep = cost.min(axis=0) <= K + eps
+        cols, cost = cols[keep], cost[:, keep]
+        if len(cols) == 0:
+            return empty
+        first = np.r_[True, (cols[1:] != cols[:-1] + 1) | self.first[cols[1:]]]
+        starts = np.flatnonzero(first)
+        low = np.minimum.reduceat(cost, starts, axis=1)  # (N, islands) cheapest segment per row
+        rest = np.zeros_like(low)
+        rest[:-1] = np.cumsum(low[::-1], axis=0)[::-1][1:]
+        clip = self.clip[cols[starts]]
+
+        def can(bound, clip):
+            if K_clip is None:
+                return bound <= K + eps
+            return (bound < K) | ((bound == K) & (clip < K_clip))
+
+        ok = can(rest[0] + low[0], clip)
+        stats.update(kept=len(cols), islands=len(starts), good_islands=int(ok.sum()))
+        if not ok.any():
+            return empty
+        keep = np.repeat(ok, np.diff(np.append(starts, len(cols))))
+        cols, cost, first, rest, clip = cols[keep], cost[:, keep], first[keep], rest[:, ok], clip[ok]
+        stats["dtw_columns"] = len(cols)
+        if K_clip is None:
+            final, start = _dtw_groups(lambda i: cost[i], n_q, first, cmax)
+            at = np.arange(len(cols))
+        else:
+            at, final, start = _dtw_abandoning(cost, first, cmax, rest, lambda b, g: can(b, clip[g]))
+        stats["finished_columns"] = len(at)
+        if len(at) == 0:
+            return empty
+        return _best_per_clip(final, start, self.clip[cols[at]], cols[at], cols)

@@ -66,12 +66,25 @@ def library_folder(settings):
     return path
 
 
+def mode_params(name, mode):
+    """Technique parameters that select whole-clip or subsequence matching, when it has one
+    (the DTW techniques' ``mode``: "subsequence" | "whole")."""
+    from ..indexers import TECHNIQUES, load_all
+    load_all()
+    defaults = getattr(TECHNIQUES.get(name), "defaults", {})
+    if defaults.get("mode") in ("subsequence", "whole"):
+        return {"mode": "subsequence" if mode == "SUBSEQUENCE" else "whole"}
+    return {}
+
+
 def make_technique(settings, name=None):
+    """The technique as the panel sets it: its parameters plus the whole/subsequence mode."""
     from ..indexers import technique
     from ..ui.properties import technique_params
     name = name or settings.technique
+    params = {**technique_params(settings, name), **mode_params(name, settings.mode)}
     try:
-        return technique(name, **technique_params(settings, name))
+        return technique(name, **params)
     except ValueError as e:
         raise IndexProblem(str(e)) from None
 

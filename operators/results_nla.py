@@ -77,45 +77,49 @@ def _restore_selection(context, active, selected):
         pass
 
 
-def cached_action(path):
-    """An action imported earlier for this clip file (marked as a result), else None."""
+def scene_fps(scene):
+    return scene.render.fps / scene.render.fps_base
+
+
+def cached_action(path, fps):
+    """An action imported earlier for this clip file at this rate (marked as a result), else None."""
     want = _real(path)
     for action in bpy.data.actions:
-        if action.get(RESULT_MARK) and _real(action.get("source_path", "")) == want:
+        if (action.get(RESULT_MARK) and _real(action.get("source_path", "")) == want
+                and abs(float(action.get("frame_rate", 0.0)) - fps) < 1e-6):
             return action
     return None
 
 
 def results_armature(context, settings, path):
-    """The results armature (created from this clip's skeleton on first use)."""
+    """The results armature (created from this clip's skeleton on first use, without an action)."""
     from .importer import import_clips
     obj = settings.results_object
     if obj is not None and obj.name in context.scene.objects and obj.type == "ARMATURE":
         return obj, None
     active, selected = _keep_selection(context)
     try:
-        obj, actions = import_clips(context, find_asf(path), [path], name=RESULTS_NAME)
+        obj, _ = import_clips(context, find_asf(path), [], name=RESULTS_NAME)
     finally:
         _restore_selection(context, active, selected)
     obj[RESULTS_MARK] = True
     settings.results_object = obj
-    action = actions[0]
-    action[RESULT_MARK] = True
-    obj.animation_data.action = None
-    return obj, action
+    return obj, None
 
 
 def import_result_action(context, obj, path):
-    """The action of a clip file for the results armature (imported once, then reused)."""
+    """The action of a clip file for the results armature, at the scene's frame rate so results
+    play in step with the scene (imported once per rate, then reused)."""
     from .importer import import_clips
-    action = cached_action(path)
+    fps = scene_fps(context.scene)
+    action = cached_action(path, fps)
     if action is not None:
         return action
     active, selected = _keep_selection(context)
     adt = obj.animation_data
     before = adt.action if adt else None
     try:
-        _, actions = import_clips(context, find_asf(path), [path], armature=obj)
+        _, actions = import_clips(context, find_asf(path), [path], armature=obj, fps=fps)
     except (AcclaimError, ValueError, OSError) as e:
         raise ResultsError(str(e)) from None
     finally:

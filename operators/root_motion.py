@@ -4,7 +4,8 @@ Used to align results with the query (preview) and a spliced segment with the st
 Everything is in armature space and read straight from the F-curves (no scene evaluation):
 a parentless root bone's pose head is ``head_rest + R_rest @ location`` and its rotation relative to
 rest, in armature axes, is ``R_rest R(pose) R_rest^T``. The heading is the yaw of that rotation
-applied to the armature's forward axis (-Y, the way an imported CMU skeleton faces at rest).
+applied to a horizontal reference axis (-Y); only differences of headings are ever used, so the
+choice of axis does not matter as long as the pelvis stays near upright.
 """
 
 import math

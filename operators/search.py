@@ -121,7 +121,10 @@ def armature_query(context, settings, index):
         raise QueryError(f"The {where} is too short to search ({a1 - a0 + 1} frames)")
     from .importer import clip_from_action
     try:
-        clip = clip_from_action(action, obj, skeleton, a0, a1)
+        # an action keyed by hand has no frame_rate property: it plays at the scene's rate
+        render = context.scene.render
+        fps = float(action.get("frame_rate") or render.fps / render.fps_base)
+        clip = clip_from_action(action, obj, skeleton, a0, a1, fps=fps)
     except ValueError as e:
         raise QueryError(f"Cannot read {where}: {e}") from None
     data = motion_data(clip, INDEX_FPS)
@@ -157,16 +160,6 @@ def _frames(index, clip):
     return load_clip(f.path, f.asf).frame_count
 
 
-def mode_params(name, mode):
-    """Technique parameters that select whole-clip or subsequence matching, when it has one
-    (the DTW techniques' ``mode``: "subsequence" | "whole")."""
-    from ..indexers import TECHNIQUES
-    defaults = getattr(TECHNIQUES.get(name), "defaults", {})
-    if defaults.get("mode") in ("subsequence", "whole"):
-        return {"mode": "subsequence" if mode == "SUBSEQUENCE" else "whole"}
-    return {}
-
-
 def run_search(context, settings):
     """Search and place the results; returns (matches, info, warnings). Raises QueryError."""
     if build_index.is_building():
@@ -175,13 +168,10 @@ def run_search(context, settings):
         index = build_index.open_index(settings)
     except build_index.IndexProblem as e:
         raise QueryError(str(e)) from None
-    from ..indexers import technique
-    from ..ui.properties import technique_params
     name = settings.technique
-    params = {**technique_params(settings, name), **mode_params(name, settings.mode)}
     try:
-        tech = technique(name, **params)
-    except ValueError as e:
+        tech = build_index.make_technique(settings)
+    except build_index.IndexProblem as e:
         raise QueryError(str(e)) from None
     no_index = QueryError(f"No {name} index of {index.library} yet: press Build Index first")
     if not os.path.isfile(os.path.join(index.cache_dir, CATALOGUE)):
@@ -200,8 +190,11 @@ def run_search(context, settings):
         matches = index.search(query, tech, top=top, joints=joints, entries=entries)
     except (LibraryError, ValueError) as e:
         raise QueryError(f"Search failed: {e}") from None
+    except Exception as e:  # a technique's own failure: say which, change nothing
+        raise QueryError(f"Search failed in technique {name}: {type(e).__name__}: {e}") from None
     matches = [m for m in matches if m.clip != exclude][:settings.top_k]
-    whole = settings.mode == "WHOLE" and not mode_params(name, settings.mode)
+    # a technique without a whole-clip mode still localises: show whole clips when asked
+    whole = settings.mode == "WHOLE" and not build_index.mode_params(name, settings.mode)
     settings.query_has_root = info["root"] is not None
     if info["root"] is not None:
         settings.query_root = [float(v) for v in info["root"]]

@@ -236,3 +236,26 @@ def test_features_are_plain_arrays(real_entries):
     for tech, entries in techs.values():
         for v in entries[0].features.values():
             assert isinstance(v, np.ndarray) and v.dtype != object
+
+
+@pytest.mark.parametrize("tname,params", [("dtw_3d", {}), ("dtw_quat", {}), ("dtw_quat", {"distance": "geodesic"}),
+                                          ("dtw_quat", {"distance": "chordal"})])
+def test_clip_lower_bounds_never_exceed_the_cost(real_entries, tname, params):
+    """The projection bounds used to skip clips are true lower bounds of the plain DTW cost."""
+    (techs, clips) = real_entries
+    entries = techs[tname][1]
+    tech = technique(tname, **params)
+    qd = motion_data(clips["05_04"], 30, 101, 340)
+    blocks = tech.prepare(entries)
+    names = tech._names(entries[0])
+    idx, w = tech._joints(names, None)
+    cost, n, _ = tech.query_variants(qd, names, idx, w)[0]
+    lb = D.clip_lower_bounds(blocks, D.bound_query(tech.bound_features(cost.ops, blocks.basis)),
+                             tech.bound_to_cost, n)
+    slack = n * tech.cell_error(blocks, tech.query_variants(qd, names, idx, w))
+    for b, (bidx, *_rest) in zip(lb, blocks.blocks):
+        for k, bound in zip(bidx, b):
+            ref = D.dtw(tech.plain_cost(qd, entries[k].features, idx, w, False), True)[0]
+            assert bound - slack <= ref
+            if params.get("distance") != "geodesic":   # (sin^2 under a linear angle: weak there)
+                assert bound > 0.2 * ref or ref < 0.05 * n   # and they are not trivial

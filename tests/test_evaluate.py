@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 
 from motion_index.indexers.evaluate import (average_precision, decision_measures, random_average_precision,
-                                            run_evaluation, score_ranking, summarise)
+                                            run_evaluation, score_ranking, summarise,
+                                            tie_aware_average_precision)
 from motion_index.indexers.labels import LabelsError, read_labels, read_queries
 from motion_index.indexers.library import LibraryIndex
 from motion_index.indexers.report import svg_bars, write_report
@@ -73,6 +74,23 @@ def test_random_ap_matches_enumeration_and_shuffles():
     shuffled = np.mean([average_precision(rng.permutation(rel)) for _ in range(4000)])
     assert random_average_precision(94, 43) == pytest.approx(shuffled, abs=0.005)
     assert random_average_precision(10, 0) is None
+
+
+def test_tie_aware_ap_is_the_mean_over_orders_of_the_tied_items():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        n = int(rng.integers(2, 8))
+        scores = np.sort(rng.integers(0, 3, n)).astype(float)
+        rel = rng.random(n) < 0.5
+        if not rel.any():
+            rel[0] = True
+        groups = [np.nonzero(scores == v)[0] for v in np.unique(scores)]
+        aps = []
+        for orders in itertools.product(*(itertools.permutations(g) for g in groups)):
+            aps.append(average_precision(rel[np.concatenate(orders)]))
+        assert tie_aware_average_precision(scores, rel) == pytest.approx(np.mean(aps), abs=1e-12)
+    assert tie_aware_average_precision([1, 2, 3], [1, 0, 1]) == average_precision([1, 0, 1])
+    assert tie_aware_average_precision([0, 0, 0], [0, 0, 0]) is None
 
 
 def test_score_ranking_leaves_out_own_and_unlabelled_clips():

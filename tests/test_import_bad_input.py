@@ -20,10 +20,15 @@ pytestmark = pytest.mark.blender
 
 @pytest.fixture(scope="module", autouse=True)
 def registered():
+    """Register the extension for this module; unregister after, since bpy 4.5 hangs or
+    crashes at interpreter exit while Python classes are still registered."""
     import motion_index
-    if not hasattr(bpy.types, "IMPORT_ANIM_OT_asf_amc"):
+    mine = not hasattr(bpy.types, "IMPORT_ANIM_OT_asf_amc")
+    if mine:
         motion_index.register()
     yield
+    if mine:
+        motion_index.unregister()
 
 
 @pytest.fixture

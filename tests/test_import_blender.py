@@ -20,10 +20,15 @@ MM = 1e-3
 
 @pytest.fixture(scope="module", autouse=True)
 def registered():
+    """Register the extension for this module; unregister after, since bpy 4.5 hangs or
+    crashes at interpreter exit while Python classes are still registered."""
     import motion_index
-    if not hasattr(bpy.types, "IMPORT_ANIM_OT_asf_amc"):
+    mine = not hasattr(bpy.types, "IMPORT_ANIM_OT_asf_amc")
+    if mine:
         motion_index.register()
     yield
+    if mine:
+        motion_index.unregister()
 
 
 @pytest.fixture
@@ -285,3 +290,29 @@ def test_operator_menu_file_handler_and_asf_alone(cmu, amc_path, empty):
     from motion_index.operators import import_op
     draw_funcs = getattr(bpy.types.TOPBAR_MT_file_import.draw, "_draw_funcs", [])
     assert import_op.menu_import in draw_funcs
+
+
+def test_limit_constraints_clamp_the_amc_angles(amc_path, empty):
+    """With bone limits, the evaluated pose equals io_amc FK of the AMC angles clamped to the
+    ASF limits (35_01 exceeds them at the toes, wrists and thumbs)."""
+    from motion_index.io_amc import clip_from_motion, read_amc
+    asf = amc_path("35_01").parent / "35.asf"
+    obj, _ = importer.import_clips(bpy.context, asf, [amc_path("35_01")], use_limits=True)
+    skeleton = read_asf(asf)
+    motion = read_amc(amc_path("35_01"), skeleton)
+    clamped = 0
+    for bone in skeleton.bones:
+        for k, (lo, hi) in enumerate(bone.limits):
+            values = motion.channels[bone.name][:, k]
+            clamped += int(np.sum((values < lo) | (values > hi)))
+            motion.channels[bone.name][:, k] = np.clip(values, lo, hi)
+    assert clamped > 500
+    clip = clip_from_motion(skeleton, motion)
+    free = load_clip(amc_path("35_01"))
+    ref, unclamped = (reference_heads(c, c.positions()) for c in (clip, free))
+    moved = 0.0
+    for f in sample_frames(clip.frame_count, 12):
+        got = evaluated_heads(obj, clip.rest.names, f)
+        assert np.abs(got - ref[f - 1]).max() < 0.1 * MM, f"frame {f}"
+        moved = max(moved, np.abs(got - unclamped[f - 1]).max())
+    assert moved > 1 * MM  # the limits did change the pose

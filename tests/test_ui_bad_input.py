@@ -16,10 +16,14 @@ pytestmark = pytest.mark.blender
 
 @pytest.fixture(scope="module")
 def registered():
+    """Registered once per module (unless another module already did, and left it registered)."""
     import motion_index
-    motion_index.register()
+    mine = not (hasattr(bpy.types.Scene, "motion_index") or hasattr(bpy.types, "IMPORT_ANIM_OT_asf_amc"))
+    if mine:
+        motion_index.register()
     yield motion_index
-    motion_index.unregister()
+    if mine:
+        motion_index.unregister()
 
 
 @pytest.fixture(scope="module")

@@ -21,10 +21,14 @@ TECHNIQUE = "features"  # the fastest technique to index (about 10 s for the 95 
 
 @pytest.fixture(scope="module")
 def registered():
+    """Registered once per module (unless another module already did, and left it registered)."""
     import motion_index
-    motion_index.register()
+    mine = not (hasattr(bpy.types.Scene, "motion_index") or hasattr(bpy.types, "IMPORT_ANIM_OT_asf_amc"))
+    if mine:
+        motion_index.register()
     yield motion_index
-    motion_index.unregister()
+    if mine:
+        motion_index.unregister()
 
 
 @pytest.fixture(scope="module")
@@ -252,6 +256,26 @@ def _copy_keys(dst_action, src_action, offset):
 def test_edited_action_follows_the_edit(cmu, amc_path, registered, cache_base, labels):
     settings = fresh_scene(cmu, cache_base)
     assert bpy.ops.motion_index.build_index() == {"FINISHED"}  # reuses the cache built above
+    # a library clip and frame range as the query (no armature needed)
+    settings.query_source = "CLIP"
+    settings.query_clip, settings.query_start, settings.query_end = "35_01", 1, 240
+    settings.top_k = 5
+    bpy.context.scene.frame_start = 11
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    assert sum("walk" in c for c in classes_of(settings, labels, 5)) >= 4
+    assert "35_01" not in [r.clip for r in settings.results]
+    tracks = settings.results_object.animation_data.nla_tracks
+    assert all(t.strips[0].frame_start == 11 for t in tracks)
+    # results are imported at the scene's rate (the factory scene: 24 frames/s), so they play in
+    # step with it: file frame f is action frame 1 + (f - 1) * 24 / 120
+    render = bpy.context.scene.render
+    assert render.fps / render.fps_base == 24
+    for r in settings.results:
+        strip = tracks[r.track_name].strips[0]
+        assert strip.action["frame_rate"] == pytest.approx(24)
+        assert strip.action_frame_start == pytest.approx(1 + (r.start - 1) * 24 / 120, abs=1e-4)
+        assert strip.action_frame_end == pytest.approx(1 + (r.end - 1) * 24 / 120, abs=1e-4)
+
     walk = import_clip(amc_path("35_01"))
     salsa = import_clip(amc_path("60_01"))
     bpy.context.view_layer.objects.active = walk

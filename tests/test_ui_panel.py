@@ -19,10 +19,14 @@ pytestmark = pytest.mark.blender
 
 @pytest.fixture(scope="module")
 def registered():
+    """Registered once per module (unless another module already did, and left it registered)."""
     import motion_index
-    motion_index.register()
+    mine = not (hasattr(bpy.types.Scene, "motion_index") or hasattr(bpy.types, "IMPORT_ANIM_OT_asf_amc"))
+    if mine:
+        motion_index.register()
     yield motion_index
-    motion_index.unregister()
+    if mine:
+        motion_index.unregister()
 
 
 @pytest.fixture(scope="module")
@@ -93,6 +97,11 @@ def test_property_updates_and_index_state(registered, small_library, tmp_path):
     assert settings.index_clips == 0
     settings.technique = "features"
     assert settings.index_clips == 3 and settings.index_built
+    # so does a parameter that changes the stored features
+    settings.params_features.feature_set = "mueller39"
+    assert settings.index_clips == 0
+    settings.params_features.feature_set = "thesis19"
+    assert settings.index_clips == 3
     # a changed file and a new file count as changed since the build
     amc = small_library / "35" / "35_02.amc"
     amc.write_bytes(amc.read_bytes() + b"\n")
@@ -161,6 +170,23 @@ def test_uilist_filter_items_with_fake_list():
 
 
 # ---------------------------------------------------------------- drawing
+
+def test_uilist_draw_item():
+    from motion_index.ui.results_list import MOTIONINDEX_UL_results
+    item = SimpleNamespace(clip="35_04", score=0.0123, match=True, start=73, end=433, description="walk",
+                           classes="walk")
+    for layout_type, expected in (("DEFAULT", ["35_04", "0.0123", "73-433", "walk"]),
+                                  ("COMPACT", ["35_04", "0.0123", "73-433"]), ("GRID", ["35_04"])):
+        log = []
+        fake = SimpleNamespace(layout_type=layout_type)
+        MOTIONINDEX_UL_results.draw_item(fake, None, RecordingLayout(log), None, item, 0, None, "results_index")
+        assert [e[1] for e in log if e[0] == "label"] == expected
+    item.start = item.end = 0
+    log = []
+    MOTIONINDEX_UL_results.draw_item(SimpleNamespace(layout_type="COMPACT"), None, RecordingLayout(log), None,
+                                     item, 0, None, "results_index")
+    assert ("label", "whole clip") in log
+
 
 class RecordingLayout:
     """Stands in for UILayout: records calls and checks that named properties and operators exist."""
@@ -303,3 +329,28 @@ def test_cli_command(registered, small_library, tmp_path):
     with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
         assert cli_command.run(["no-such-command"]) != 0
         assert cli_command.run(["--help"]) == 0
+
+
+def test_cache_folder_choice(registered, monkeypatch, tmp_path):
+    """Installed as an extension the cache goes to the extension's user folder; the panel's Cache
+    setting and $MOTION_INDEX_CACHE come first; otherwise the library index's default."""
+    from motion_index.indexers.library import default_cache_dir
+    from motion_index.operators import build_index
+    settings = fresh(tmp_path, "")
+    calls = []
+
+    def fake_user_path(package, path="", create=False):
+        calls.append((package, path, create))
+        return str(tmp_path / "ext" / path)
+    monkeypatch.setattr(bpy.utils, "extension_path_user", fake_user_path)
+    monkeypatch.delenv("MOTION_INDEX_CACHE", raising=False)
+    monkeypatch.setattr(build_index, "__package__", "motion_index.operators")
+    assert build_index.cache_dir(settings, str(tmp_path)) == default_cache_dir(str(tmp_path)) and not calls
+    monkeypatch.setattr(build_index, "__package__", "bl_ext.user_default.motion_index.operators")
+    folder = build_index.cache_dir(settings, str(tmp_path))
+    assert calls == [("bl_ext.user_default.motion_index", "cache", True)]
+    assert folder == os.path.join(str(tmp_path / "ext" / "cache"), os.path.basename(default_cache_dir(str(tmp_path))))
+    monkeypatch.setenv("MOTION_INDEX_CACHE", str(tmp_path / "env"))
+    assert build_index.cache_dir(settings, str(tmp_path)).startswith(str(tmp_path / "env"))
+    settings.cache_path = str(tmp_path / "mine")
+    assert build_index.cache_dir(settings, str(tmp_path)).startswith(str(tmp_path / "mine"))

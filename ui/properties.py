@@ -84,17 +84,24 @@ class MotionIndexResult(PropertyGroup):
 _PARAM_GROUPS = {}  # technique name -> generated PropertyGroup class
 
 
+def _param_changed(self, context):
+    """A technique parameter changed: the index state is that of the new parameters."""
+    settings = getattr(context.scene, "motion_index", None)
+    if settings is not None:
+        _technique_changed(settings, context)
+
+
 def _param_property(key, value):
-    desc = f"Thesis default: {value!r}"
+    kw = dict(name=key.replace("_", " ").title(), default=value, description=f"Thesis default: {value!r}",
+              update=_param_changed)
     if isinstance(value, bool):
-        return BoolProperty(name=key.replace("_", " ").title(), default=value, description=desc)
+        return BoolProperty(**kw)
     if isinstance(value, int):
-        return IntProperty(name=key.replace("_", " ").title(), default=value, description=desc)
+        return IntProperty(**kw)
     if isinstance(value, float):
-        return FloatProperty(name=key.replace("_", " ").title(), default=value, description=desc,
-                             precision=4)
+        return FloatProperty(precision=4, **kw)
     if isinstance(value, str):
-        return StringProperty(name=key.replace("_", " ").title(), default=value, description=desc)
+        return StringProperty(**kw)
     return None  # tuples, None, ...: left at the technique's default, not editable here
 
 
@@ -166,7 +173,7 @@ class MotionIndexSettings(PropertyGroup):
                        description="How many results to list and place on the NLA")
     body_part: EnumProperty(name="Body part", items=BODY_PART_ITEMS, default="all",
                             description="Compare only these joints")
-    mode: EnumProperty(name="Mode", items=MODE_ITEMS, default="SUBSEQUENCE")
+    mode: EnumProperty(name="Mode", items=MODE_ITEMS, default="SUBSEQUENCE", update=_technique_changed)
     include_self: BoolProperty(name="Include query clip", default=False,
                                description="Keep the query's own library clip in the results")
 

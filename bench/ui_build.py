@@ -72,7 +72,7 @@ def main(argv=None):
     amc = pathlib.Path(args.library) / "35" / "35_01.amc"
     from motion_index.io_amc import find_asf
     from motion_index.operators.importer import import_clips
-    arm, _ = import_clips(bpy.context, find_asf(str(amc)), [str(amc)])
+    arm, _ = import_clips(bpy.context, find_asf(str(amc)), [str(amc)], set_scene_fps=True)  # as the operator
     s.query_source, s.top_k = "ACTION", 10
     times = []
     for _ in range(2):

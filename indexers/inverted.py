@@ -420,12 +420,14 @@ class SegmentIndex:
         n, k = np.nonzero(self.ucodes[pos] == cand)
         return n, pos[n, k], rad[k], radius
 
-    def capped_bounds(self, query, mask, weights=None, near=None):
+    def capped_bounds(self, query, mask, weights=None, near=None, radius=None):
         """Per clip (in bits, weighted), a lower bound of its DTW cost found through the inverted
-        lists alone: every query segment n costs at least w_n * min(d_n, R + 1), d_n the smallest
-        distance of n's code to a code of the clip, known exactly up to R. inf for empty clips."""
+        lists alone: every query segment n costs at least w_n * min(d_n, r + 1), d_n the smallest
+        distance of n's code to a code of the clip, known exactly up to r (``radius``, at most
+        the R of :meth:`near_codes`). inf for empty clips."""
         n_q, n_c = len(query), self.n_clips
-        n, u, r, radius = near if near is not None else self.near_codes(query, mask)
+        n, u, r, R = near if near is not None else self.near_codes(query, mask)
+        radius = R if radius is None else int(min(radius, R))
         clips, bounds = self.codes_clips()
         dist = np.full(n_q * n_c, radius + 1, dtype=np.uint8)
         for level in range(radius, -1, -1):  # smaller distances overwrite larger ones
@@ -436,17 +438,43 @@ class SegmentIndex:
         lb[self.offsets[1:] == self.offsets[:-1]] = np.inf
         return lb
 
+    def bigram_counts(self, query):
+        """Per clip, how many adjacent query code pairs (q_n, q_n+1) occur as adjacent segments:
+        a cheap, order-aware guess of the best clips (from the inverted lists)."""
+        hits = []
+        for a, b in zip(query[:-1], query[1:]):
+            la, lb = self.inverted_list(a), self.inverted_list(b)
+            if len(la) and len(lb):
+                nxt = np.sort(la) + 1
+                i = np.minimum(np.searchsorted(lb, nxt), len(lb) - 1)
+                hits.append(nxt[lb[i] == nxt])
+        if not hits:
+            return np.zeros(self.n_clips, dtype=np.int64)
+        pos = np.concatenate(hits)
+        pos = pos[~self.first[pos]]
+        return np.bincount(self.clip[pos], minlength=self.n_clips)
+
+    def _bits_of(self, query, mask, cols, table=None):
+        """(N, len(cols)) uint8 distances of the query codes to the codes of segments ``cols``,
+        through a per-distinct-code table when that is smaller."""
+        if table is not None:
+            return table[:, self.uinverse[cols]]
+        return hamming(query, self.codes[cols], mask)
+
     def dtw_top(self, query, mask, top, weights=None, batch=None):
         """The ``top`` best clips by DTW score, exactly as the full computation ranks them (ties by
         clip number), evaluating only stretches of clips that can hold a path of cost <= K:
 
-        1. bounds from the inverted lists (:meth:`capped_bounds`) give every clip a lower bound;
-           the top-th smallest, K0, is a lower bound of the top-th cost;
-        2. islands at K0 (see :meth:`_islands`): if at least ``top`` clips cost <= K0, done;
-        3. otherwise the ``batch`` clips with the cheapest islands (an island's cost bounds its
-           clip's from above) are evaluated whole; their top-th cost K is an upper bound of the
-           answer's, and islands at K, with early abandoning against K, give every clip that
-           can still enter.
+        1. a guess: the ``batch`` clips sharing most adjacent code pairs with the query (then
+           the lowest bounds) are evaluated whole; their top-th cost is an upper bound K of the
+           answer's top-th (and its clip, K_clip, breaks ties);
+        2. bounds from the inverted lists (:meth:`capped_bounds`) keep the clips that may cost
+           <= K; in them a segment whose every query row costs more than K cannot lie on such a
+           path, so it splits the clips into islands; islands whose bound (each query row's
+           cheapest segment in it, summed) exceeds K are dropped;
+        3. DTW on the remaining islands with early abandoning (after each query row, the
+           island's cheapest accumulated cost plus the later rows' cheapest segments);
+           a clip whose best island finishes <= K has exactly that cost.
 
         Returns (clip numbers best first, scores, first segments, last segments)."""
         query = np.asarray(query, dtype=np.uint64)
@@ -458,78 +486,70 @@ class SegmentIndex:
         cmax = self._cmax(mask, weights)
         w = np.ones(n_q) if weights is None else np.asarray(weights, dtype=np.float64)
         exact = weights is None  # integer costs compare exactly: ties can be broken by clip number
-
-        def slack(K):
-            return 0.0 if exact else 1e-9 * max(1.0, K)
-
-        def done(c, t, f, l):
-            best = np.lexsort((c, t))[:top]
-            return c[best], t[best] / (n_q * care), f[best], l[best]
-
-        near = self.near_codes(query, mask)
-        lb = self.capped_bounds(query, mask, weights, near)
-        finite = np.flatnonzero(np.isfinite(lb))
-        if len(finite) == 0:
+        nonempty = np.flatnonzero(self.offsets[1:] > self.offsets[:-1])
+        if len(nonempty) == 0:
             return none
-        top = min(top, len(finite))
-        self.last_stats = []
-        K = np.sort(lb[finite])[top - 1]
-        eps = slack(K)
-        c, t, f, l = self._islands(query, mask, w, weights, np.flatnonzero(lb <= K + eps), K, eps, near, cmax)
-        found = t <= K + eps  # below K an island's cost is its clip's exact cost
-        if found.sum() >= top:
-            return done(c[found], t[found], f[found], l[found])
-        # whole-clip DTW of the clips with the cheapest islands (then the lowest bounds)
+        top = min(top, len(nonempty))
+        table = hamming(query, self.ucodes, mask) if len(self.ucodes) <= 4 * len(self.codes) // max(n_q, 1) else None
+        # 1. the guess
         batch = max(batch or top, top)
-        pick = list(c[np.lexsort((c, t))[:batch]])
-        if len(pick) < batch:
-            seen = set(pick)
-            pick += [k for k in finite[np.lexsort((finite, lb[finite]))] if k not in seen][:batch - len(pick)]
-        pick = np.sort(np.array(pick, dtype=np.int64))
+        grams = self.bigram_counts(query)
+        pick = nonempty[np.lexsort((nonempty, -grams[nonempty]))[:batch]]
+        pick = np.sort(pick)
         cols = _ranges(self.offsets[pick], self.offsets[pick + 1])
-        used = np.unique(self.uinverse[cols])
-        cost = np.zeros((n_q, len(self.ucodes)))
-        cost[:, used] = _weighted(hamming(query, self.ucodes[used], mask), weights)
-        c0, t0, f0, l0 = self._dtw_bits(query, cost, cols, cmax)
+        bits = self._bits_of(query, mask, cols, table)
+        cost = _weighted(bits, weights)
+        first = self.first[cols].copy()
+        final, start = _dtw_groups(lambda i: cost[i], n_q, first, cmax)
+        c0, t0, f0, l0 = _best_per_clip(final, start, self.clip[cols], cols)
         kth = np.lexsort((c0, t0))[top - 1]
         K, K_clip = t0[kth], (c0[kth] if exact else None)
-        eps = slack(K)
-        cand = np.flatnonzero(lb <= K + eps)
-        cand = cand[~np.isin(cand, c0)]
-        c, t, f, l = self._islands(query, mask, w, weights, cand, K, eps, near, cmax, K_clip)
+        eps = 0.0 if exact else 1e-9 * max(1.0, K)
+        self.last_stats = {"K": K}
+        # 2. bounds, then islands
+        near = self.near_codes(query, mask)
+        radius = int(np.floor((K + eps) / float(np.min(w))))
+        lb = self.capped_bounds(query, mask, weights, near, radius)
+        if exact:
+            ok = (lb < K) | ((lb == K) & (np.arange(self.n_clips) < K_clip))
+        else:
+            ok = lb <= K + eps
+        ok[pick] = False
+        cand = np.flatnonzero(ok)
+        c, t, f, l = self._islands(query, mask, w, weights, cand, K, eps, near, cmax, K_clip, table)
         found = t <= K + eps
-        return done(*(np.concatenate([a, b[found]]) for a, b in zip((c0, t0, f0, l0), (c, t, f, l))))
+        c, t, f, l = (np.concatenate([a, b[found]]) for a, b in zip((c0, t0, f0, l0), (c, t, f, l)))
+        best = np.lexsort((c, t))[:top]
+        return c[best], t[best] / (n_q * care), f[best], l[best]
 
-    def _islands(self, query, mask, w, weights, cand, K, eps, near, cmax, K_clip=None):
-        """Islands at K over the clips ``cand``: a segment whose every query row costs more than
-        K cannot lie on a path of cost <= K, so such segments split the clips into islands; an
-        island whose bound (each query row's cheapest segment in it, summed) exceeds K is
-        dropped and DTW runs on the others (with early abandoning when ``K_clip`` is given: then
-        K is an upper bound of the answer, and a clip tying K with a higher number than
-        ``K_clip`` cannot enter either). A clip whose best island costs <= K has that exact cost;
-        any island's cost bounds its clip's from above. Returns per clip with a finished island
-        (clip, best island cost, first segment, last segment)."""
+    def _islands(self, query, mask, w, weights, cand, K, eps, near, cmax, K_clip, table):
+        """Steps 2 and 3 of :meth:`dtw_top` over the clips ``cand``: per clip with a finished
+        island (clip, best island cost, first segment, last segment)."""
         n_q = len(query)
         n, u, r, radius = near
         empty = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
-        # cheapest row of every distinct code, known up to R from the inverted lists
-        colmin_u = np.full(len(self.ucodes), float(np.min(w)) * (radius + 1))
-        np.minimum.at(colmin_u, u, w[n] * r)
+        stats = self.last_stats
+        stats["clips"] = len(cand)
         cols = _ranges(self.offsets[cand], self.offsets[cand + 1])
-        stats = {"K": K, "clips": len(cand), "columns": len(cols)}
-        self.last_stats.append(stats)
-        cols = cols[colmin_u[self.uinverse[cols]] <= K + eps]
+        stats["columns"] = len(cols)
+        if radius + 1 <= K + eps:  # walls only where the inverted lists tell the distances
+            bits = self._bits_of(query, mask, cols, table)
+        else:
+            colmin_u = np.full(len(self.ucodes), float(np.min(w)) * (radius + 1))
+            np.minimum.at(colmin_u, u, w[n] * r)
+            cols = cols[colmin_u[self.uinverse[cols]] <= K + eps]
+            bits = self._bits_of(query, mask, cols, table)
         stats["near"] = len(cols)
         if len(cols) == 0:
             return empty
-        cost = _weighted(hamming(query, self.codes[cols], mask), weights)
+        cost = _weighted(bits, weights)
         keep = cost.min(axis=0) <= K + eps
-        cols, cost = cols[keep], cost[:, keep]
+        cols, cost, bits = cols[keep], cost[:, keep], bits[:, keep]
         if len(cols) == 0:
             return empty
         first = np.r_[True, (cols[1:] != cols[:-1] + 1) | self.first[cols[1:]]]
         starts = np.flatnonzero(first)
-        low = np.minimum.reduceat(cost, starts, axis=1)  # (N, islands) cheapest segment per row
+        low = _weighted(np.minimum.reduceat(bits, starts, axis=1), weights)  # (N, islands) cheapest per row
         rest = np.zeros_like(low)
         rest[:-1] = np.cumsum(low[::-1], axis=0)[::-1][1:]
         clip = self.clip[cols[starts]]
@@ -546,11 +566,7 @@ class SegmentIndex:
         keep = np.repeat(ok, np.diff(np.append(starts, len(cols))))
         cols, cost, first, rest, clip = cols[keep], cost[:, keep], first[keep], rest[:, ok], clip[ok]
         stats["dtw_columns"] = len(cols)
-        if K_clip is None:
-            final, start = _dtw_groups(lambda i: cost[i], n_q, first, cmax)
-            at = np.arange(len(cols))
-        else:
-            at, final, start = _dtw_abandoning(cost, first, cmax, rest, lambda b, g: can(b, clip[g]))
+        at, final, start = _dtw_abandoning(cost, first, cmax, rest, lambda b, g: can(b, clip[g]))
         stats["finished_columns"] = len(at)
         if len(at) == 0:
             return empty

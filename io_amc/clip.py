@@ -64,19 +64,22 @@ class Clip:
                     self.rotations[start - 1:end], self.fps, self.path, self.complete)
 
 
-def dof_rotations(rest, motion, n_frames):
-    """M per joint and frame from the AMC channels (identity where a joint has no rotation dof)."""
+def dof_rotations(rest, motion):
+    """M per joint and frame (F, J, 4) from the AMC angles (identity where a joint has no
+    rotation dof); one vectorised pass per dof order, not per joint."""
     skeleton = rest.skeleton
-    quats = np.zeros((n_frames, len(rest), 4))
-    quats[..., 0] = 1.0
+    groups = {}
     for j, name in enumerate(rest.names):
         dof_all = skeleton.root_order if j == 0 else skeleton.bones[j - 1].dof
-        rot = [k for k, d in enumerate(dof_all) if d.startswith("r")]
-        if not rot or name not in motion.channels:
-            continue
-        values = motion.channels[name][:, rot]
-        order = "".join(dof_all[k][1] for k in rot)
-        quats[:, j] = euler_quat(values, order)
+        cols = [k for k, d in enumerate(dof_all) if d.startswith("r")]
+        if cols and name in motion.channels:
+            order = "".join(dof_all[k][1] for k in cols)
+            groups.setdefault(order, []).append((j, motion.channels[name][:, cols]))
+    quats = np.zeros((motion.frame_count, len(rest), 4))
+    quats[..., 0] = 1.0
+    for order, items in groups.items():
+        joints = [j for j, _ in items]
+        quats[:, joints] = euler_quat(np.stack([v for _, v in items], axis=1), order)
     return make_continuous(quats)
 
 
@@ -92,9 +95,8 @@ def root_translation(skeleton, motion):
 
 def clip_from_motion(skeleton, motion, name=None, fps=CMU_FPS):
     rest = Rest(skeleton)
-    n = motion.frame_count
     name = name or os.path.splitext(os.path.basename(motion.path))[0]
-    return Clip(name, skeleton, rest, root_translation(skeleton, motion), dof_rotations(rest, motion, n),
+    return Clip(name, skeleton, rest, root_translation(skeleton, motion), dof_rotations(rest, motion),
                 float(fps), motion.path, motion.complete)
 
 

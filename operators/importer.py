@@ -20,7 +20,7 @@ import numpy as np
 from mathutils import Matrix
 
 from ..io_amc import AcclaimError, Rest, read_amc, read_asf
-from ..io_amc.clip import CMU_FPS, Clip, root_translation
+from ..io_amc.clip import CMU_FPS, Clip, dof_rotations, root_translation
 from ..io_amc.resample import sample_times
 from ..io_amc.rotations import (euler_matrix, make_continuous, matrix_to_quat, quat_conjugate,
                                 quat_multiply)
@@ -155,34 +155,6 @@ def prepare_clip(clip, motion, brest, fps, rotation_mode):
             for col, axis, sign in layout:
                 channels.append((path + ".rotation_euler", axis, name, sign * angles[:, col]))
     return Prepared(target, clip.name, channels, target.frame_count, float(fps), src_n)
-
-
-def dof_rotations(rest, motion):
-    """M per joint and frame (F, J, 4) from the AMC angles, as io_amc.clip.dof_rotations but
-    vectorised over all joints that share a dof order (one pass per order, not per joint)."""
-    skeleton = rest.skeleton
-    n = motion.frame_count
-    groups = {}
-    for j, name in enumerate(rest.names):
-        dof_all = skeleton.root_order if j == 0 else skeleton.bones[j - 1].dof
-        cols = [k for k, d in enumerate(dof_all) if d.startswith("r")]
-        if cols and name in motion.channels:
-            order = "".join(dof_all[k][1] for k in cols)
-            groups.setdefault(order, []).append((j, motion.channels[name][:, cols]))
-    quats = np.zeros((n, len(rest), 4))
-    quats[..., 0] = 1.0
-    for order, items in groups.items():
-        joints = [j for j, _ in items]
-        half = 0.5 * np.stack([v for _, v in items], axis=1)  # (F, joints, dofs)
-        q = None
-        for i, axis in enumerate(order):  # fixed axes: the first dof is applied first
-            a = np.zeros(half.shape[:2] + (4,))
-            a[..., 0] = np.cos(half[..., i])
-            a[..., 1 + "xyz".index(axis)] = np.sin(half[..., i])
-            q = a if q is None else quat_multiply(a, q)
-        quats[:, joints] = q
-    quats *= np.where(quats[:1, :, :1] < 0, -1.0, 1.0)
-    return make_continuous(quats)
 
 
 def parse(asf_path, amc_paths, keep_complete=False):

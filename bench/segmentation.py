@@ -2,6 +2,7 @@
 
     .venv/bin/python bench/segmentation.py          # seconds per clip, fast vs naive full-SVD loop
     .venv/bin/python bench/segmentation.py --ap     # + mean average precision over queries.tsv
+    .venv/bin/python bench/segmentation.py --scale 1000000   # build + query over 1M frames (both)
 
 The naive versions are the thesis's loops written plainly (one full SVD per frame count i for PCA-SVD,
 one SVD plus an explicit D x D inverse per model size for PPCA); they must give the same boundaries.
@@ -10,13 +11,17 @@ one SVD plus an explicit D x D inverse per model size for PPCA); they must give 
 import argparse
 import os
 import pathlib
+import resource
+import statistics
+import subprocess
+import sys
 import time
 
 import numpy as np
 
 from motion_index.indexers.base import Query, technique
 from motion_index.indexers.entries import Entry
-from motion_index.indexers.motion_data import motion_data
+from motion_index.indexers.motion_data import MotionData, motion_data
 from motion_index.indexers.pca_svd import pca_svd_boundaries
 from motion_index.indexers.ppca import ppca_boundaries, valley_peak
 from motion_index.indexers.segments import quaternion_frames, scale_frames
@@ -175,11 +180,98 @@ def quality(configs):
               f"pooled best F1 {f1[i]:.3f} at score <= {pooled[i][0]:.3f} (threshold {t.threshold})")
 
 
+# ---------------------------------------------------------------------------------------------------
+# --scale N: an in-memory library of N frames at 30 frames/s
+
+QUERY_ROWS = 60  # a 2-second query at 30 frames/s
+
+
+def _nlerp(a, t):
+    """Rows of ``a`` at fractional positions ``t`` (linear interpolation; quaternions renormalised)."""
+    i = np.minimum(np.floor(t).astype(np.int64), len(a) - 2)
+    f = (t - i).reshape((-1,) + (1,) * (a.ndim - 1))
+    return a[i] * (1 - f) + a[i + 1] * f
+
+
+def warped(md, factor, rng, noise):
+    """``md`` played ``factor`` times as long (0.8-1.25), optionally with noise on the quaternions."""
+    n = max(2, int(round(md.frame_count * factor)))
+    t = np.linspace(0, md.frame_count - 1, n)
+    local = _nlerp(md.local, t)
+    world = _nlerp(md.world, t)
+    if noise:
+        local = local + rng.normal(scale=noise, size=local.shape)
+        world = world + rng.normal(scale=noise, size=world.shape)
+    local /= np.linalg.norm(local, axis=-1, keepdims=True)
+    world /= np.linalg.norm(world, axis=-1, keepdims=True)
+    return MotionData(md.joint_names, _nlerp(md.positions, t), world, local, md.fps, np.arange(1, n + 1),
+                      md.rest_offsets, md.name)
+
+
+def scale_run(name, frames, queries, noise, seed=0):
+    """Build ``name``'s features for a library of ``frames`` frames and time queries; prints one line."""
+    sources = [motion_data(load_clip(p), 30.0) for p in sorted((DATA / "asfamc").glob("*/*.amc"))]
+    rng = np.random.default_rng(seed)
+    t = technique(name)
+    entries, total, build, copy = [], 0, 0.0, 0
+    while total < frames:
+        for md in sources:
+            v = warped(md, rng.uniform(0.8, 1.25), rng, noise)
+            t0 = time.perf_counter()
+            feats = t.features(v)
+            build += time.perf_counter() - t0
+            entries.append(Entry(f"{md.name}~{copy}", "", feats, v.frame_map, v.frame_count))
+            total += v.frame_count
+            if total >= frames:
+                break
+        copy += 1
+    t0 = time.perf_counter()
+    t.prepare(entries)
+    prep = time.perf_counter() - t0
+    long = [m for m in sources if m.frame_count > QUERY_ROWS + 10]
+    times, first = [], None
+    for _ in range(queries):
+        md = long[rng.integers(len(long))]
+        s = int(rng.integers(0, md.frame_count - QUERY_ROWS))
+        q = Query(md.segment(int(md.frame_map[s]), int(md.frame_map[s + QUERY_ROWS - 1])), md.name)
+        t0 = time.perf_counter()
+        res = t.search(q, entries, top=10)
+        times.append(time.perf_counter() - t0)
+        first = first or (q, res)
+    q, res = first
+    t0 = time.perf_counter()
+    ref = t._search_plain(q, entries, 10, None)
+    t_plain = time.perf_counter() - t0
+    same = [m.clip for m in res] == [m.clip for m in ref] and all(
+        abs(a.score - b.score) <= 1e-9 * max(1.0, abs(b.score)) for a, b in zip(res, ref))
+    segs = sum(len(e.features["boundaries"]) - 1 for e in entries)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    print(f"  {name:8s} {total:9,d} frames {len(entries):5d} clips {segs:6d} segments | build {build:7.1f} s "
+          f"({total / build:7,.0f} frames/s) + stack {prep:5.2f} s | query median {statistics.median(times):.3f} s "
+          f"(min {min(times):.3f}, max {max(times):.3f}; plain loop {t_plain:.2f} s, same top 10: {same}) | "
+          f"peak {peak:,.0f} MB", flush=True)
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--ap", action="store_true", help="also compute mean average precision on queries.tsv")
     ap.add_argument("--thesis", action="store_true", help="with --ap: also the thesis's information test")
+    ap.add_argument("--scale", type=int, metavar="N", help="only: build a library of N frames (30 frames/s) from "
+                    "time-warped copies of the shared clips and time the build and 60-frame top-10 queries")
+    ap.add_argument("--queries", type=int, default=7, help="with --scale: number of queries timed (median)")
+    ap.add_argument("--noise", type=float, default=0.0, help="with --scale: noise on quaternion components "
+                    "(e.g. 0.005; it also makes the constant dofs vary)")
+    ap.add_argument("--only", choices=("pca_svd", "ppca"), help="with --scale: one technique, in this process")
     args = ap.parse_args()
+    if args.scale:
+        if args.only:
+            scale_run(args.only, args.scale, args.queries, args.noise)
+        else:
+            print(f"--scale {args.scale:,d}: each technique in its own process (peak memory is its own)")
+            for name in ("pca_svd", "ppca"):
+                subprocess.run([sys.executable, __file__, "--scale", str(args.scale), "--queries",
+                                str(args.queries), "--noise", str(args.noise), "--only", name], check=True)
+        sys.exit(0)
     speed()
     if args.ap:
         configs = [("pca_svd", {}), ("ppca", {})]

@@ -2,6 +2,8 @@
 
 from .base import Match, Query, Technique, TECHNIQUES, technique, register
 
+__all__ = ["Match", "Query", "Technique", "TECHNIQUES", "technique", "register", "load_all"]
+
 _MODULES = ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d")
 
 

@@ -1,8 +1,7 @@
 """What every technique shares: parameters, the match record, queries and the registry."""
 
-from dataclasses import dataclass, field, asdict
+from dataclasses import dataclass, asdict
 
-import numpy as np
 
 from .body_parts import resolve_joints
 

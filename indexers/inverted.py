@@ -132,49 +132,48 @@ def _dtw_groups(row_cost, n_q, first, cmax):
     return prev, pstart
 
 
-def _dtw_abandoning(cost, first, cmax, rest, can):
-    """:func:`_dtw_groups` on a (N, m) cost matrix with early abandoning: after each row i an
-    island (group) g is dropped unless ``can(b, g)`` for b its cheapest accumulated cost plus
-    ``rest[i, g]`` (a lower bound of the later rows' costs). The surviving islands' results are
-    those of the full computation. Returns (surviving column positions, final costs, start
-    positions)."""
+def _dtw_pruned(cost, first, rest, can):
+    """Subsequence-DTW final costs over island columns (``first`` marks each island's first
+    column; paths stay inside islands), without start tracking and with early abandoning: after
+    each query row i an island g is dropped unless ``can(b, g)``, b its cheapest accumulated cost
+    plus ``rest[i, g]`` (a lower bound of the later rows' costs). Returns (positions of the
+    surviving columns, their final costs); with integer costs these equal the full computation's."""
     n_q, m = cost.shape
     pos = np.arange(m)
     island = np.cumsum(first) - 1
     starts = np.flatnonzero(first)
-    longest = int(np.diff(np.append(starts, m)).max())
-    big = 4.0 * (n_q + longest + 1) * max(1.0, float(cmax))
+    lengths = np.diff(np.append(starts, m))
+    integer = cost.dtype.kind == "i"  # exact costs: int64 arithmetic, faster scans
+    big = 4 * (n_q + int(lengths.max()) + 1) * max(1, int(np.ceil(cost.max())))  # > any in-island spread
+    off = island * (big if integer else float(big))  # island numbers only grow, also after dropping some
+    wall = np.iinfo(np.int64).max // 4 if integer else np.inf
     prev = cost[0].copy()
-    pstart = pos.copy()
-    fst = first.copy()
+    at = starts
     for i in range(n_q):
         if i:
-            d = cost[i][pos] if len(pos) < m else cost[i]
-            idx = np.arange(len(pos))
-            left = np.empty(len(pos))
-            left[1:] = prev[:-1]
-            left[fst] = np.inf
-            lstart = np.empty(len(pos), dtype=np.int64)
-            lstart[1:] = pstart[:-1]
-            use_left = left < prev
-            a = np.where(use_left, left, prev)
-            astart = np.where(use_left, lstart, pstart)
+            d = cost[i] if len(pos) == m else cost[i, pos]
+            a = np.empty_like(prev)
+            a[1:] = prev[:-1]
+            a[at] = wall  # no diagonal step into an island
+            np.minimum(a, prev, out=a)  # a_j = min(c[i-1, j-1], c[i-1, j])
             s = np.cumsum(d)
-            v = a - s + d - (np.cumsum(fst) - 1) * big
-            run = np.minimum.accumulate(v)
-            arg = np.maximum.accumulate(np.where(v <= run, idx, 0))
-            prev = a[arg] + (s - s[arg] + d[arg])
-            pstart = astart[arg]
+            a -= s
+            a += d
+            a -= off
+            np.minimum.accumulate(a, out=a)  # min over k <= j in the island of a_k - S_(k-1)
+            a += off
+            a += s
+            prev = a
         if i < n_q - 1:
-            at = np.flatnonzero(fst)
             g = island[pos[at]]
             ok = can(np.minimum.reduceat(prev, at) + rest[i, g], g)
             if not ok.all():
                 if not ok.any():
-                    return pos[:0], prev[:0], pstart[:0]
-                keep = np.repeat(ok, np.diff(np.append(at, len(pos))))
-                pos, prev, pstart, fst = pos[keep], prev[keep], pstart[keep], fst[keep]
-    return pos, prev, pstart
+                    return pos[:0], prev[:0]
+                keep = np.repeat(ok, lengths)
+                pos, prev, off, lengths = pos[keep], prev[keep], off[keep], lengths[ok]
+                at = np.append(0, np.cumsum(lengths)[:-1])
+    return pos, prev
 
 
 def _best_per_clip(final, start, clip, cols, start_cols=None):
@@ -441,18 +440,18 @@ class SegmentIndex:
     def bigram_counts(self, query):
         """Per clip, how many adjacent query code pairs (q_n, q_n+1) occur as adjacent segments:
         a cheap, order-aware guess of the best clips (from the inverted lists)."""
+        query = np.asarray(query, dtype=np.uint64)
+        u = np.minimum(np.searchsorted(self.ucodes, query), max(len(self.ucodes) - 1, 0))
+        present = self.ucodes[u] == query
         hits = []
-        for a, b in zip(query[:-1], query[1:]):
-            la, lb = self.inverted_list(a), self.inverted_list(b)
-            if len(la) and len(lb):
-                nxt = np.sort(la) + 1
-                i = np.minimum(np.searchsorted(lb, nxt), len(lb) - 1)
-                hits.append(nxt[lb[i] == nxt])
+        for n in range(len(query) - 1):
+            if present[n] and present[n + 1]:
+                la = self.order[self.ubounds[u[n]]:self.ubounds[u[n] + 1]]
+                la = la[la + 1 < len(self.codes)] + 1
+                hits.append(la[(self.uinverse[la] == u[n + 1]) & ~self.first[la]])
         if not hits:
             return np.zeros(self.n_clips, dtype=np.int64)
-        pos = np.concatenate(hits)
-        pos = pos[~self.first[pos]]
-        return np.bincount(self.clip[pos], minlength=self.n_clips)
+        return np.bincount(self.clip[np.concatenate(hits)], minlength=self.n_clips)
 
     def _bits_of(self, query, mask, cols, table=None):
         """(N, len(cols)) uint8 distances of the query codes to the codes of segments ``cols``,
@@ -463,18 +462,19 @@ class SegmentIndex:
 
     def dtw_top(self, query, mask, top, weights=None, batch=None):
         """The ``top`` best clips by DTW score, exactly as the full computation ranks them (ties by
-        clip number), evaluating only stretches of clips that can hold a path of cost <= K:
+        clip number), evaluating only stretches of clips that can hold a path of cost <= K, K
+        the running top-th cost:
 
-        1. a guess: the ``batch`` clips sharing most adjacent code pairs with the query (then
-           the lowest bounds) are evaluated whole; their top-th cost is an upper bound K of the
-           answer's top-th (and its clip, K_clip, breaks ties);
-        2. bounds from the inverted lists (:meth:`capped_bounds`) keep the clips that may cost
-           <= K; in them a segment whose every query row costs more than K cannot lie on such a
-           path, so it splits the clips into islands; islands whose bound (each query row's
-           cheapest segment in it, summed) exceeds K are dropped;
-        3. DTW on the remaining islands with early abandoning (after each query row, the
-           island's cheapest accumulated cost plus the later rows' cheapest segments);
-           a clip whose best island finishes <= K has exactly that cost.
+        1. bounds from the inverted lists (:meth:`capped_bounds`) give every clip a lower bound;
+           clips are taken in order of bound, then of the share of adjacent query code pairs
+           they hold (:meth:`bigram_counts`); the first ``batch`` are evaluated whole, giving K;
+        2. then clip chunks of growing size whose bound can still beat K: a segment whose every
+           query row costs more than K cannot lie on a path of cost <= K, so such segments split
+           the clips into islands; islands whose bound (each query row's cheapest segment in it,
+           summed) exceeds K are dropped, DTW runs on the others with early abandoning (after
+           each row, the island's cheapest accumulated cost plus the later rows' cheapest
+           segments), and K tightens;
+        3. the top clips are computed whole once more for their scores and locations.
 
         Returns (clip numbers best first, scores, first segments, last segments)."""
         query = np.asarray(query, dtype=np.uint64)
@@ -483,91 +483,112 @@ class SegmentIndex:
             return none
         n_q = len(query)
         care = max(int(popcount(np.array([np.uint64(mask)]))[0]), 1)
-        cmax = self._cmax(mask, weights)
-        w = np.ones(n_q) if weights is None else np.asarray(weights, dtype=np.float64)
         exact = weights is None  # integer costs compare exactly: ties can be broken by clip number
-        nonempty = np.flatnonzero(self.offsets[1:] > self.offsets[:-1])
-        if len(nonempty) == 0:
+        nonempty = self.offsets[1:] > self.offsets[:-1]
+        top = min(top, int(nonempty.sum()))
+        if top == 0:
             return none
-        top = min(top, len(nonempty))
-        table = hamming(query, self.ucodes, mask) if len(self.ucodes) <= 4 * len(self.codes) // max(n_q, 1) else None
-        # 1. the guess
-        batch = max(batch or top, top)
-        grams = self.bigram_counts(query)
-        pick = nonempty[np.lexsort((nonempty, -grams[nonempty]))[:batch]]
-        pick = np.sort(pick)
-        cols = _ranges(self.offsets[pick], self.offsets[pick + 1])
-        bits = self._bits_of(query, mask, cols, table)
-        cost = _weighted(bits, weights)
-        first = self.first[cols].copy()
-        final, start = _dtw_groups(lambda i: cost[i], n_q, first, cmax)
-        c0, t0, f0, l0 = _best_per_clip(final, start, self.clip[cols], cols)
-        kth = np.lexsort((c0, t0))[top - 1]
-        K, K_clip = t0[kth], (c0[kth] if exact else None)
-        eps = 0.0 if exact else 1e-9 * max(1.0, K)
-        self.last_stats = {"K": K}
-        # 2. bounds, then islands
+        small = len(self.ucodes) * n_q <= 4 * len(self.codes)
+        table = hamming(query, self.ucodes, mask) if small else None
+        colmin = _weighted(table, weights).min(axis=0) if small else None  # cheapest row per code
         near = self.near_codes(query, mask)
-        radius = int(np.floor((K + eps) / float(np.min(w))))
-        lb = self.capped_bounds(query, mask, weights, near, radius)
-        if exact:
-            ok = (lb < K) | ((lb == K) & (np.arange(self.n_clips) < K_clip))
-        else:
-            ok = lb <= K + eps
-        ok[pick] = False
-        cand = np.flatnonzero(ok)
-        c, t, f, l = self._islands(query, mask, w, weights, cand, K, eps, near, cmax, K_clip, table)
-        found = t <= K + eps
-        c, t, f, l = (np.concatenate([a, b[found]]) for a, b in zip((c0, t0, f0, l0), (c, t, f, l)))
+        lb = self.capped_bounds(query, mask, weights, near, radius=1)
+        density = self.bigram_counts(query) / np.maximum(np.diff(self.offsets), 1)
+        order = np.lexsort((np.arange(self.n_clips), -density, lb))
+        order = order[nonempty[order]]
+        batch = max(batch or top, top)
+        found_c, found_t = [], []
+        K, K_clip, done = np.inf, None, 0
+        self.last_stats = stats = {"chunks": 0, "clips": 0, "columns": 0, "dtw_columns": 0}
+        while done < len(order):
+            rest = order[done:]
+            if np.isfinite(K):
+                eps = 0.0 if exact else 1e-9 * max(1.0, K)
+                if exact:
+                    live = (lb[rest] < K) | ((lb[rest] == K) & (rest < K_clip))
+                else:
+                    live = lb[rest] <= K + eps
+                rest = rest[live]
+                if len(rest) == 0:
+                    break
+                order = np.concatenate([order[:done], rest])
+            chunk = np.sort(order[done:done + batch])
+            done += len(chunk)
+            batch *= 2
+            c, t = self._pruned(query, mask, weights, chunk, K, K_clip, table, colmin, stats)
+            found_c.append(c)
+            found_t.append(t)
+            cc, tt = np.concatenate(found_c), np.concatenate(found_t)
+            if len(cc) >= top:
+                kth = np.lexsort((cc, tt))[top - 1]
+                K, K_clip = tt[kth], (cc[kth] if exact else None)
+        cc, tt = np.concatenate(found_c), np.concatenate(found_t)
+        eps = 0.0 if exact else 1e-9 * max(1.0, K)
+        pick = np.sort(cc[tt <= K + eps])
+        cols = _ranges(self.offsets[pick], self.offsets[pick + 1])
+        cost = _weighted(table if table is not None else hamming(query, self.ucodes, mask), weights)
+        c, t, f, l = self._dtw_bits(query, cost, cols, self._cmax(mask, weights))
         best = np.lexsort((c, t))[:top]
         return c[best], t[best] / (n_q * care), f[best], l[best]
 
-    def _islands(self, query, mask, w, weights, cand, K, eps, near, cmax, K_clip, table):
-        """Steps 2 and 3 of :meth:`dtw_top` over the clips ``cand``: per clip with a finished
-        island (clip, best island cost, first segment, last segment)."""
-        n_q = len(query)
-        n, u, r, radius = near
-        empty = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
-        stats = self.last_stats
-        stats["clips"] = len(cand)
-        cols = _ranges(self.offsets[cand], self.offsets[cand + 1])
-        stats["columns"] = len(cols)
-        if radius + 1 <= K + eps:  # walls only where the inverted lists tell the distances
-            bits = self._bits_of(query, mask, cols, table)
+    def _pruned(self, query, mask, weights, clips, K, K_clip, table, colmin, stats):
+        """Step 2 of :meth:`dtw_top` over the sorted clip numbers ``clips``: the clips whose cost
+        is <= K (all when K is inf) with their exact costs (in bits, weighted). ``table``: (N, U)
+        uint8 distances per distinct code (or None: measured per segment), ``colmin`` each
+        code's cheapest weighted row."""
+        empty = (np.zeros(0, dtype=np.int64), np.zeros(0))
+        exact = weights is None
+        w = None if exact else np.asarray(weights, dtype=np.float64)[:, None]
+        finite = np.isfinite(K)
+        eps = 0.0 if exact or not finite else 1e-9 * max(1.0, K)
+        cols = _ranges(self.offsets[clips], self.offsets[clips + 1])
+        stats["chunks"] += 1
+        stats["clips"] += len(clips)
+        stats["columns"] += len(cols)
+        if table is not None:
+            inv = self.uinverse[cols]
+            if finite:  # walls: segments whose every query row costs more than K
+                keep = colmin[inv] <= K + eps
+                cols, inv = cols[keep], inv[keep]
+                if len(cols) == 0:
+                    return empty
+            bits = table[:, inv]
         else:
-            colmin_u = np.full(len(self.ucodes), float(np.min(w)) * (radius + 1))
-            np.minimum.at(colmin_u, u, w[n] * r)
-            cols = cols[colmin_u[self.uinverse[cols]] <= K + eps]
-            bits = self._bits_of(query, mask, cols, table)
-        stats["near"] = len(cols)
-        if len(cols) == 0:
-            return empty
-        cost = _weighted(bits, weights)
-        keep = cost.min(axis=0) <= K + eps
-        cols, cost, bits = cols[keep], cost[:, keep], bits[:, keep]
-        if len(cols) == 0:
-            return empty
+            bits = hamming(query, self.codes[cols], mask)
+            if finite:
+                keep = (bits.min(axis=0) if exact else (bits * w).min(axis=0)) <= K + eps
+                cols, bits = cols[keep], bits[:, keep]
+                if len(cols) == 0:
+                    return empty
         first = np.r_[True, (cols[1:] != cols[:-1] + 1) | self.first[cols[1:]]]
         starts = np.flatnonzero(first)
-        low = _weighted(np.minimum.reduceat(bits, starts, axis=1), weights)  # (N, islands) cheapest per row
+        low = np.minimum.reduceat(bits, starts, axis=1)  # (N, islands) cheapest segment per row
+        low = low.astype(np.int64) if exact else low * w
         rest = np.zeros_like(low)
         rest[:-1] = np.cumsum(low[::-1], axis=0)[::-1][1:]
         clip = self.clip[cols[starts]]
 
-        def can(bound, clip):
+        def can(bound, island):
+            if not finite:
+                return np.ones(len(bound), dtype=bool)
             if K_clip is None:
                 return bound <= K + eps
-            return (bound < K) | ((bound == K) & (clip < K_clip))
+            return (bound < K) | ((bound == K) & (clip[island] < K_clip))
 
-        ok = can(rest[0] + low[0], clip)
-        stats.update(kept=len(cols), islands=len(starts), good_islands=int(ok.sum()))
+        ok = can(rest[0] + low[0], np.arange(len(starts)))
         if not ok.any():
             return empty
-        keep = np.repeat(ok, np.diff(np.append(starts, len(cols))))
-        cols, cost, first, rest, clip = cols[keep], cost[:, keep], first[keep], rest[:, ok], clip[ok]
-        stats["dtw_columns"] = len(cols)
-        at, final, start = _dtw_abandoning(cost, first, cmax, rest, lambda b, g: can(b, clip[g]))
-        stats["finished_columns"] = len(at)
+        if not ok.all():
+            keep = np.repeat(ok, np.diff(np.append(starts, len(cols))))
+            cols, bits, first = cols[keep], bits[:, keep], first[keep]
+            rest, clip = rest[:, ok], clip[ok]
+        stats["dtw_columns"] += len(cols)
+        at, final = _dtw_pruned(bits.astype(np.int64) if exact else bits * w, first, rest, can)
         if len(at) == 0:
             return empty
-        return _best_per_clip(final, start, self.clip[cols[at]], cols[at], cols)
+        c = self.clip[cols[at]]
+        new = np.r_[True, c[1:] != c[:-1]]
+        best = np.minimum.reduceat(final, np.flatnonzero(new)).astype(np.float64)
+        c = c[new]
+        ok = best <= K + eps
+        return c[ok], best[ok]

@@ -176,6 +176,22 @@ class PcaSvd(SegmentTechnique):
             return information_match(a, b, self.params["tau"], self.params["equal_tol"])
         return distance <= self.threshold
 
+    def own_terms(self, index):
+        """own_residual of every library segment (its mean squared distance from its own hyperplane)."""
+        kept = np.arange(index.vals.shape[1])[None, :] < index.r[:, None]
+        inside = np.sum(np.where(kept, index.vals, 0.0), axis=1)
+        index.own = np.maximum(index.total - inside, 1e-12 * np.maximum(index.total, 1e-300)) / index.n
+
+    def distances(self, a, index):
+        """The subspace distance of query segment ``a`` to every library segment (= pair_distance)."""
+        fwd, fwd_m, rev, rev_m, dm2 = index.projections(a)
+        inside = fwd.sum(axis=1) + index.n * np.sum(fwd_m * fwd_m, axis=1)
+        res_ab = np.maximum(index.total + index.n * dm2 - inside, 0.0) / index.n
+        inside = rev.sum(axis=1) + a.n * np.sum(rev_m * rev_m, axis=1)
+        res_ba = np.maximum(a.total + a.n * dm2 - inside, 0.0) / a.n
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return 0.5 * (np.log(res_ab / own_residual(a)) + np.log(res_ba / index.own))
+
 
 def information_match(a, b, tau, equal_tol):
     """The thesis's test: E_r1 "equal" to E_r2 (within ``equal_tol``) and both above tau."""

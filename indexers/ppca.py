@@ -132,3 +132,49 @@ class Ppca(SegmentTechnique):
         if self.params["similarity"] == "information":
             return information_match(a, b, self.params["tau"], self.params["equal_tol"])
         return distance <= self.threshold
+
+    @staticmethod
+    def _sigma2(vals, r, total, d):
+        """PPCA noise variance: the mean discarded eigenvalue (as ppca_mahalanobis), per segment."""
+        kept = np.arange(vals.shape[1])[None, :] < r[:, None]
+        lam = np.where(kept, vals, 0.0)
+        return kept, np.maximum((total - lam.sum(axis=1)) / (d - r), 1e-12 * np.maximum(total, 1e-300) / d)
+
+    def own_terms(self, index):
+        """H(B|B) of every library segment and its PPCA model (r capped at D - 1, sigma^2, weights)."""
+        d = index.dim
+        r = np.minimum(index.r, d - 1)
+        kept, sigma2 = self._sigma2(index.vals, r, index.total, d)
+        index.kept = kept
+        index.sigma2 = sigma2
+        index.weight = np.where(kept, 1.0 / np.maximum(index.vals, sigma2[:, None]), 0.0)
+        own = ppca_mahalanobis_stacked(index.vals * kept, index.weight, sigma2, index.total, index.n, index.n)
+        index.own = np.where(index.n < 2, np.inf, own)
+
+    def distances(self, a, index):
+        """The Mahalanobis log-ratio distance of query segment ``a`` to every library segment."""
+        fwd, fwd_m, rev, rev_m, dm2 = index.projections(a)
+        d = index.dim
+        own_a = ppca_mahalanobis(a, a)
+        ra = min(a.r, d - 1)
+        lam = a.vals[:ra]
+        sigma2 = max((a.total - float(lam.sum())) / (d - ra), 1e-12 * max(a.total, 1e-300) / d)
+        p = fwd[:, :ra] + index.n[:, None] * fwd_m[:, :ra] ** 2
+        h_ab = ppca_mahalanobis_stacked(p, 1.0 / np.maximum(lam, sigma2)[None, :], sigma2,
+                                        index.total + index.n * dm2, a.n, index.n)
+        if a.n < 2:
+            h_ab = np.full(index.count, np.inf)
+        p = (rev + a.n * rev_m ** 2) * index.kept
+        h_ba = ppca_mahalanobis_stacked(p, index.weight, index.sigma2, a.total + a.n * dm2, index.n, a.n)
+        h_ba = np.where(index.n < 2, np.inf, h_ba)
+        ok = (0 < own_a < np.inf) & (index.own > 0) & (index.own < np.inf)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dist = 0.5 * (np.log(h_ab / own_a) + np.log(h_ba / index.own))
+        return np.where(ok, dist, np.inf)
+
+
+def ppca_mahalanobis_stacked(p, weight, sigma2, total, n_model, n_other):
+    """ppca_mahalanobis from squared projections ``p`` (s, r) onto the model's basis (zero beyond r),
+    weights 1 / max(lambda, sigma^2), sigma^2 and the other frames' total about the model's mean."""
+    h = np.sum(p * weight, axis=1) + np.maximum(total - p.sum(axis=1), 0.0) / sigma2
+    return (n_model - 1) * h / n_other

@@ -206,12 +206,13 @@ class SegmentTechnique(Technique):
     def pair_match(self, a, b, distance):
         return distance <= self.threshold
 
-    def search(self, query, entries, top=10, joints=None):
+    # -- search ------------------------------------------------------------------------------
+    def _query_models(self, query, joints):
+        """(query segment models, chosen joint names) for a search; checks the query."""
         data = query.data
         if data.frame_count < self.min_query_rows:
             raise ValueError(f"{self.name}: the query has {data.frame_count} frame(s) at {data.fps:g} frames/s; "
                              f"at least {self.min_query_rows} are needed to model it")
-        tau = self.params["tau"]
         qf = self.features(data)
         qnames = [str(n) for n in qf["joint_names"]]
         chosen = qnames
@@ -220,23 +221,76 @@ class SegmentTechnique(Technique):
             chosen = [n for n in qnames if n in picked]
             if not chosen:
                 raise ValueError(f"{self.name}: {joints!r} selects only the root, whose rotation is not used")
-        cache = {}
+        return segment_models(qf, self._dims(qnames, chosen), self.params["tau"]), chosen
+
+    def _entry_dims(self, entry, chosen):
+        names = [str(n) for n in entry.features["joint_names"]]
+        missing = [n for n in chosen if n not in names]
+        if missing:
+            raise ValueError(f"{self.name}: clip {entry.clip} lacks joint(s) {', '.join(missing)}")
+        return self._dims(names, chosen)
+
+    def search(self, query, entries, top=10, joints=None):
+        """Vectorised over the stacked segments of ``entries`` (see :class:`SegmentIndex`, kept for the
+        next search over the same list); the same scores and order as :meth:`_search_plain`."""
+        if not entries or self.params["similarity"] == "information":
+            return self._search_plain(query, entries, top, joints)
+        qs, chosen = self._query_models(query, joints)
+        index = self.prepare(entries, chosen)
+        dist = np.stack([self.distances(a, index) for a in qs])  # (query segments, library segments)
+        dist = np.where(np.isnan(dist), np.inf, dist)
+        score, qa, lb = index.best_pairs(dist)
+        order = np.argsort(score, kind="stable")
+        if top is not None:
+            order = order[:top]
+        out = []
+        for k in order:
+            entry, b = entries[k], lb[k]
+            fm = np.asarray(entry.frame_map)
+            d = float(score[k])
+            out.append(Match(entry.clip, d, bool(d <= self.threshold), int(fm[index.start[b]]),
+                             int(fm[index.end[b] - 1]), entry.path))
+        return out
+
+    def prepare(self, entries, chosen=None):
+        """The :class:`SegmentIndex` of ``entries`` for the joints ``chosen`` (names; None = all of the
+        first entry's), built once and kept while the same list (same feature dicts) is searched."""
+        if chosen is None:
+            chosen = [str(n) for n in entries[0].features["joint_names"]]
+        key = tuple(chosen)
+        feats = [e.features for e in entries]
+        cache = getattr(self, "_indexes", None)
+        if cache is None or cache[0] is not entries or len(cache[1]) != len(feats) \
+                or any(a is not b for a, b in zip(cache[1], feats)):
+            cache = self._indexes = (entries, feats, {})
+        index = cache[2].get(key)
+        if index is None:
+            index = SegmentIndex([e.features for e in entries], [self._entry_dims(e, chosen) for e in entries],
+                                 self.params["tau"])
+            self.own_terms(index)
+            cache[2][key] = index
+        return index
+
+    def distances(self, a, index):
+        """Distances from query segment model ``a`` to every segment of ``index`` (vectorised)."""
+        raise NotImplementedError
+
+    def own_terms(self, index):
+        """Per-segment terms of ``index`` that do not depend on the query (set as attributes)."""
+
+    def _search_plain(self, query, entries, top=10, joints=None):
+        """The reference search: every query segment against every library segment, one pair at a time."""
+        tau = self.params["tau"]
+        qs, chosen = self._query_models(query, joints)
         results = []
         for entry in entries:
-            names = [str(n) for n in entry.features["joint_names"]]
-            common = [n for n in chosen if n in names]
-            if len(common) < len(chosen):
-                raise ValueError(f"{self.name}: clip {entry.clip} lacks joint(s) "
-                                 f"{', '.join(n for n in chosen if n not in names)}")
-            key = tuple(common)
-            if key not in cache:
-                cache[key] = segment_models(qf, self._dims(qnames, common), tau)
-            qs = cache[key]
-            ls = segment_models(entry.features, self._dims(names, common), tau)
+            ls = segment_models(entry.features, self._entry_dims(entry, chosen), tau)
             best = None
             for a in qs:
                 for b in ls:
                     d = self.pair_distance(a, b)
+                    if np.isnan(d):
+                        d = np.inf
                     if best is None or d < best[0]:
                         best = (d, a, b)
             d, a, b = best
@@ -245,3 +299,112 @@ class SegmentTechnique(Technique):
                                  int(fm[b.start]), int(fm[b.end - 1]), entry.path))
         results.sort(key=lambda m: m.score)
         return results if top is None else results[:top]
+
+
+# ---------------------------------------------------------------------------------------------------
+# Stacked library segments for the vectorised search
+
+CHUNK = 512  # library segments converted to float64 at a time (bounds the temporary memory)
+
+
+class SegmentIndex:
+    """Every segment of a list of clips' features, restricted to some dims, stacked into arrays.
+
+    The same quantities as :func:`segment_models` (n, mean, total, the re-orthonormalised leading basis
+    ``U`` and eigenvalues up to the largest r, r itself) for all segments at once (one batched eigh of
+    the small factor Gram matrices), plus the stored bases (float32, transposed to (s, C, D)) and
+    eigenvalues for the segments' role as the "other" set of frames. ``owner``/``first`` map segments to
+    clips (each clip's segments are contiguous)."""
+
+    def __init__(self, features, dims, tau):
+        means, bases, vals, totals, n, start, end, owner = [], [], [], [], [], [], [], []
+        for k, (f, d) in enumerate(zip(features, dims)):
+            bnd = np.asarray(f["boundaries"])
+            m, b, t = f["means"], f["bases"], f["diag"]
+            if d is not None:
+                m, b, t = m[:, d], b[:, d], t[:, d]
+            means.append(m)
+            bases.append(b)
+            vals.append(f["eigvals"])
+            totals.append(t.astype(np.float64).sum(axis=1))
+            n.append(np.diff(bnd))
+            start.append(bnd[:-1])
+            end.append(bnd[1:])
+            owner.append(np.full(len(m), k))
+        self.means = np.concatenate(means).astype(np.float64)
+        self.bases32 = np.ascontiguousarray(np.concatenate(bases).transpose(0, 2, 1))  # (s, C, D) float32
+        self.fvals = np.concatenate(vals).astype(np.float64)
+        self.n = np.concatenate(n).astype(np.float64)
+        self.start = np.concatenate(start).astype(np.int64)
+        self.end = np.concatenate(end).astype(np.int64)
+        self.owner = np.concatenate(owner)
+        self.first = np.concatenate([[0], np.cumsum([len(m) for m in means])[:-1]]).astype(np.int64)
+        self.count, self.dim = self.means.shape
+        total = np.concatenate(totals)
+        self._models(total, tau)
+
+    def _models(self, total, tau):
+        """Batched :class:`Segment` construction: eigh of each factor Gram matrix F^T F (C x C)."""
+        s, c, d = self.bases32.shape
+        w_all = np.empty((s, c))
+        u_all = np.empty((s, c, c))
+        for a in range(0, s, CHUNK):
+            f = self._factor(a, min(s, a + CHUNK))                 # (k, D, C) float64
+            w, u = np.linalg.eigh(np.matmul(f.transpose(0, 2, 1), f))
+            w_all[a:a + len(f)], u_all[a:a + len(f)] = w[:, ::-1], u[:, :, ::-1]
+        keep = w_all > 1e-12 * np.maximum(total, 1e-300)[:, None]  # descending: kept ones come first
+        kept = keep.sum(axis=1)
+        w_all = np.where(keep, w_all, 0.0)
+        self.total = np.maximum(total, w_all.sum(axis=1))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.cumsum(w_all, axis=1) / self.total[:, None]
+        hit = (ratio > tau) & keep
+        r = np.where(hit.any(axis=1), np.argmax(hit, axis=1) + 1, kept)
+        self.r = np.where(self.total > 0, r, 1)
+        rmax = int(max(1, self.r.max()))
+        self.vals = w_all[:, :rmax]
+        self.U = np.zeros((s, rmax, d))                              # rows: u_j^T, zero beyond r
+        for a in range(0, s, CHUNK):
+            b = min(s, a + CHUNK)
+            f = self._factor(a, b)
+            k = min(rmax, c)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                basis = np.matmul(f, u_all[a:b, :, :k]) / np.sqrt(w_all[a:b, None, :k])
+            mask = np.arange(k)[None, :] < self.r[a:b, None]
+            self.U[a:b, :k] = np.where(mask[:, :, None], basis.transpose(0, 2, 1), 0.0)
+
+    def _factor(self, a, b):
+        """Stored factors F = bases * sqrt(eigvals) of segments a..b-1 as float64 (k, D, C)."""
+        return self.bases32[a:b].astype(np.float64).transpose(0, 2, 1) * np.sqrt(self.fvals[a:b, None, :])
+
+    def projections(self, a):
+        """For query model ``a`` against every segment: (forward, dm, reverse, dm2) where forward[s, j] =
+        |u_aj^T F_s|^2 + n_s (u_aj^T dm)^2 is split as (|u_aj^T F_s|^2, u_aj^T dm); reverse the same with
+        the roles swapped (u_sj of the library segment, F_a of the query); dm = mean_s - mean_a."""
+        ua = a.basis[:, :a.r]
+        fa = a.factor
+        dm = self.means - a.mean
+        fwd = np.empty((self.count, ua.shape[1]))
+        for s in range(0, self.count, CHUNK):
+            e = min(self.count, s + CHUNK)
+            p = self.bases32[s:e].astype(np.float64) @ ua                # (k, C, r_a)
+            fwd[s:e] = np.einsum("kc,kcj->kj", self.fvals[s:e], p * p)
+        fwd_m = dm @ ua
+        rev = np.empty((self.count, self.U.shape[1]))
+        for s in range(0, self.count, CHUNK):
+            e = min(self.count, s + CHUNK)
+            g = self.U[s:e] @ fa                                          # (k, rmax, C_a)
+            rev[s:e] = np.einsum("kjc,kjc->kj", g, g)
+        rev_m = np.einsum("kjd,kd->kj", self.U, dm)
+        return fwd, fwd_m, rev, rev_m, np.einsum("kd,kd->k", dm, dm)
+
+    def best_pairs(self, dist):
+        """Per clip: (score, query segment, library segment) of its best pair, the first one in query-major
+        then library order among equal distances (as the plain loop)."""
+        best_a = np.argmin(dist, axis=0)
+        best = dist[best_a, np.arange(self.count)]
+        score = np.minimum.reduceat(best, self.first)
+        cand = best == score[self.owner]
+        key = np.where(cand, best_a * self.count + np.arange(self.count), np.iinfo(np.int64).max)
+        pick = np.minimum.reduceat(key, self.first)
+        return score, pick // self.count, pick % self.count

@@ -27,3 +27,17 @@ def amc_path(cmu):
     def find(clip):
         return cmu / "asfamc" / clip.split("_")[0] / f"{clip}.amc"
     return find
+
+
+@pytest.fixture(scope="module")
+def registered():
+    """The extension registered for one test module, then unregistered: bpy 4.5 hangs or crashes
+    at interpreter exit while Python classes are still registered. Yields the package."""
+    bpy = pytest.importorskip("bpy")
+    import motion_index
+    mine = not (hasattr(bpy.types.Scene, "motion_index") or hasattr(bpy.types, "IMPORT_ANIM_OT_asf_amc"))
+    if mine:
+        motion_index.register()
+    yield motion_index
+    if mine:
+        motion_index.unregister()

@@ -15,20 +15,7 @@ bpy = pytest.importorskip("bpy")
 from motion_index.io_amc import AcclaimError, load_clip  # noqa: E402
 from motion_index.operators import anim_compat, importer  # noqa: E402
 
-pytestmark = pytest.mark.blender
-
-
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    """Register the extension for this module; unregister after, since bpy 4.5 hangs or
-    crashes at interpreter exit while Python classes are still registered."""
-    import motion_index
-    mine = not hasattr(bpy.types, "IMPORT_ANIM_OT_asf_amc")
-    if mine:
-        motion_index.register()
-    yield
-    if mine:
-        motion_index.unregister()
+pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("registered")]
 
 
 @pytest.fixture

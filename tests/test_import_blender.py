@@ -14,21 +14,8 @@ from motion_index.io_amc.skeleton import Y_UP_TO_Z_UP as G  # noqa: E402
 from motion_index.operators import anim_compat as ac  # noqa: E402
 from motion_index.operators import importer  # noqa: E402
 
-pytestmark = pytest.mark.blender
+pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("registered")]
 MM = 1e-3
-
-
-@pytest.fixture(scope="module", autouse=True)
-def registered():
-    """Register the extension for this module; unregister after, since bpy 4.5 hangs or
-    crashes at interpreter exit while Python classes are still registered."""
-    import motion_index
-    mine = not hasattr(bpy.types, "IMPORT_ANIM_OT_asf_amc")
-    if mine:
-        motion_index.register()
-    yield
-    if mine:
-        motion_index.unregister()
 
 
 @pytest.fixture

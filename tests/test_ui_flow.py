@@ -20,18 +20,6 @@ TECHNIQUE = "features"  # the fastest technique to index (about 10 s for the 95 
 
 
 @pytest.fixture(scope="module")
-def registered():
-    """Registered once per module (unless another module already did, and left it registered)."""
-    import motion_index
-    mine = not (hasattr(bpy.types.Scene, "motion_index") or hasattr(bpy.types, "IMPORT_ANIM_OT_asf_amc"))
-    if mine:
-        motion_index.register()
-    yield motion_index
-    if mine:
-        motion_index.unregister()
-
-
-@pytest.fixture(scope="module")
 def cache_base(tmp_path_factory):
     """One cache folder for the whole session: the index is built once, later builds reuse it."""
     path = tmp_path_factory.getbasetemp() / "motion_index_ui_cache"

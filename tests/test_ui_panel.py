@@ -18,18 +18,6 @@ pytestmark = pytest.mark.blender
 
 
 @pytest.fixture(scope="module")
-def registered():
-    """Registered once per module (unless another module already did, and left it registered)."""
-    import motion_index
-    mine = not (hasattr(bpy.types.Scene, "motion_index") or hasattr(bpy.types, "IMPORT_ANIM_OT_asf_amc"))
-    if mine:
-        motion_index.register()
-    yield motion_index
-    if mine:
-        motion_index.unregister()
-
-
-@pytest.fixture(scope="module")
 def small_library(cmu, tmp_path_factory):
     """Copies of three real clips (copies, so the test can modify them)."""
     root = tmp_path_factory.mktemp("panel_library")

@@ -8,6 +8,12 @@ expected AP is printed beside each figure.
 
     .venv/bin/python bench/features_map.py                      # default configuration
     .venv/bin/python bench/features_map.py --sweep              # the configurations compared
+    .venv/bin/python bench/features_map.py --sweep --clip-queries 4   # + leave-one-out clip queries
+
+``--clip-queries S`` adds a larger, untuned query set: from every labelled clip, its middle S
+seconds, once per class of the clip that at least one other clip shares; relevant = the other
+clips of that class. Its mean AP (and the mean over classes, so that walk does not dominate) is
+printed after the queries.tsv figures.
 """
 
 import argparse
@@ -96,6 +102,36 @@ def load(data_dir):
     return datas, classes, qdata, clips
 
 
+def clip_queries(datas, classes, seconds):
+    """(query id, class, MotionData) for the middle ``seconds`` of every clip, once per class
+    that another clip shares."""
+    out = []
+    for name, d in datas.items():
+        n = min(len(d.positions), int(round(seconds * d.fps)))
+        a = (len(d.positions) - n) // 2
+        fm = d.frame_map
+        seg = d.segment(int(fm[a]), int(fm[a + n - 1]))
+        for c in sorted(classes[name]):
+            if any(c in k for o, k in classes.items() if o != name):
+                out.append((name, c, seg))
+    return out
+
+
+def evaluate_clip_queries(params, datas, classes, clips, seconds):
+    """Mean AP of the clip queries (see ``clip_queries``): over queries and over classes."""
+    t = technique("features", **params)
+    entries = [Entry(n, "", t.features(d), d.frame_map, clips[n].frame_count) for n, d in datas.items()]
+    per_class = {}
+    for name, c, seg in clip_queries(datas, classes, seconds):
+        ranking = t.search(Query(seg, name, label=c), entries, top=None)
+        others = [m for m in ranking if m.clip != name]
+        relevant = {o for o, k in classes.items() if c in k and o != name}
+        per_class.setdefault(c, []).append(expected_ap(others, relevant, draws=20))
+    all_aps = [a for v in per_class.values() for a in v]
+    return float(np.mean(all_aps)), float(np.mean([np.mean(v) for v in per_class.values()])), len(all_aps), \
+        {c: float(np.mean(v)) for c, v in per_class.items()}
+
+
 def evaluate(params, datas, classes, qdata, clips, verbose=True, joints=None):
     t = technique("features", **params)
     entries = [Entry(n, "", t.features(d), d.frame_map, clips[n].frame_count) for n, d in datas.items()]
@@ -144,6 +180,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--data", default=str(ROOT.parent / "shared" / "cmu"))
     ap.add_argument("--sweep", action="store_true", help="compare the configurations in SWEEP")
+    ap.add_argument("--clip-queries", type=float, default=0, metavar="S",
+                    help="also the leave-one-out queries: the middle S seconds of every clip")
     args = ap.parse_args(argv)
     data_dir = pathlib.Path(args.data)
     t0 = time.perf_counter()
@@ -153,6 +191,12 @@ def main(argv=None):
     for params in configs:
         print(params or "defaults", technique("features", **params).params)
         evaluate(params, *loaded)
+        if args.clip_queries:
+            datas, classes, _, clips = loaded
+            m, mc, n, per = evaluate_clip_queries(params, datas, classes, clips, args.clip_queries)
+            print(f"  clip queries ({args.clip_queries:g} s from the middle of every clip): mean AP {m:.3f} over {n} "
+                  f"queries, mean over {len(per)} classes {mc:.3f}  ("
+                  + " ".join(f"{c} {v:.2f}" for c, v in sorted(per.items())) + ")")
 
 
 if __name__ == "__main__":

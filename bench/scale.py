@@ -287,12 +287,13 @@ def main(argv=None):
 
     print(f"library: >= {args.frames:,} frames at 30 frames/s from the {len(list((DATA / 'asfamc').glob('*/*.amc')))} "
           f"shared clips (time warp 0.8-1.25, mirrored every other round, turned, shifted, noise)")
-    print(f"queries: {args.queries} x {QUERY_FRAMES} frames (2 s), top 10; one subprocess per technique\n")
+    print(f"queries: {args.queries} x {QUERY_FRAMES} frames (2 s), top 10; one subprocess per technique")
+    if args.params:
+        print("parameters: " + ", ".join(args.params))
+    print()
     hdr = f"{'technique':10s} {'frames':>9s} {'clips':>6s} {'build s':>8s} {'frames/s':>10s} {'peak MB':>8s} {'query s (median)':>17s} {'exact top 10':>13s}"
     print(hdr)
     print("-" * len(hdr))
-    if args.params:
-        print("parameters: " + ", ".join(args.params))
     for name in args.techniques.split(","):
         r = child(args, name)
         if "missing" in r:

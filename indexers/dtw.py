@@ -325,9 +325,19 @@ def clip_lower_bounds(blocks, left, to_cost, n):
 # ---------------------------------------------------------------------------- technique base
 
 class DTWTechnique(Technique):
-    """Shared search of the two DTW techniques. Subclasses give the per-frame representation:
-    ``_frames(features, joints, mirror)`` -> per-frame array for ``_plain_cost``, the fast
-    per-frame library operands and the query-side closure for blocks."""
+    """Shared search of the two DTW techniques.
+
+    Subsequence mode (default) ranks clips by the cost of the query's best occurrence divided by
+    the query's frame count; with ``top`` set it runs the fast path: the library packed into
+    :class:`Blocks` (once per entries list), clips skipped by projection lower bounds, float32
+    local costs as matrix products, the row DP, then exact float64 rescoring of the few clips
+    that can be in the top. ``top=None``, a band, or whole mode use the plain float64 path.
+
+    Subclasses give: ``default_joints``, ``joint_weights(names)``, ``features(data)``,
+    ``library_operands(features, idx, w)`` (per-frame float32 operands), ``query_variants(...)``
+    (local cost closures, one per mirror variant, with ``.ops``), ``plain_cost(...)`` (float64
+    reference), ``cell_error`` (float32 error bound of one local cost), ``bound_rank``,
+    ``bound_rows``, ``bound_features`` and ``bound_to_cost`` (the projection lower bound)."""
 
     localises = True
     threshold = 1.0          # global match threshold on the normalised cost (set by subclasses)
@@ -339,8 +349,6 @@ class DTWTechnique(Technique):
         if self.params["mode"] not in ("subsequence", "whole"):
             raise ValueError(f"{self.name}: mode must be 'subsequence' or 'whole', not {self.params['mode']!r}")
         self._prepared = {}
-
-    # subclasses: joint_weights(names, idx), library_operands(features, idx), query_side(...)
 
     def _joints(self, names, joints):
         idx = self.joint_indices_for(names, joints)
@@ -467,7 +475,6 @@ class DTWTechnique(Technique):
         names = self._names(entries[0])
         idx, w = self._joints(names, joints)
         mirrors = (False, True) if self.params["mirror"] else (False,)
-        n = query.data.frame_count
         out = []
         for e in entries:
             best = None

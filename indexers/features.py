@@ -92,22 +92,40 @@ class RelationalFeatures(Technique):
         return np.uint64(m)
 
     def _library(self, entries):
-        key = tuple((e.clip, id(e.features["seg_codes"])) for e in entries)
-        if self._index is None or self._index[0] != key:
-            n = self.feature_names
-            for e in entries:
-                nf = int(e.features.get("n_features", len(n)))
-                if nf != len(n):
-                    raise ValueError(f"features: entry {e.clip} has {nf} features, this technique "
-                                     f"{len(n)} ({self.params['feature_set']}); re-index the library")
-            index = SegmentIndex([e.features["seg_codes"] for e in entries],
-                                 [e.features["seg_starts"] for e in entries],
-                                 [len(e.features["codes"]) for e in entries])
-            # keep the arrays referenced so their ids stay valid for the key
-            self._index = (key, index, [e.features["seg_codes"] for e in entries])
-        return self._index[1]
+        """The concatenated index of ``entries``, rebuilt only when they change (same clips
+        holding the same arrays: checked by identity, cheap at a million frames)."""
+        cached = self._index
+        if cached is not None and len(cached[0]) == len(entries) and all(
+                e.features["seg_codes"] is a and e.clip == c for e, (c, a) in zip(entries, cached[0])):
+            return cached[1]
+        n = self.feature_names
+        for e in entries:
+            nf = int(e.features.get("n_features", len(n)))
+            if nf != len(n):
+                raise ValueError(f"features: entry {e.clip} has {nf} features, this technique "
+                                 f"{len(n)} ({self.params['feature_set']}); re-index the library")
+        index = SegmentIndex([e.features["seg_codes"] for e in entries],
+                             [e.features["seg_starts"] for e in entries],
+                             [len(e.features["codes"]) for e in entries])
+        self._index = ([(e.clip, e.features["seg_codes"]) for e in entries], index)
+        return index
+
+    def prepare(self, entries):
+        """Build the concatenated library index (and its clip-level inverted lists) ahead of the
+        first query; ``search`` reuses it while the entries stay the same."""
+        index = self._library(list(entries))
+        index.codes_clips()
+        return index
 
     def search(self, query, entries, top=10, joints=None):
+        return self._search(query, entries, top, joints, pruned=True)
+
+    def _search_plain(self, query, entries, top=10, joints=None):
+        """The plain full computation (every clip's DTW, then sort): the reference the pruned
+        top-k search must equal."""
+        return self._search(query, entries, top, joints, pruned=False)
+
+    def _search(self, query, entries, top, joints, pruned):
         entries = list(entries)
         if not entries:
             return []
@@ -126,10 +144,12 @@ class RelationalFeatures(Technique):
         lib = index if mask == full else index.masked(mask)
         mode = self.params["mode"]
         if mode == "ranked":
-            w = None
+            # frame weighting w_n = frames_n * N / total: DTW on the whole-number costs
+            # frames_n * bits (same optimum, exact sums), scores rescaled by N / total after
+            w, scale = None, 1.0
             if self.params["weighting"] == "frames":
-                w = frames * (len(frames) / max(frames.sum(), 1))
-            if top is not None and top < len(entries):  # lower bounds skip clips that cannot enter
+                w, scale = frames.astype(np.int64), len(frames) / max(int(frames.sum()), 1)
+            if pruned and top is not None and top < len(entries):  # bounds skip what cannot enter
                 best, s, f, l = lib.dtw_top(qcodes, mask, top, w)
                 score = np.full(len(entries), np.inf)
                 first = np.full(len(entries), -1, dtype=np.int64)
@@ -137,6 +157,7 @@ class RelationalFeatures(Technique):
                 score[best], first[best], last[best] = s, f, l
             else:
                 score, first, last = lib.dtw(qcodes, mask, w)
+            score = score * scale
             matched = score <= self.THRESHOLDS[self.params["feature_set"]]
         else:
             if mode == "fuzzy":  # Müller's fuzzy hits on the full library, masked per element

@@ -46,12 +46,6 @@ def _ranges(starts, stops):
     return offsets + np.arange(total)
 
 
-def _bits(codes, n):
-    """(len, n) float 0/1 matrix of the low n bits of uint64 codes."""
-    shifts = np.arange(n, dtype=np.uint64)
-    return ((np.asarray(codes, dtype=np.uint64)[:, None] >> shifts) & np.uint64(1)).astype(np.float64)
-
-
 _POPCOUNT16 = (_POPCOUNT8[:, None] + _POPCOUNT8[None, :]).reshape(-1)  # index = high byte * 256 + low
 
 
@@ -66,6 +60,11 @@ def hamming(query, codes, mask):
     return out
 
 
+def _integral(weights):
+    """True when every cost is a whole number (no weights, or integer weights): sums are exact."""
+    return weights is None or np.issubdtype(np.asarray(weights).dtype, np.integer)
+
+
 def _weighted(bits, weights):
     """Float costs: bits, times a per-row weight when given (the same products on every path)."""
     cost = bits.astype(np.float64)
@@ -77,25 +76,20 @@ def _weighted(bits, weights):
 _BALLS = {}
 
 
-def hamming_ball(mask, limit=2500):
-    """XOR patterns of up to R of the mask's bits and their weights, R the largest radius whose
-    ball holds at most ``limit`` codes (at least 1). Cached per mask."""
-    mask = int(mask)
-    if (mask, limit) not in _BALLS:
+def hamming_ball(mask, radius):
+    """XOR patterns of up to ``radius`` of the mask's bits, and how many bits each flips.
+    Cached per (mask, radius)."""
+    mask, radius = int(mask), int(radius)
+    if (mask, radius) not in _BALLS:
         from itertools import combinations
-        from math import comb
         bits = [1 << b for b in range(64) if (mask >> b) & 1]
-        radius, size = 0, 1
-        while radius < len(bits) and (size + comb(len(bits), radius + 1) <= limit or radius == 0):
-            radius += 1
-            size += comb(len(bits), radius)
         pats, rad = [0], [0]
-        for r in range(1, radius + 1):
+        for r in range(1, min(radius, len(bits)) + 1):
             for c in combinations(bits, r):
                 pats.append(sum(c))
                 rad.append(r)
-        _BALLS[mask, limit] = (np.array(pats, dtype=np.uint64), np.array(rad, dtype=np.uint8), radius)
-    return _BALLS[mask, limit]
+        _BALLS[mask, radius] = (np.array(pats, dtype=np.uint64), np.array(rad, dtype=np.uint8))
+    return _BALLS[mask, radius]
 
 
 def _dtw_groups(row_cost, n_q, first, cmax):
@@ -401,11 +395,12 @@ class SegmentIndex:
             self._code_clips = (pc[order], np.searchsorted(pu[order], np.arange(len(self.ucodes) + 1)))
         return self._code_clips
 
-    def near_codes(self, query, mask):
-        """Library codes within Hamming distance R of each query code on the mask's bits (R from
-        :func:`hamming_ball`): (query row, distinct code id, distance) triples, and R."""
+    def near_codes(self, query, mask, radius=1):
+        """Library codes within Hamming distance ``radius`` of each query code on the mask's bits,
+        by looking up every code of the Hamming ball in the distinct codes: (query row, distinct
+        code id, distance) triples, and the radius."""
         query = np.asarray(query, dtype=np.uint64)
-        pats, rad, radius = hamming_ball(mask)
+        pats, rad = hamming_ball(mask, radius)
         outside = getattr(self, "_outside", None)
         if outside is None:
             outside = self._outside = np.bitwise_or.reduce(self.ucodes) if len(self.ucodes) else np.uint64(0)
@@ -423,9 +418,9 @@ class SegmentIndex:
         """Per clip (in bits, weighted), a lower bound of its DTW cost found through the inverted
         lists alone: every query segment n costs at least w_n * min(d_n, r + 1), d_n the smallest
         distance of n's code to a code of the clip, known exactly up to r (``radius``, at most
-        the R of :meth:`near_codes`). inf for empty clips."""
+        that of ``near``, the :meth:`near_codes` triples). inf for empty clips."""
         n_q, n_c = len(query), self.n_clips
-        n, u, r, R = near if near is not None else self.near_codes(query, mask)
+        n, u, r, R = near if near is not None else self.near_codes(query, mask, 1 if radius is None else radius)
         radius = R if radius is None else int(min(radius, R))
         clips, bounds = self.codes_clips()
         dist = np.full(n_q * n_c, radius + 1, dtype=np.uint8)
@@ -483,7 +478,7 @@ class SegmentIndex:
             return none
         n_q = len(query)
         care = max(int(popcount(np.array([np.uint64(mask)]))[0]), 1)
-        exact = weights is None  # integer costs compare exactly: ties can be broken by clip number
+        exact = _integral(weights)  # integer costs compare exactly: ties can be broken by clip number
         nonempty = self.offsets[1:] > self.offsets[:-1]
         top = min(top, int(nonempty.sum()))
         if top == 0:
@@ -526,8 +521,10 @@ class SegmentIndex:
         eps = 0.0 if exact else 1e-9 * max(1.0, K)
         pick = np.sort(cc[tt <= K + eps])
         cols = _ranges(self.offsets[pick], self.offsets[pick + 1])
-        cost = _weighted(table if table is not None else hamming(query, self.ucodes, mask), weights)
-        c, t, f, l = self._dtw_bits(query, cost, cols, self._cmax(mask, weights))
+        bits = self._bits_of(query, mask, cols, table)
+        cost = _weighted(bits, weights)  # the same products as the full computation's table
+        final, start = _dtw_groups(lambda i: cost[i], n_q, self.first[cols], self._cmax(mask, weights))
+        c, t, f, l = _best_per_clip(final, start, self.clip[cols], cols)
         best = np.lexsort((c, t))[:top]
         return c[best], t[best] / (n_q * care), f[best], l[best]
 
@@ -537,8 +534,8 @@ class SegmentIndex:
         uint8 distances per distinct code (or None: measured per segment), ``colmin`` each
         code's cheapest weighted row."""
         empty = (np.zeros(0, dtype=np.int64), np.zeros(0))
-        exact = weights is None
-        w = None if exact else np.asarray(weights, dtype=np.float64)[:, None]
+        exact = _integral(weights)
+        w = None if weights is None else np.asarray(weights)[:, None].astype(np.int64 if exact else np.float64)
         finite = np.isfinite(K)
         eps = 0.0 if exact or not finite else 1e-9 * max(1.0, K)
         cols = _ranges(self.offsets[clips], self.offsets[clips + 1])
@@ -556,14 +553,14 @@ class SegmentIndex:
         else:
             bits = hamming(query, self.codes[cols], mask)
             if finite:
-                keep = (bits.min(axis=0) if exact else (bits * w).min(axis=0)) <= K + eps
+                keep = (bits.min(axis=0) if w is None else (bits * w).min(axis=0)) <= K + eps
                 cols, bits = cols[keep], bits[:, keep]
                 if len(cols) == 0:
                     return empty
         first = np.r_[True, (cols[1:] != cols[:-1] + 1) | self.first[cols[1:]]]
         starts = np.flatnonzero(first)
         low = np.minimum.reduceat(bits, starts, axis=1)  # (N, islands) cheapest segment per row
-        low = low.astype(np.int64) if exact else low * w
+        low = low.astype(np.int64) if w is None else low * w
         rest = np.zeros_like(low)
         rest[:-1] = np.cumsum(low[::-1], axis=0)[::-1][1:]
         clip = self.clip[cols[starts]]
@@ -583,7 +580,7 @@ class SegmentIndex:
             cols, bits, first = cols[keep], bits[:, keep], first[keep]
             rest, clip = rest[:, ok], clip[ok]
         stats["dtw_columns"] += len(cols)
-        at, final = _dtw_pruned(bits.astype(np.int64) if exact else bits * w, first, rest, can)
+        at, final = _dtw_pruned(bits.astype(np.int64) if w is None else bits * w, first, rest, can)
         if len(at) == 0:
             return empty
         c = self.clip[cols[at]]

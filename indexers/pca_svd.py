@@ -19,10 +19,10 @@ seconds (k = 2 s, l = 0.5 s, i0 = 2.5 s).
 import numpy as np
 
 from .base import register
-from .segments import (SegmentTechnique, combined_information, own_residual, prefix_scatters,
+from .segments import (SegmentTechnique, combined_information, live_columns, own_residual, prefix_scatters,
                        projection_residual, reduced_dimension, scale_frames)
 
-BLOCK = 64  # frames diagonalised per vectorised block
+BLOCK = 16  # frames diagonalised per vectorised block
 MIN_PREVIOUS = 2  # earlier derivatives needed before any boundary test (a standard deviation needs two)
 
 
@@ -41,7 +41,7 @@ def projection_errors(y, r, first, last):
             out[a + 1 - first:b + 1 - first] = w[:, :b - r].sum(axis=1)
         else:
             w = np.linalg.eigvalsh(prefix_scatters(y, a, b))
-            out[a + 1 - first:b + 1 - first] = w[:, :d - r].sum(axis=1)
+            out[a + 1 - first:b + 1 - first] = w[:, :max(d - r, 0)].sum(axis=1)
     return out
 
 
@@ -64,11 +64,13 @@ def initial_rank(y, k, tau):
     return reduced_dimension(np.maximum(w, 0), float(np.sum(z * z)), tau)
 
 
-def first_boundary(y, k, tau, l, i0, k_sigma, warmup=0):
+def first_boundary(y, k, tau, l, i0, k_sigma, warmup=0, full_dim=None):
     """Frames from the start of ``y`` to the first boundary (the i at which d_i jumps), or None.
 
-    A boundary is tested once ``warmup`` (at least 2) derivatives d_j have been collected."""
+    A boundary is tested once ``warmup`` (at least 2) derivatives d_j have been collected. ``full_dim``:
+    the frame dimension before :func:`segments.live_columns` dropped constant columns (caps r)."""
     m, d = y.shape
+    d = full_dim or d
     i0 = max(i0, k + l)
     warmup = max(MIN_PREVIOUS, warmup)
     if m < i0 + warmup + 1:
@@ -113,7 +115,8 @@ def pca_svd_boundaries(x, k, tau, l, i0, k_sigma, warmup=0):
     bounds = [0]
     while True:
         s = bounds[-1]
-        i = first_boundary(x[s:] - x[s], k, tau, l, i0, k_sigma, warmup)
+        y, full = live_columns(x[s:] - x[s])
+        i = first_boundary(y, k, tau, l, i0, k_sigma, warmup, full)
         if i is None:
             break
         bounds.append(s + i - 1)

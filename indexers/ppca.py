@@ -15,41 +15,49 @@ in the library: k = T = 38, Delta = 3).
 import numpy as np
 
 from .base import register
-from .segments import SegmentTechnique, combined_information, ppca_mahalanobis, scale_frames
+from .segments import SegmentTechnique, combined_information, live_columns, ppca_mahalanobis, scale_frames
 from .pca_svd import initial_rank, information_match
 
 BLOCK = 32  # model sizes diagonalised per vectorised block
 
 
-def mahalanobis_curve(y, k, T, delta, tau):
+def mahalanobis_curve(y, k, T, delta, tau, full_dim=None):
     """(sizes, H): H[j] = average Mahalanobis distance of rows sizes[j]..sizes[j]+T-1 under the PPCA
-    model of rows 0..sizes[j]-1 (thesis eq. 2.8). Empty when fewer than k + T rows."""
-    m, d = y.shape
+    model of rows 0..sizes[j]-1 (thesis eq. 2.8). Empty when fewer than k + T rows. ``full_dim``: the
+    frame dimension before :func:`segments.live_columns` dropped constant (all-zero) columns of ``y``;
+    sigma^2 is the mean of all full_dim - r discarded eigenvalues, the dropped ones being 0."""
+    m, live = y.shape
+    d = full_dim or live
     sizes = np.arange(k, m - T + 1, delta)
     if len(sizes) == 0:
         return sizes, np.empty(0)
     r = min(initial_rank(y, k, tau), d - 1)
-    c1 = np.concatenate([np.zeros((1, d)), np.cumsum(y, axis=0)])
+    c1 = np.concatenate([np.zeros((1, live)), np.cumsum(y, axis=0)])
     h = np.empty(len(sizes))
     c2 = y[:sizes[0]].T @ y[:sizes[0]]
     prev = sizes[0]
     for a in range(0, len(sizes), BLOCK):
         blk = sizes[a:a + BLOCK]
-        stack = []
-        for n in blk:
-            c2 = c2 + y[prev:n].T @ y[prev:n]
-            prev = n
-            stack.append(c2)
+        # running sums of outer products: the rows added since the previous model size, per size
+        step = np.zeros((len(blk), delta, live))
+        rows = np.arange(delta)[None, :] + np.concatenate([[prev], blk[:-1]])[:, None]
+        ok = rows < blk[:, None]
+        step[ok] = y[rows[ok]]
+        scatter = np.matmul(step.transpose(0, 2, 1), step)
+        scatter[0] += c2
+        np.cumsum(scatter, axis=0, out=scatter)
+        c2 = scatter[-1].copy()
+        prev = blk[-1]
         n = blk.astype(np.float64)
         mean = c1[blk] / n[:, None]
-        scatter = np.array(stack) - n[:, None, None] * mean[:, :, None] * mean[:, None, :]
+        scatter -= (n[:, None] * mean)[:, :, None] * mean[:, None, :]
         w, v = np.linalg.eigh(scatter)
         lam = w[:, ::-1][:, :r]
         u = v[:, :, ::-1][:, :, :r]
         trace = np.trace(scatter, axis1=1, axis2=2)
         sigma2 = np.maximum((trace - lam.sum(axis=1)) / (d - r), 1e-12 * np.maximum(trace, 1e-300) / d)
         z = y[blk[:, None] + np.arange(T)[None, :]] - mean[:, None, :]
-        p = np.einsum("btd,bdr->btr", z, u)
+        p = np.matmul(z, u)
         inside = np.sum(p * p / np.maximum(lam, sigma2[:, None])[:, None, :], axis=(1, 2))
         outside = (np.sum(z * z, axis=(1, 2)) - np.sum(p * p, axis=(1, 2))) / sigma2
         h[a:a + len(blk)] = (n - 1) * (inside + outside) / T
@@ -82,7 +90,8 @@ def ppca_boundaries(x, k, T, delta, tau, divisor=10.0):
     bounds = [0]
     while True:
         s = bounds[-1]
-        sizes, h = mahalanobis_curve(x[s:] - x[s], k, T, delta, tau)
+        y, full = live_columns(x[s:] - x[s])
+        sizes, h = mahalanobis_curve(y, k, T, delta, tau, full)
         peak = valley_peak(h, divisor)
         if peak is None:
             break

@@ -45,6 +45,20 @@ def reduced_dimension(eigvals_desc, total, tau):
     return int(hit[0] + 1) if len(hit) else len(eigvals_desc)
 
 
+def live_columns(y):
+    """``y`` without its all-zero columns, and the full dimension D.
+
+    Frames shifted by their first row have exactly zero columns where a dof never moves (CMU's 1- and
+    2-dof joints leave quaternion components at 0; fingers and thumbs are often frozen). Those add zero
+    rows and columns to every scatter matrix, i.e. only zero eigenvalues, so the projection errors and
+    the PPCA curve are unchanged when they are dropped (the PPCA noise variance still divides by the
+    full D - r). Real clips keep about 86 of the 120 dims, and the eigen-decompositions cost (86/120)^3."""
+    live = np.any(y != 0, axis=0)
+    if live.sum() < 2 or live.all():
+        return y, y.shape[1]
+    return np.ascontiguousarray(y[:, live]), y.shape[1]
+
+
 def prefix_scatters(y, a, b):
     """Scatter matrices (about their own mean) of the first i rows of ``y`` for i = a+1..b, (b-a, D, D).
 
@@ -54,9 +68,12 @@ def prefix_scatters(y, a, b):
     c2 = y[:a].T @ y[:a]
     blk = y[a:b]
     s1 = c1 + np.cumsum(blk, axis=0)
-    s2 = c2 + np.cumsum(blk[:, :, None] * blk[:, None, :], axis=0)
+    out = blk[:, :, None] * blk[:, None, :]       # one (B, D, D) buffer, updated in place
+    np.cumsum(out, axis=0, out=out)
+    out += c2
     n = np.arange(a + 1, b + 1, dtype=np.float64)
-    return s2 - s1[:, :, None] * s1[:, None, :] / n[:, None, None]
+    out -= s1[:, :, None] * (s1 / n[:, None])[:, None, :]
+    return out
 
 
 # ---------------------------------------------------------------------------------------------------

@@ -162,7 +162,8 @@ def test_warp_counts_and_regression():
 
 @pytest.fixture(scope="module")
 def real_entries(amc_path):
-    names = ["35_01", "16_15", "05_04", "09_06", "60_01", "131_07"]
+    names = ["35_01", "16_15", "05_04", "09_06", "60_01", "131_07", "35_02", "60_02", "05_09", "17_10",
+             "49_08", "131_03"]
     paths = [amc_path(n) for n in names]
     out = {}
     for tname in ("dtw_3d", "dtw_quat"):
@@ -199,8 +200,9 @@ def test_fast_search_equals_plain_on_real_clips(real_entries, tname, params, amc
     entries = techs[tname][1]
     tech = technique(tname, **params)
     qd = motion_data(clips["35_01"], 30, 41, 280)
-    fast = tech.search(Query(qd), entries, top=4)
-    plain = tech._search_plain(Query(qd), entries, 4, None)
+    fast = tech.search(Query(qd), entries, top=10)
+    plain = tech._search_plain(Query(qd), entries, 10, None)
+    assert len(fast) == 10
     assert [m.clip for m in fast] == [m.clip for m in plain]
     for a, b in zip(fast, plain):
         assert a.score == pytest.approx(b.score, rel=1e-9)

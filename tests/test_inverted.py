@@ -6,7 +6,7 @@ import pytest
 from motion_index.indexers import technique
 from motion_index.indexers.base import Query
 from motion_index.indexers.entries import Entry
-from motion_index.indexers.inverted import SegmentIndex, popcount, segment
+from motion_index.indexers.inverted import SegmentIndex, hamming, popcount, segment
 from motion_index.indexers.motion_data import MotionData, motion_data
 from motion_index.io_amc.clip import load_clip
 
@@ -221,6 +221,84 @@ def test_pruned_top_k_equals_the_full_ranking_and_bounds_hold():
             assert (score[best] == s).all() and (first[best] == f).all() and (last[best] == l).all()
 
 
+def _full_top(idx, q, mask, top, w=None):
+    """The plain full computation's top k: every clip's DTW, ranked by (score, clip number)."""
+    score, first, last = idx.dtw(q, mask, w)
+    ok = np.flatnonzero(np.isfinite(score))
+    best = ok[np.lexsort((ok, score[ok]))][:top]
+    return best, score[best], first[best], last[best]
+
+
+@pytest.mark.parametrize("weights", [None, "int", "float"])
+def test_pruned_top_k_equals_the_full_computation_with_ties_and_weights(weights):
+    """Clips repeated (some with one bit flipped) make many tied and near scores; the pruned
+    search must return the very clips, scores and locations of the full computation, with ties
+    broken by clip number. Costs are checked against the textbook DTW too."""
+    rng = np.random.default_rng(11)
+    for trial in range(30):
+        base = random_library(rng, n_clips=8, alphabet=32, max_len=30)
+        clips = []
+        for k in range(4):
+            for c in base:
+                c = c.copy()
+                if k and len(c) and rng.random() < 0.5:
+                    c[rng.integers(len(c))] ^= np.uint64(1 << int(rng.integers(5)))
+                clips.append(c)
+        idx = SegmentIndex.from_arrays(clips)
+        src = clips[int(rng.integers(len(clips)))]
+        seg = segment(src)[1]
+        if len(seg) == 0:
+            continue
+        a = int(rng.integers(len(seg)))
+        q = seg[a:a + int(rng.integers(1, 8))].copy()
+        q[rng.random(len(q)) < 0.3] ^= np.uint64(4)
+        mask = np.uint64(31 if trial % 3 else 23)  # 23: library bits outside the mask
+        w = None
+        if weights == "int":
+            w = rng.integers(1, 5, size=len(q))
+        elif weights == "float":
+            w = rng.uniform(0.5, 2.0, size=len(q))
+        for top in (1, 3, 10, 40):
+            got = idx.dtw_top(q, mask, top, w)
+            want = _full_top(idx, q, mask, top, w)
+            assert list(got[0]) == list(want[0]), (trial, top)
+            if weights == "float":
+                assert got[1] == pytest.approx(want[1], rel=1e-12, abs=1e-12)
+            else:
+                assert (got[1] == want[1]).all()
+            assert (got[2] == want[2]).all() and (got[3] == want[3]).all()
+        # the scores themselves against the textbook recursion
+        c = int(want[0][0])
+        segs = np.array(naive_segments(clips[c]), dtype=np.uint64)
+        cost = np.vectorize(lambda x: bin(int(x)).count("1"))((q[:, None] ^ segs[None]) & mask).astype(float)
+        if w is not None:
+            cost = cost * np.asarray(w, dtype=float)[:, None]
+        care = bin(int(mask)).count("1")
+        assert want[1][0] == pytest.approx(brute_dtw(cost) / (len(q) * care), abs=1e-12)
+
+
+def test_hamming_and_capped_bounds_against_brute_force():
+    rng = np.random.default_rng(12)
+    codes = rng.integers(0, 2 ** 39, size=500).astype(np.uint64)
+    q = rng.integers(0, 2 ** 39, size=7).astype(np.uint64)
+    mask = np.uint64(2 ** 39 - 1 - 2 ** 17)
+    want = [[bin((int(a) ^ int(b)) & int(mask)).count("1") for b in codes] for a in q]
+    assert (hamming(q, codes, mask) == np.array(want)).all()
+    clips = random_library(rng, n_clips=30, alphabet=256, max_len=30)
+    idx = SegmentIndex.from_arrays(clips)
+    q = rng.integers(0, 256, size=6).astype(np.uint64)
+    for radius in (0, 1, 2, 3):
+        lb = idx.capped_bounds(q, np.uint64(255), None, radius=radius)
+        score, _, _ = idx.dtw(q, np.uint64(255))
+        ok = np.isfinite(score)
+        assert (lb[ok] <= score[ok] * len(q) * 8 + 1e-9).all() and (np.isinf(lb) == ~ok).all()
+        r = radius
+        for ci in np.flatnonzero(ok):  # the bound is exactly the capped per-row minimum
+            segs = np.array(naive_segments(clips[ci]), dtype=np.uint64)
+            d = hamming(q, segs, np.uint64(255)).min(axis=1)
+            assert lb[ci] == np.minimum(d, r + 1).sum()
+
+
 def test_ranked_finds_a_planted_copy_first():
     rng = np.random.default_rng(6)
     clips = [rng.integers(0, 2 ** 19, size=300).astype(np.uint64) for _ in range(8)]
@@ -284,6 +362,23 @@ def test_walk_query_ranks_walks_above_climbs(library, params):
             root = seg.positions[:, 0]
             speed = np.linalg.norm(np.diff(root[:, :2], axis=0), axis=1).mean() * seg.fps
             assert speed > 0.8 and np.ptp(root[:, 2]) < 0.1, (m, speed)
+
+
+@pytest.mark.parametrize("params", [{}, {"weighting": "frames"}, {"feature_set": "mueller39"}])
+def test_pruned_search_equals_plain_search_on_real_clips(library, params):
+    """2-second queries cut from real clips against the clips repeated three times (exact ties):
+    the pruned top 10 has the very clips, scores and locations of the plain full computation."""
+    t = technique("features", **params)
+    one = entries_for(t, library, WALKS + OTHERS)
+    entries = [Entry(f"{e.clip}#{k}", e.path, e.features, e.frame_map, e.frames) for k in range(3) for e in one]
+    clips, _ = library
+    for name, start in (("35_01", 1), ("07_01", 60), ("60_01", 400), ("01_02", 900), ("131_07", 100)):
+        q = Query(motion_data(clips[name], start=start, end=start + 239), name, start, start + 239)
+        got = [(m.clip, m.score, m.start, m.end) for m in t.search(q, entries, top=10)]
+        want = [(m.clip, m.score, m.start, m.end) for m in t._search_plain(q, entries, 10)]
+        assert got == want, name
+        full = t._search_plain(q, entries, None)
+        assert [m.clip for m in full[:10]] == [g[0] for g in got]
 
 
 def load_frames(library, clip):

@@ -10,8 +10,8 @@ from motion_index.indexers.entries import Entry
 from motion_index.indexers.motion_data import MotionData, motion_data
 from motion_index.indexers.pca_svd import (first_boundary, information_match, pca_svd_boundaries,
                                            projection_errors)
-from motion_index.indexers.segments import (combined_information, quaternion_frames, scale_frames,
-                                            segment_models, summarise)
+from motion_index.indexers.segments import (combined_information, live_columns, quaternion_frames,
+                                            scale_frames, segment_models, summarise)
 from motion_index.io_amc.clip import load_clip
 from motion_index.io_amc.rotations import make_continuous
 
@@ -85,6 +85,9 @@ def test_fast_segmentation_equals_naive_svd_loop(walk_then_salsa):
         want = naive_first_boundary(y, k, 0.9, l, i0, 3.0, warmup)
         assert want is not None
         assert first_boundary(y, k, 0.9, l, i0, 3.0, warmup) == want
+        live, full = live_columns(y)  # as pca_svd_boundaries runs it: the frozen dofs' columns dropped
+        assert live.shape[1] < full == y.shape[1]
+        assert first_boundary(live, k, 0.9, l, i0, 3.0, warmup, full) == want
 
 
 def test_boundary_at_walk_salsa_join(walk_then_salsa):
@@ -196,3 +199,24 @@ def test_unknown_parameter_and_similarity_rejected():
     with pytest.raises(ValueError, match="similarity"):
         technique("pca_svd", similarity="cosine")
     assert pca_svd_boundaries(np.zeros((10, 8)), 60, 0.9, 15, 75, 3.0) == [0, 10]
+
+
+def assert_same_results(fast, plain):
+    assert [m.clip for m in fast] == [m.clip for m in plain]
+    assert [(m.start, m.end, m.match) for m in fast] == [(m.start, m.end, m.match) for m in plain]
+    np.testing.assert_allclose([m.score for m in fast], [m.score for m in plain], rtol=1e-9, atol=1e-12)
+
+
+def test_vectorised_search_equals_plain_loop(library, amc_path):
+    """The stacked search gives the plain per-pair loop's scores, order and localisation."""
+    t, entries = library
+    entries = entries + [entries[1]]  # a duplicate clip: equal scores keep the entries' order
+    for clip, start, end in (("35_01", 1, 240), ("60_01", 301, 900), ("01_02", 1, 400)):
+        q = Query(motion_data(load_clip(amc_path(clip)), 30, start, end))
+        for joints in (None, "legs", "arms"):
+            for top in (None, 2):
+                assert_same_results(t.search(q, entries, top=top, joints=joints),
+                                    t._search_plain(q, entries, top, joints))
+    index = t.prepare(entries)
+    assert t.prepare(entries) is index  # kept for the same list
+    assert t.prepare(entries[:3]) is not index

@@ -7,7 +7,7 @@ from motion_index.indexers.base import Query, technique
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.motion_data import MotionData, motion_data
 from motion_index.indexers.ppca import mahalanobis_curve, ppca_boundaries, valley_peak
-from motion_index.indexers.segments import ppca_mahalanobis, segment_models, summarise
+from motion_index.indexers.segments import live_columns, ppca_mahalanobis, segment_models, summarise
 from motion_index.io_amc.clip import load_clip
 from motion_index.io_amc.rotations import make_continuous
 
@@ -49,6 +49,21 @@ def test_h_equals_textbook_mahalanobis(d):
     r = rank_at(y[:k], tau)
     want = [textbook_h(y[n:n + T], *ppca_gaussian(y[:n], r)) for n in sizes]
     assert list(sizes) == list(range(k, 100 - T + 1, delta))
+    np.testing.assert_allclose(h, want, rtol=1e-8)
+
+
+def test_h_unchanged_when_frozen_dims_are_dropped():
+    """Constant (all-zero after the shift) columns add only zero eigenvalues; sigma^2 keeps D - r."""
+    rng = np.random.default_rng(9)
+    y = np.zeros((100, 12))
+    y[:, [0, 3, 4, 7, 8, 11]] = structured(rng, 100, 6, 3)
+    y -= y[0]
+    k, T, delta, tau = 20, 15, 4, 0.95
+    live, full = live_columns(y)
+    assert live.shape[1] == 6 and full == 12
+    sizes, h = mahalanobis_curve(live, k, T, delta, tau, full)
+    r = rank_at(y[:k], tau)
+    want = [textbook_h(y[n:n + T], *ppca_gaussian(y[:n], r)) for n in sizes]
     np.testing.assert_allclose(h, want, rtol=1e-8)
 
 
@@ -102,3 +117,19 @@ def test_search_ranks_all_and_localises(amc_path):
     assert all(res[i].score <= res[i + 1].score for i in range(3))
     arms = t.search(Query(q), entries, top=None, joints="arms")
     assert arms[0].clip == "60_01"
+
+
+def test_vectorised_search_equals_plain_loop(amc_path):
+    t = technique("ppca")
+    names = ["35_01", "60_01", "05_04", "01_02"]
+    datas = [motion_data(load_clip(amc_path(n)), 30) for n in names]
+    entries = [Entry(n, "", t.features(d), d.frame_map, d.frame_count) for n, d in zip(names, datas)]
+    entries.append(entries[0])
+    for data, start, end in ((datas[1], 601, 1200), (datas[0], 1, 240), (datas[3], 1, 300)):
+        q = Query(data.segment(start, end))
+        for joints in (None, "arms"):
+            for top in (None, 3):
+                fast, plain = t.search(q, entries, top=top, joints=joints), t._search_plain(q, entries, top, joints)
+                assert [m.clip for m in fast] == [m.clip for m in plain]
+                assert [(m.start, m.end, m.match) for m in fast] == [(m.start, m.end, m.match) for m in plain]
+                np.testing.assert_allclose([m.score for m in fast], [m.score for m in plain], rtol=1e-9)

@@ -26,6 +26,10 @@ def main(argv=None):
     parser.add_argument("--data", help="CMU library folder holding asfamc/ (default $MOTION_INDEX_DATA "
                                        "or ../shared/cmu)")
     parser.add_argument("--clips", nargs="+", default=list(DEFAULT_CLIPS), help="clip names, e.g. 35_01")
+    parser.add_argument("--technique", default="features",
+                        help="technique for the demo search (default features, the fastest to index)")
+    parser.add_argument("--no-search", action="store_true",
+                        help="only import; skip indexing the library and finding clips like the first one")
     args = parser.parse_args(argv)
     folder = data_dir(args.data)
     paths = [folder / "asfamc" / c.split("_")[0] / f"{c}.amc" for c in args.clips]
@@ -59,6 +63,8 @@ def main(argv=None):
     except AcclaimError as e:
         print(f"motion_index demo: {e}", file=sys.stderr)
         return 1
+    if not args.no_search:
+        find_similar(bpy.context, folder / "asfamc", imported[0][0], args.technique)
     out = os.path.abspath(args.out)
     bpy.ops.wm.save_as_mainfile(filepath=out)
     total_frames = total_seconds = 0.0
@@ -76,6 +82,39 @@ def main(argv=None):
     print(f"{len(imported)} armatures, {sum(len(a) for _, a in imported)} actions, "
           f"{int(total_frames)} frames, {total_seconds:.1f} s of motion")
     return 0
+
+
+def find_similar(context, library, armature, technique):
+    """Index the library (cached after the first run) and put the clips most like the first
+    imported action on the NLA, as the panel's Find Similar does."""
+    import time
+
+    import bpy
+
+    from . import register, unregister
+
+    register()
+    try:
+        settings = context.scene.motion_index
+        settings.library_path = str(library)
+        settings.technique = technique
+        t0 = time.perf_counter()
+        bpy.ops.motion_index.build_index()
+        t1 = time.perf_counter()
+        for obj in context.view_layer.objects:
+            obj.select_set(obj == armature)
+        context.view_layer.objects.active = armature
+        settings.query_source = "ACTION"
+        settings.top_k = 5
+        bpy.ops.motion_index.search()
+        t2 = time.perf_counter()
+        print(f"indexed {settings.index_clips} clips of {library} with {technique} in {t1 - t0:.1f} s; "
+              f"clips like {armature.animation_data.action.name} ({t2 - t1:.1f} s), now on the NLA of "
+              f"the results armature:")
+        for r in settings.results:
+            print(f"  {r.rank:2d} {r.clip:8} score {r.score:7.3f}  frames {r.start}-{r.end}  {r.description}")
+    finally:
+        unregister()
 
 
 if __name__ == "__main__":

@@ -309,20 +309,69 @@ def bound_query(g):
     return np.concatenate([-2.0 * g, sq.astype(np.float32), np.ones((len(g), 1), np.float32)], axis=1)
 
 
-def clip_lower_bounds(blocks, left, to_cost, n):
+def clip_lower_bounds(blocks, left, to_cost, n, row_weights=None):
     """Per block, a lower bound on each clip's subsequence DTW cost: sum over query rows of
-    to_cost(min over the clip's frames of |g_i - f_j|^2), from the blocks' bound operands."""
+    r_i to_cost(min over the clip's frames of |g_i - f_j|^2), from the blocks' bound operands
+    (r_i = ``row_weights``, 1 if None)."""
+    r = None if row_weights is None else np.asarray(row_weights, np.float64)[:, None]
     out = []
     for idx, lens, width, ops, right in blocks.blocks:
         v = np.matmul(left, right.T).reshape(n, len(idx), width)
         pad = np.arange(width)[None, :] >= lens[:, None]
         if pad.any():
             v[:, pad] = np.inf
-        out.append(to_cost(np.maximum(v.min(axis=2), 0.0)).sum(axis=0))
+        low = to_cost(np.maximum(v.min(axis=2), 0.0))
+        out.append((low if r is None else low * r).sum(axis=0))
     return out
 
 
+# ---------------------------------------------------------------------------- frame weights
+
+WEIGHT_LAG = 1.0 / 15.0      # seconds: a frame's speed is its pose change from t - lag to t + lag
+WEIGHT_SMOOTH = 0.27         # seconds: half width of the moving mean over the speed
+WEIGHT_FLOOR = 0.05          # share of the query's mean speed every frame keeps (still poses count)
+
+
+def motion_weights(frame_cost, n, fps):
+    """Row weights of a query from its motion energy, mean 1.
+
+    ``frame_cost(a, b)`` is the technique's own local cost between query frames a[t] and b[t].
+    A frame's speed is the cost between the poses WEIGHT_LAG seconds before and after it; the
+    speed is averaged over +-WEIGHT_SMOOTH seconds (so the still poses just before and after a
+    movement, e.g. the crouch of a jump, share its weight), WEIGHT_FLOOR of the mean is added
+    and the weights are scaled to mean 1, so a normalised score (cost / query frames) stays on
+    the scale of the unweighted one and one threshold serves every query. A query that does not
+    move at all gets equal weights."""
+    if n < 2:
+        return np.ones(n)
+    k = max(1, int(round(WEIGHT_LAG * fps)))
+    h = max(1, int(round(WEIGHT_SMOOTH * fps)))
+    i = np.arange(n)
+    speed = np.asarray(frame_cost(np.clip(i - k, 0, n - 1), np.clip(i + k, 0, n - 1)), np.float64)
+    c = np.concatenate([[0.0], np.cumsum(speed)])
+    lo, hi = np.clip(i - h, 0, n), np.clip(i + h + 1, 0, n)
+    smooth = (c[hi] - c[lo]) / (hi - lo)
+    mean = smooth.mean()
+    if not np.isfinite(mean) or mean <= 1e-12:
+        return np.ones(n)
+    w = smooth + WEIGHT_FLOOR * mean
+    return w / w.mean()
+
+
 # ---------------------------------------------------------------------------- technique base
+
+WEIGHTINGS = ("motion", "none")
+
+
+def _row_weighted(local_cost, r):
+    """The block local costs of ``local_cost`` with row i multiplied by r[i] (float32)."""
+    def cost(ops):
+        c = local_cost(ops)
+        c *= r[:, None]
+        return c
+    cost.ops = local_cost.ops
+    return cost
+
 
 class DTWTechnique(Technique):
     """Shared search of the two DTW techniques.
@@ -348,7 +397,19 @@ class DTWTechnique(Technique):
         super().__init__(**params)
         if self.params["mode"] not in ("subsequence", "whole"):
             raise ValueError(f"{self.name}: mode must be 'subsequence' or 'whole', not {self.params['mode']!r}")
+        if self.params.get("weighting", "none") not in WEIGHTINGS:
+            raise ValueError(f"{self.name}: weighting must be one of {', '.join(WEIGHTINGS)}, "
+                             f"not {self.params['weighting']!r}")
         self._prepared = {}
+
+    def row_weights(self, qdata, idx, w):
+        """Per query frame weights of the local costs (subsequence mode): None (all 1) or, with
+        ``weighting="motion"``, :func:`motion_weights` from the technique's own pose distance.
+        Whole mode is the thesis's unweighted DTW."""
+        if self.params["mode"] != "subsequence" or self.params.get("weighting", "none") == "none":
+            return None
+        n = qdata.frame_count
+        return motion_weights(lambda a, b: self.frame_costs(qdata, idx, w, a, b), n, qdata.fps)
 
     def _joints(self, names, joints):
         idx = self.joint_indices_for(names, joints)
@@ -406,12 +467,18 @@ class DTWTechnique(Technique):
         idx, w = self._joints(names, joints)
         variants = self.query_variants(query.data, names, idx, w)
         n = variants[0][1]
+        rw = self.row_weights(query.data, idx, w)
         found = {}
-        slack = n * self.cell_error(blocks, variants)
+        # float32 error of a path cost: n rows of at most max(r) times one cell's error (plus
+        # the rounding of the products by r)
+        scale = 1.0 if rw is None else float(rw.max()) * (1 + 4 * np.finfo(np.float32).eps)
+        slack = n * scale * self.cell_error(blocks, variants)
         for local_cost, _, tag in variants:
             lb = clip_lower_bounds(blocks, bound_query(self.bound_features(local_cost.ops, blocks.basis)),
-                                   self.bound_to_cost, n)
+                                   self.bound_to_cost, n, rw)
             lb = [np.maximum(b - slack, 0.0) for b in lb]
+            if rw is not None:
+                local_cost = _row_weighted(local_cost, rw.astype(np.float32))
             res = subsequence_search(blocks, local_cost, n, top, slack=slack, clip_bounds=lb)
             for k, (cost, end) in res.items():
                 if k not in found or cost < found[k][0]:
@@ -419,7 +486,7 @@ class DTWTechnique(Technique):
         # exact float64 rescoring of the candidates, then the best `top`
         scored = []
         for k, (cost32, end, tag) in found.items():
-            scored.append(self._exact(query.data, entries[k], idx, w, tag) + (k,))
+            scored.append(self._exact(query.data, entries[k], idx, w, tag, rw) + (k,))
         scored.sort(key=lambda t: t[0])
         if top is not None:
             scored = scored[:top]
@@ -429,8 +496,10 @@ class DTWTechnique(Technique):
         """Bound on the float32 error of one local cost (subclasses refine it)."""
         return 1e-5
 
-    def _exact(self, qdata, entry, idx, w, mirror):
+    def _exact(self, qdata, entry, idx, w, mirror, rw=None):
         C = self.plain_cost(qdata, entry.features, idx, w, mirror)
+        if rw is not None:
+            C = C * rw[:, None]
         cost, path = dtw(C, subsequence=True, band=self.params["band"])
         return cost, path
 
@@ -442,10 +511,13 @@ class DTWTechnique(Technique):
         mirrors = (False, True) if self.params["mirror"] else (False,)
         band = self.params["band"]
         n = query.data.frame_count
+        rw = self.row_weights(query.data, idx, w)
         best = {}
         for k, e in enumerate(entries):
             for mi in mirrors:
                 C = self.plain_cost(query.data, e.features, idx, w, mi)
+                if rw is not None:
+                    C = C * rw[:, None]
                 if band is None:
                     acc = accumulate(C, True)
                     cost = float(acc[-1].min())
@@ -461,7 +533,7 @@ class DTWTechnique(Technique):
         for k in order:
             cost, mi, path = best[k]
             if path is None:
-                cost, path = self._exact(query.data, entries[k], idx, w, mi)
+                cost, path = self._exact(query.data, entries[k], idx, w, mi, rw)
             res.append(self._match(entries[k], cost, n, path))
         return res
 

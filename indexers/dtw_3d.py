@@ -30,7 +30,8 @@ CLOUD_JOINTS = ["root", "lhipjoint", "lfemur", "ltibia", "lfoot", "rhipjoint", "
 class DTW3D(DTWTechnique):
     name = "dtw_3d"
     title = "DTW, 3-D point cloud distance"
-    defaults = {"mode": "subsequence", "band": None, "rho": 1, "mirror": False, "normalise_size": True}
+    defaults = {"mode": "subsequence", "band": None, "rho": 1, "mirror": False, "normalise_size": True,
+                "weighting": "motion"}
     default_joints = CLOUD_JOINTS
     # Global threshold on the normalised cost (mean RMS distance in meters per query frame), the
     # F1-best over all (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds).
@@ -101,6 +102,11 @@ class DTW3D(DTWTechnique):
         lib = max(float(b[3][1][:, -1].max()) for b in blocks.blocks)
         query = max(v[0].spread for v in variants)
         return float(np.sqrt(16 * np.finfo(np.float32).eps * (lib + query)))
+
+    def frame_costs(self, qdata, idx, w, a, b):
+        """Local costs between the query's own frames a[t] and b[t] (for the motion weights)."""
+        c = self._query_clouds(qdata, idx, False)
+        return lc.cloud_pair_distance(c[a], c[b], lc.cloud_weights(w, self.params["rho"]))
 
     def plain_cost(self, qdata, features, idx, w, mirror):
         """float64 closed-form costs for every pair (vectorised over pairs, not via BLAS)."""

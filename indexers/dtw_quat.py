@@ -87,13 +87,15 @@ def relative_rotations(world, names):
 
 
 DISTANCES = ("rms_chordal", "chordal", "geodesic")
+GEODESIC_BOUND = 0.8785      # min over (0, pi/2] of (2 theta / pi) / sin^2 theta = 0.87857
 
 
 @register
 class DTWQuat(DTWTechnique):
     name = "dtw_quat"
     title = "DTW, quaternion distance"
-    defaults = {"mode": "subsequence", "band": None, "distance": "rms_chordal", "mirror": False}
+    defaults = {"mode": "subsequence", "band": None, "distance": "rms_chordal", "mirror": False,
+                "weighting": "motion"}
     default_joints = QUAT_JOINTS
     # One global threshold per distance on the normalised cost (DTW cost / query frames), the
     # F1-best over all 7 x 94 (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds).
@@ -162,11 +164,25 @@ class DTWQuat(DTWTechnique):
         return self.bound_rows(ops) @ basis
 
     def bound_to_cost(self, v):
-        """Lower bound of the local cost from v <= |e - e'|^2 = 2 sum w sin^2 theta; the geodesic
-        cost 2/pi theta is >= sin^2 theta too."""
+        """Lower bound of the local cost from v <= |e - e'|^2 = 2 sum w sin^2 theta. For the
+        geodesic cost, 2/pi theta >= GEODESIC_BOUND sin^2 theta on [0, pi/2] (the minimum of
+        (2 theta / pi) / sin^2 theta, at theta = 1.166; 2/pi theta >= sin^2 theta itself fails
+        for theta > pi/4)."""
         if self.params["distance"] == "rms_chordal":
             return np.sqrt(v / 2.0)
+        if self.params["distance"] == "geodesic":
+            return GEODESIC_BOUND * (v / 2.0)
         return v / 2.0
+
+    def frame_costs(self, qdata, idx, w, a, b):
+        """Local costs between the query's own frames a[t] and b[t] (for the motion weights)."""
+        q = self._query_quats(qdata, idx, False)
+        wn = lc.normalise_weights(w)
+        dots = np.minimum(np.abs(np.einsum("tjk,tjk->tj", q[a], q[b])), 1.0)
+        if self.params["distance"] == "geodesic":
+            return (lc.HALF_PI_INV * np.arccos(dots)) @ wn
+        chordal = np.maximum((1.0 - dots ** 2) @ wn, 0.0)
+        return np.sqrt(chordal) if self.params["distance"] == "rms_chordal" else chordal
 
     def plain_cost(self, qdata, features, idx, w, mirror):
         q = self._query_quats(qdata, idx, mirror)

@@ -10,11 +10,15 @@ turned into its own segment sequence and matched against the whole library at on
 * ``mode="ranked"`` (default): subsequence DTW of the query's segment sequence over every clip,
   local cost the fraction of cared feature bits that differ (optionally each query segment
   weighted by its share of the query's frames); score = accumulated cost / query segments (0 a
-  perfect match, lower better), so every clip gets a graded score and a best location.
+  perfect match, lower better), so every clip gets a graded score and a best location. With
+  ``top=k`` the pruned search (``SegmentIndex.dtw_top``) returns exactly the plain computation's
+  top k (``_search_plain``) in a small fraction of its time.
 
 ``technique("features", feature_set="thesis19", mode="exact", hysteresis=False)`` is the thesis's
 method; the defaults are the configuration that ranked best on the shared CMU labels.
 """
+
+import operator
 
 import numpy as np
 
@@ -95,9 +99,10 @@ class RelationalFeatures(Technique):
         """The concatenated index of ``entries``, rebuilt only when they change (same clips
         holding the same arrays: checked by identity, cheap at a million frames)."""
         cached = self._index
-        if cached is not None and len(cached[0]) == len(entries) and all(
-                e.features["seg_codes"] is a and e.clip == c for e, (c, a) in zip(entries, cached[0])):
-            return cached[1]
+        if cached is not None and len(cached[0]) == len(entries):
+            arrays = [e.features["seg_codes"] for e in entries]
+            if all(map(operator.is_, arrays, cached[0])) and [e.clip for e in entries] == cached[1]:
+                return cached[2]
         n = self.feature_names
         for e in entries:
             nf = int(e.features.get("n_features", len(n)))
@@ -107,7 +112,7 @@ class RelationalFeatures(Technique):
         index = SegmentIndex([e.features["seg_codes"] for e in entries],
                              [e.features["seg_starts"] for e in entries],
                              [len(e.features["codes"]) for e in entries])
-        self._index = ([(e.clip, e.features["seg_codes"]) for e in entries], index)
+        self._index = ([e.features["seg_codes"] for e in entries], [e.clip for e in entries], index)
         return index
 
     def prepare(self, entries):

@@ -13,7 +13,12 @@ segment kept aside so that no match crosses from one clip into the next.
   group (Müller's adaptive fuzzy hits); consecutive query elements must be disjoint (admissible).
 * Ranked: subsequence DTW of the query's segment sequence against the library's, local cost the
   fraction of cared bits that differ; score = accumulated cost / number of query segments (0 is
-  a perfect match, lower is better), one best location per clip.
+  a perfect match, lower is better), one best location per clip. ``dtw`` is the plain full
+  computation; ``dtw_top`` returns the same top k (same clips, scores, locations; ties by clip
+  number) touching only what can beat the running k-th cost: bounds from the inverted lists,
+  segments that no query row matches within K as walls, per-island bounds and DTW with early
+  abandoning. Costs are whole numbers of differing bits (times integer weights), so every
+  comparison and sum is exact.
 """
 
 import numpy as np
@@ -182,6 +187,39 @@ def _best_per_clip(final, start, clip, cols, start_cols=None):
     _, firsts = np.unique(run[at], return_index=True)
     ends = at[firsts]
     return clip[ends], final[ends], (cols if start_cols is None else start_cols)[start[ends]], cols[ends]
+
+
+class _CodeTable:
+    """Distances of the query codes to the library's distinct codes, filled in as segments are
+    read (a million-frame library holds far more codes than one query visits): ``bits(cols)``
+    (N, len(cols)) uint8, ``colmin(cols)`` each segment's cheapest (weighted) query row."""
+
+    def __init__(self, index, query, mask, weights):
+        self.index, self.query, self.mask, self.weights = index, query, mask, weights
+        n_u = len(index.ucodes)
+        self.table = np.zeros((len(query), n_u), dtype=np.uint8)
+        self.low = np.zeros(n_u)
+        self.known = np.zeros(n_u, dtype=bool)
+        if n_u * len(query) <= len(index.codes):  # few distinct codes: all of them at once
+            self._fill(np.arange(n_u))
+
+    def _fill(self, inv):
+        need = inv[~self.known[inv]]
+        if len(need):
+            need = np.unique(need) if len(need) < len(self.known) else np.flatnonzero(~self.known)
+            bits = hamming(self.query, self.index.ucodes[need], self.mask)
+            self.table[:, need] = bits
+            self.low[need] = _weighted(bits, self.weights).min(axis=0)
+            self.known[need] = True
+
+    def bits(self, cols, inv=None):
+        inv = self.index.uinverse[cols] if inv is None else inv
+        self._fill(inv)
+        return self.table[:, inv]
+
+    def colmin(self, inv):
+        self._fill(inv)
+        return self.low[inv]
 
 
 class SegmentIndex:
@@ -448,13 +486,6 @@ class SegmentIndex:
             return np.zeros(self.n_clips, dtype=np.int64)
         return np.bincount(self.clip[np.concatenate(hits)], minlength=self.n_clips)
 
-    def _bits_of(self, query, mask, cols, table=None):
-        """(N, len(cols)) uint8 distances of the query codes to the codes of segments ``cols``,
-        through a per-distinct-code table when that is smaller."""
-        if table is not None:
-            return table[:, self.uinverse[cols]]
-        return hamming(query, self.codes[cols], mask)
-
     def dtw_top(self, query, mask, top, weights=None, batch=None):
         """The ``top`` best clips by DTW score, exactly as the full computation ranks them (ties by
         clip number), evaluating only stretches of clips that can hold a path of cost <= K, K
@@ -483,9 +514,7 @@ class SegmentIndex:
         top = min(top, int(nonempty.sum()))
         if top == 0:
             return none
-        small = len(self.ucodes) * n_q <= 4 * len(self.codes)
-        table = hamming(query, self.ucodes, mask) if small else None
-        colmin = _weighted(table, weights).min(axis=0) if small else None  # cheapest row per code
+        table = _CodeTable(self, query, mask, weights)
         near = self.near_codes(query, mask)
         lb = self.capped_bounds(query, mask, weights, near, radius=1)
         density = self.bigram_counts(query) / np.maximum(np.diff(self.offsets), 1)
@@ -510,7 +539,7 @@ class SegmentIndex:
             chunk = np.sort(order[done:done + batch])
             done += len(chunk)
             batch *= 2
-            c, t = self._pruned(query, mask, weights, chunk, K, K_clip, table, colmin, stats)
+            c, t = self._pruned(query, mask, weights, chunk, K, K_clip, table, stats)
             found_c.append(c)
             found_t.append(t)
             cc, tt = np.concatenate(found_c), np.concatenate(found_t)
@@ -521,18 +550,17 @@ class SegmentIndex:
         eps = 0.0 if exact else 1e-9 * max(1.0, K)
         pick = np.sort(cc[tt <= K + eps])
         cols = _ranges(self.offsets[pick], self.offsets[pick + 1])
-        bits = self._bits_of(query, mask, cols, table)
+        bits = table.bits(cols)
         cost = _weighted(bits, weights)  # the same products as the full computation's table
         final, start = _dtw_groups(lambda i: cost[i], n_q, self.first[cols], self._cmax(mask, weights))
         c, t, f, l = _best_per_clip(final, start, self.clip[cols], cols)
         best = np.lexsort((c, t))[:top]
         return c[best], t[best] / (n_q * care), f[best], l[best]
 
-    def _pruned(self, query, mask, weights, clips, K, K_clip, table, colmin, stats):
+    def _pruned(self, query, mask, weights, clips, K, K_clip, table, stats):
         """Step 2 of :meth:`dtw_top` over the sorted clip numbers ``clips``: the clips whose cost
-        is <= K (all when K is inf) with their exact costs (in bits, weighted). ``table``: (N, U)
-        uint8 distances per distinct code (or None: measured per segment), ``colmin`` each
-        code's cheapest weighted row."""
+        is <= K (all when K is inf) with their exact costs (in bits, weighted); ``table`` a
+        :class:`_CodeTable` of the query."""
         empty = (np.zeros(0, dtype=np.int64), np.zeros(0))
         exact = _integral(weights)
         w = None if weights is None else np.asarray(weights)[:, None].astype(np.int64 if exact else np.float64)
@@ -542,21 +570,13 @@ class SegmentIndex:
         stats["chunks"] += 1
         stats["clips"] += len(clips)
         stats["columns"] += len(cols)
-        if table is not None:
-            inv = self.uinverse[cols]
-            if finite:  # walls: segments whose every query row costs more than K
-                keep = colmin[inv] <= K + eps
-                cols, inv = cols[keep], inv[keep]
-                if len(cols) == 0:
-                    return empty
-            bits = table[:, inv]
-        else:
-            bits = hamming(query, self.codes[cols], mask)
-            if finite:
-                keep = (bits.min(axis=0) if w is None else (bits * w).min(axis=0)) <= K + eps
-                cols, bits = cols[keep], bits[:, keep]
-                if len(cols) == 0:
-                    return empty
+        inv = self.uinverse[cols]
+        if finite:  # walls: segments whose every query row costs more than K
+            keep = table.colmin(inv) <= K + eps
+            cols, inv = cols[keep], inv[keep]
+            if len(cols) == 0:
+                return empty
+        bits = table.bits(cols, inv)
         first = np.r_[True, (cols[1:] != cols[:-1] + 1) | self.first[cols[1:]]]
         starts = np.flatnonzero(first)
         low = np.minimum.reduceat(bits, starts, axis=1)  # (N, islands) cheapest segment per row

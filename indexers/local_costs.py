@@ -139,6 +139,21 @@ def cloud_distance_plain(ca, cb, w):
     return out
 
 
+def cloud_pair_distance(ca, cb, w):
+    """Point cloud distance of matching pairs: ca[t] against cb[t] for (T, K, 3) clouds, float64
+    (T,), by the same closed form as :func:`optimal_alignment` (used for a query's own speed)."""
+    w = normalise_weights(w)
+    a = np.asarray(ca, np.float64).copy()
+    b = np.asarray(cb, np.float64).copy()
+    a[:, :, :2] -= np.einsum("k,tkd->td", w, a[:, :, :2])[:, None, :]
+    b[:, :, :2] -= np.einsum("k,tkd->td", w, b[:, :, :2])[:, None, :]
+    dot = np.einsum("k,tk,tk->t", w, a[:, :, 0], b[:, :, 0]) + np.einsum("k,tk,tk->t", w, a[:, :, 1], b[:, :, 1])
+    cross = np.einsum("k,tk,tk->t", w, a[:, :, 0], b[:, :, 1]) - np.einsum("k,tk,tk->t", w, a[:, :, 1], b[:, :, 0])
+    d = (np.einsum("k,tkd->t", w, a ** 2) + np.einsum("k,tkd->t", w, b ** 2)
+         - 2 * np.einsum("k,tk,tk->t", w, a[:, :, 2], b[:, :, 2]) - 2 * np.hypot(dot, cross))
+    return np.sqrt(np.maximum(d, 0.0))
+
+
 def cloud_operands(clouds, w, z0=0.0):
     """Per-frame operands of the fast point cloud distance, float32.
 

@@ -98,10 +98,8 @@ def parse_amc(data, skeleton, path="<text>", keep_complete=False):
 def _content_lines(lines, first):
     """Lines from ``first`` on without comments and blanks, with their 1-based line numbers."""
     body = lines[first:]
-    if not any("#" in line for line in body):
-        stripped = [line.strip() for line in body]
-        if all(stripped):
-            return stripped, range(first + 1, first + 1 + len(body))
+    if "".join(body).find("#") < 0 and "" not in body:
+        return body, range(first + 1, first + 1 + len(body))  # the usual case: nothing to drop
     rows, numbers = [], []
     for i, line in enumerate(body, start=first + 1):
         if "#" in line:
@@ -114,39 +112,35 @@ def _content_lines(lines, first):
 
 
 def _parse_fast(body, expected):
-    """Regular layout: a frame number line then the same bone lines in the same order."""
+    """Regular layout: a frame number line then the same bone lines in the same order.
+    Returns None whenever the file is not exactly that, so the exact pass can say why."""
     n_bones = len(expected)
     block = n_bones + 1
-    if len(body) % block:
+    if len(body) % block or not body:
         return None
     heads = body[::block]
-    if not all(h.strip().isdigit() for h in heads):
+    try:
+        frames = np.array(heads, dtype=np.int64)
+    except (ValueError, OverflowError):
         return None
-    order = [body[1 + k].split(None, 1)[0] if body[1 + k].strip() else "" for k in range(n_bones)]
+    order = [body[1 + k].split(None, 1)[0] if body[1 + k].split() else "" for k in range(n_bones)]
     if sorted(order) != sorted(expected):
         return None
     n_frames = len(heads)
     columns = {}
-    tokens_all = []
     for k, name in enumerate(order):
-        rows = body[1 + k::block]
-        joined = " ".join(rows).split()
         ndof = len(expected[name])
-        if len(joined) != n_frames * (ndof + 1):
+        tokens = " ".join(body[1 + k::block]).split()
+        if len(tokens) != n_frames * (ndof + 1) or tokens[::ndof + 1].count(name) != n_frames:
             return None
-        arr = np.array(joined, dtype=object).reshape(n_frames, ndof + 1)
-        if not np.all(arr[:, 0] == name):
+        del tokens[::ndof + 1]
+        try:
+            values = np.array(tokens, dtype=np.float64)
+        except ValueError:
             return None
-        tokens_all.append((name, arr[:, 1:]))
-    try:
-        for name, arr in tokens_all:
-            columns[name] = arr.astype(np.float64)
-    except ValueError:
-        return None
-    for arr in columns.values():
-        if not np.all(np.isfinite(arr)):
+        if not np.all(np.isfinite(values)):
             return None
-    frames = np.array([int(h) for h in heads], dtype=np.int64)
+        columns[name] = values.reshape(n_frames, ndof)
     if np.any(np.diff(frames) <= 0):
         return None
     return Motion(channels=columns, frames=frames)
@@ -172,6 +166,8 @@ def _parse_exact(body, numbers, expected, path, keep_complete):
     for i, s in enumerate(body):
         number = numbers[i]
         tokens = s.split()
+        if not tokens:  # a line of spaces only
+            continue
         if len(tokens) == 1 and tokens[0].isdigit():
             if current is not None:
                 problem = close(current, number)
@@ -222,6 +218,8 @@ def _parse_exact(body, numbers, expected, path, keep_complete):
     frame = None
     for raw in body:
         tokens = raw.split()
+        if not tokens:
+            continue
         if len(tokens) == 1 and tokens[0].isdigit():
             frame = int(tokens[0])
             if frame in keep:

@@ -247,6 +247,8 @@ def test_comments_and_blank_lines_anywhere_change_nothing(cmu):
     skel = read_asf(cmu / "asfamc" / "35" / "35.asf")
     data = open(path, "rb").read()
     noisy = data.replace(b"\r\nroot", b"\r\n\r\n  # note\r\nroot", 7) + b"\r\n# the end\r\n\r\n"
+    spaced = data.replace(b"\r\nroot", b"\r\n   \r\nroot", 3)
+    assert np.array_equal(parse_amc(spaced, skel, "spaced.amc").channels["root"], read_amc(path, skel).channels["root"])
     a, b = read_amc(path, skel), parse_amc(noisy, skel, "noisy.amc")
     assert np.array_equal(a.frames, b.frames)
     for name in a.channels:

@@ -37,8 +37,16 @@ build: venv
 bench-deps: venv
 	$(VENV)/bin/pip install --quiet tslearn dtaidistance "numpy<2"
 
+# Every benchmark; each prints its figures and ratios (README "Speed" gives the output and timings).
+DATA ?= $(or $(MOTION_INDEX_DATA),../shared/cmu)
 bench: bench-deps
+	$(PY) bench/parse.py
 	$(PY) bench/import.py
+	$(PY) bench/segmentation.py
+	$(PY) bench/features_speed.py
+	$(PY) -m motion_index bench-pairs --library $(DATA)/asfamc --technique all
+	$(PY) bench/library_cache.py
+	$(PY) bench/library_scale.py
 	$(PY) bench/scale.py
 
 clean:

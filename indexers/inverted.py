@@ -142,10 +142,16 @@ def _dtw_pruned(cost, first, rest, can):
     island = np.cumsum(first) - 1
     starts = np.flatnonzero(first)
     lengths = np.diff(np.append(starts, m))
-    integer = cost.dtype.kind == "i"  # exact costs: int64 arithmetic, faster scans
-    big = 4 * (n_q + int(lengths.max()) + 1) * max(1, int(np.ceil(cost.max())))  # > any in-island spread
-    off = island * (big if integer else float(big))  # island numbers only grow, also after dropping some
-    wall = np.iinfo(np.int64).max // 4 if integer else np.inf
+    integer = cost.dtype.kind == "i"  # exact costs: integer arithmetic, faster scans
+    cmax = max(1, int(np.ceil(cost.max())))
+    big = 4 * (n_q + int(lengths.max()) + 1) * cmax  # > any in-island spread
+    if integer:  # int32 when every intermediate fits, else int64
+        dt = np.int32 if len(starts) * big + 2 * m * n_q * cmax < 2 ** 31 - 1 else np.int64
+        cost = cost.astype(dt, copy=False)
+        off, wall = island.astype(dt) * dt(big), dt(big)
+    else:
+        dt = np.float64
+        off, wall = island * float(big), np.inf  # island numbers only grow, also after dropping some
     prev = cost[0].copy()
     at = starts
     for i in range(n_q):
@@ -155,7 +161,7 @@ def _dtw_pruned(cost, first, rest, can):
             a[1:] = prev[:-1]
             a[at] = wall  # no diagonal step into an island
             np.minimum(a, prev, out=a)  # a_j = min(c[i-1, j-1], c[i-1, j])
-            s = np.cumsum(d)
+            s = np.cumsum(d, dtype=dt)
             a -= s
             a += d
             a -= off

@@ -11,10 +11,9 @@ import math
 
 import bpy
 import numpy as np
-from bpy.props import IntProperty
 
 from . import root_motion
-from .results_nla import ResultsError, result_track
+from .results_nla import ResultOperator, ResultsError, result_track
 
 
 class PreviewError(Exception):
@@ -141,28 +140,18 @@ def stop_preview(context, settings):
     return restore_state(context, settings)
 
 
-class MOTIONINDEX_OT_preview(bpy.types.Operator):
+class MOTIONINDEX_OT_preview(ResultOperator, bpy.types.Operator):
     """Play the chosen result: solo its track over the matched frames (Stop Preview puts things back)"""
 
     bl_idname = "motion_index.preview"
     bl_label = "Preview Result"
     bl_options = {"REGISTER"}
 
-    index: IntProperty(name="Result", default=-1, description="Result number (-1: the active one)")
-
-    @classmethod
-    def poll(cls, context):
-        settings = getattr(context.scene, "motion_index", None)
-        if settings is None or not len(settings.results):
-            cls.poll_message_set("Search first: there are no results")
-            return False
-        return True
-
     def execute(self, context):
         settings = context.scene.motion_index
-        index = self.index if self.index >= 0 else settings.results_index
-        if index < 0 and len(settings.results):
-            index = 0
+        index = self.chosen(settings, default_first=True)
+        if index is None:
+            return {"CANCELLED"}
         try:
             _, _, strip, playing = start_preview(context, settings, index)
         except PreviewError as e:

@@ -10,7 +10,6 @@ soloing its track.
 import os
 
 import bpy
-import numpy as np
 
 from ..io_amc import AcclaimError, find_asf
 from . import anim_compat as ac
@@ -284,12 +283,9 @@ class MOTIONINDEX_OT_clear_results(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class MOTIONINDEX_OT_import_result(bpy.types.Operator):
-    """Import the chosen result's whole clip as a new armature with its action"""
-
-    bl_idname = "motion_index.import_result"
-    bl_label = "Import Result"
-    bl_options = {"REGISTER", "UNDO"}
+class ResultOperator:
+    """What every operator on one result shares: the ``index`` option (-1: the list's active
+    row), a poll that needs results, and the chosen row."""
 
     index: bpy.props.IntProperty(name="Result", default=-1, description="Result number (-1: the active one)")
 
@@ -301,12 +297,32 @@ class MOTIONINDEX_OT_import_result(bpy.types.Operator):
             return False
         return True
 
+    def chosen(self, settings, default_first=False):
+        """The result row to act on, or None (reported) when there is none."""
+        index = self.index if self.index >= 0 else settings.results_index
+        if index < 0 and default_first and len(settings.results):
+            index = 0
+        if index >= len(settings.results):
+            self.report({"ERROR"}, f"No result number {index + 1} (there are {len(settings.results)})")
+            return None
+        if index < 0:
+            self.report({"ERROR"}, "Choose a result in the list first")
+            return None
+        return index
+
+
+class MOTIONINDEX_OT_import_result(ResultOperator, bpy.types.Operator):
+    """Import the chosen result's whole clip as a new armature with its action"""
+
+    bl_idname = "motion_index.import_result"
+    bl_label = "Import Result"
+    bl_options = {"REGISTER", "UNDO"}
+
     def execute(self, context):
         from .importer import import_clips
         settings = context.scene.motion_index
-        index = self.index if self.index >= 0 else settings.results_index
-        if not (0 <= index < len(settings.results)):
-            self.report({"ERROR"}, "Choose a result in the list first")
+        index = self.chosen(settings)
+        if index is None:
             return {"CANCELLED"}
         item = settings.results[index]
         try:

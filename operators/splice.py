@@ -11,12 +11,11 @@ starts where the strip before it ends. An active action is pushed down onto its 
 import math
 
 import bpy
-from bpy.props import IntProperty
 
 from ..indexers.body_parts import PARTS
 from . import anim_compat as ac
 from . import root_motion
-from .results_nla import RESULT_MARK, ResultsError, place_strip, result_track
+from .results_nla import RESULT_MARK, ResultOperator, ResultsError, place_strip, result_track
 
 SPLICE_MARK = "motion_index_splice"
 
@@ -179,21 +178,18 @@ def splice(context, settings, index, frame=None):
     return track, strip, sentence
 
 
-class MOTIONINDEX_OT_splice(bpy.types.Operator):
+class MOTIONINDEX_OT_splice(ResultOperator, bpy.types.Operator):
     """Add the chosen result's matched segment to the target armature's NLA at the current frame"""
 
     bl_idname = "motion_index.splice"
     bl_label = "Splice Result"
     bl_options = {"REGISTER", "UNDO"}
 
-    index: IntProperty(name="Result", default=-1, description="Result number (-1: the active one)")
-
     @classmethod
     def poll(cls, context):
-        settings = getattr(context.scene, "motion_index", None)
-        if settings is None or not len(settings.results):
-            cls.poll_message_set("Search first: there are no results")
+        if not super().poll(context):
             return False
+        settings = context.scene.motion_index
         target = settings.splice_target or context.active_object
         if target is None or target.type != "ARMATURE":
             cls.poll_message_set("Choose the armature to splice onto")
@@ -203,9 +199,8 @@ class MOTIONINDEX_OT_splice(bpy.types.Operator):
     def execute(self, context):
         from . import preview
         settings = context.scene.motion_index
-        index = self.index if self.index >= 0 else settings.results_index
-        if not (0 <= index < len(settings.results)):
-            self.report({"ERROR"}, "Choose a result in the list first")
+        index = self.chosen(settings)
+        if index is None:
             return {"CANCELLED"}
         preview.stop_preview(context, settings)
         try:

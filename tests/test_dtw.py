@@ -194,7 +194,8 @@ def test_planted_query_found_at_its_frames(real_entries, tname):
 
 
 @pytest.mark.parametrize("tname,params", [("dtw_3d", {}), ("dtw_quat", {}), ("dtw_3d", {"mirror": True}),
-                                          ("dtw_quat", {"distance": "geodesic"})])
+                                          ("dtw_quat", {"distance": "geodesic"}),
+                                          ("dtw_quat", {"weighting": "none"}), ("dtw_3d", {"weighting": "none"})])
 def test_fast_search_equals_plain_on_real_clips(real_entries, tname, params, amc_path):
     (techs, clips) = real_entries
     entries = techs[tname][1]
@@ -261,3 +262,89 @@ def test_clip_lower_bounds_never_exceed_the_cost(real_entries, tname, params):
             assert bound - slack <= ref
             if params.get("distance") != "geodesic":   # (sin^2 under a linear angle: weak there)
                 assert bound > 0.2 * ref or ref < 0.05 * n   # and they are not trivial
+
+
+def loop_motion_weights(speed_of, n, k, h, floor):
+    """Textbook version of the motion weights: one frame at a time."""
+    speed = [speed_of(max(i - k, 0), min(i + k, n - 1)) for i in range(n)]
+    smooth = []
+    for i in range(n):
+        window = speed[max(i - h, 0): min(i + h, n - 1) + 1]
+        smooth.append(sum(window) / len(window))
+    mean = sum(smooth) / n
+    w = [s + floor * mean for s in smooth]
+    return np.array(w) / (sum(w) / n)
+
+
+def test_motion_weights_against_loop():
+    rng = np.random.default_rng(8)
+    poses = np.cumsum(rng.normal(size=(90, 3)) * (rng.random((90, 1)) < 0.3), axis=0)
+    dist = lambda a, b: np.linalg.norm(poses[a] - poses[b], axis=-1)
+    fps = 30.0
+    k = round(D.WEIGHT_LAG * fps)
+    h = round(D.WEIGHT_SMOOTH * fps)
+    got = D.motion_weights(dist, len(poses), fps)
+    want = loop_motion_weights(lambda a, b: float(dist(a, b)), len(poses), k, h, D.WEIGHT_FLOOR)
+    assert np.allclose(got, want, rtol=1e-12)
+    assert got.mean() == pytest.approx(1.0)
+    # a still query gets equal weights; a still query with one movement weights the movement
+    still = np.zeros((60, 3))
+    assert np.allclose(D.motion_weights(lambda a, b: np.linalg.norm(still[a] - still[b], axis=-1), 60, fps), 1.0)
+    burst = still.copy()
+    burst[30:36] = np.arange(6)[:, None]
+    burst[36:] = 5.0
+    wb = D.motion_weights(lambda a, b: np.linalg.norm(burst[a] - burst[b], axis=-1), 60, fps)
+    assert wb[32] > 5 * wb[5] and wb[32] > 5 * wb[55]
+
+
+@pytest.mark.parametrize("tname,params", [("dtw_3d", {}), ("dtw_quat", {}), ("dtw_quat", {"distance": "geodesic"}),
+                                          ("dtw_quat", {"distance": "chordal"})])
+def test_frame_costs_equal_the_plain_local_costs(real_entries, tname, params):
+    """The query's own pose distances (for its weights) are the plain local costs of the query
+    against itself as a library clip."""
+    (techs, clips) = real_entries
+    entries = techs[tname][1]
+    tech = technique(tname, **params)
+    qd = motion_data(clips["131_07"], 30, 101, 400)
+    names = tech._names(entries[0])
+    idx, w = tech._joints(names, None)
+    C = tech.plain_cost(qd, tech.features(qd), idx, w, False)
+    rng = np.random.default_rng(9)
+    a, b = rng.integers(0, qd.frame_count, size=(2, 50))
+    assert np.allclose(tech.frame_costs(qd, idx, w, a, b), C[a, b], rtol=1e-5, atol=1e-6)
+
+
+def test_weighted_search_is_row_weighted_dtw(real_entries):
+    """weighting="motion" ranks by the subsequence DTW of the row-weighted plain costs, and its
+    weighted projection bounds stay below that cost."""
+    (techs, clips) = real_entries
+    entries = techs["dtw_quat"][1]
+    tech = technique("dtw_quat")
+    qd = motion_data(clips["131_07"], 30, 1, 400)
+    names = tech._names(entries[0])
+    idx, w = tech._joints(names, None)
+    rw = tech.row_weights(qd, idx, w)
+    assert rw is not None and rw.mean() == pytest.approx(1.0) and rw.max() > 2 * rw.min()
+    ref = {e.clip: D.dtw(tech.plain_cost(qd, e.features, idx, w, False) * rw[:, None], True)[0] / len(rw)
+           for e in entries}
+    got = tech.search(Query(qd), entries, top=None)
+    assert [m.clip for m in got] == sorted(ref, key=ref.get)
+    for m in got:
+        assert m.score == pytest.approx(ref[m.clip], rel=1e-9)
+    assert technique("dtw_quat", mode="whole").row_weights(qd, idx, w) is None
+    blocks = tech.prepare(entries)
+    cost, n, _ = tech.query_variants(qd, names, idx, w)[0]
+    lb = D.clip_lower_bounds(blocks, D.bound_query(tech.bound_features(cost.ops, blocks.basis)),
+                             tech.bound_to_cost, n, rw)
+    slack = n * rw.max() * tech.cell_error(blocks, [(cost, n, False)])
+    for b, (bidx, *_rest) in zip(lb, blocks.blocks):
+        for k, bound in zip(bidx, b):
+            assert bound - slack <= ref[entries[k].clip] * n
+
+
+def test_geodesic_bound_constant():
+    """GEODESIC_BOUND sin^2 theta <= 2 theta / pi on [0, pi/2], and the constant is the best one."""
+    from motion_index.indexers.dtw_quat import GEODESIC_BOUND
+    t = np.linspace(0.0, np.pi / 2, 200001)
+    assert np.all(GEODESIC_BOUND * np.sin(t) ** 2 <= 2 * t / np.pi + 1e-15)
+    assert np.any(1.001 * GEODESIC_BOUND * np.sin(t) ** 2 > 2 * t / np.pi)

@@ -65,6 +65,15 @@ def test_fast_cloud_distance_equals_pairwise_closed_form():
     assert np.allclose(cloud_distance_f64(ca, moved, w), ref, atol=1e-10)
 
 
+def test_cloud_pair_distance_equals_pairwise_alignment():
+    """Matching pairs ca[t], cb[t] against the per-pair closed-form alignment."""
+    rng = np.random.default_rng(12)
+    ca, cb, w = rng.normal(size=(11, 9, 3)), rng.normal(size=(11, 9, 3)), rng.random(9)
+    ref = np.array([np.sqrt(max(lc.optimal_alignment(ca[t], cb[t], w)[2], 0.0)) for t in range(11)])
+    assert np.allclose(lc.cloud_pair_distance(ca, cb, w), ref, atol=1e-10)
+    assert np.allclose(lc.cloud_pair_distance(ca, ca, w), 0.0, atol=1e-6)
+
+
 def test_window_clouds_and_weights():
     p = np.arange(4 * 2 * 3, dtype=float).reshape(4, 2, 3)
     c = lc.window_clouds(p, 1)

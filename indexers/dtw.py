@@ -382,7 +382,13 @@ class DTWTechnique(Technique):
     local costs as matrix products, the row DP, then exact float64 rescoring of the few clips
     that can be in the top. ``top=None``, a band, or whole mode use the plain float64 path.
 
+    With ``weighting="motion"`` (subsequence mode) each query frame's local costs are multiplied
+    by its motion weight (:func:`motion_weights`, mean 1), so a query that is mostly still is
+    matched on its movement; the bounds and the float32 slack are weighted the same way, so the
+    fast path stays exact.
+
     Subclasses give: ``default_joints``, ``joint_weights(names)``, ``features(data)``,
+    ``frame_costs(qdata, idx, w, a, b)`` (local costs between the query's own frames),
     ``library_operands(features, idx, w)`` (per-frame float32 operands), ``query_variants(...)``
     (local cost closures, one per mirror variant, with ``.ops``), ``plain_cost(...)`` (float64
     reference), ``cell_error`` (float32 error bound of one local cost), ``bound_rank``,

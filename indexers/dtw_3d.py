@@ -30,16 +30,23 @@ CLOUD_JOINTS = ["root", "lhipjoint", "lfemur", "ltibia", "lfoot", "rhipjoint", "
 class DTW3D(DTWTechnique):
     name = "dtw_3d"
     title = "DTW, 3-D point cloud distance"
-    defaults = {"mode": "subsequence", "band": None, "rho": 1, "mirror": False, "normalise_size": True,
+    defaults = {"mode": "subsequence", "band": None, "rho": 1, "mirror": True, "normalise_size": True,
                 "weighting": "motion"}
     default_joints = CLOUD_JOINTS
     # Global threshold on the normalised cost (mean RMS distance in meters per query frame), the
-    # F1-best over all (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds).
-    threshold = 0.095
+    # F1-best over all (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds),
+    # per (weighting of the query frames, mirror).
+    THRESHOLDS = {("motion", True): 0.1154, ("motion", False): 0.1264,
+                  ("none", True): 0.0947, ("none", False): 0.095}
+    threshold = THRESHOLDS[("motion", True)]
     # Whole-clip mode: the thesis's regression (section 4.1) fitted on the same pairs
     # (bench/dtw_ap.py dtw_3d --fit-whole), threshold (Y+ + Y-) / 2 as in the thesis.
     whole_coefficients = np.array([116.04494, 38.9434, 9.60839, 0.2427, 44.97548])
     whole_threshold = 50.0
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        self.threshold = self.THRESHOLDS[(self.params["weighting"], bool(self.params["mirror"]))]
 
     def features(self, data):
         p = np.asarray(data.positions, np.float64)

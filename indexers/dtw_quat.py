@@ -97,10 +97,12 @@ class DTWQuat(DTWTechnique):
     defaults = {"mode": "subsequence", "band": None, "distance": "rms_chordal", "mirror": False,
                 "weighting": "motion"}
     default_joints = QUAT_JOINTS
-    # One global threshold per distance on the normalised cost (DTW cost / query frames), the
-    # F1-best over all 7 x 94 (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds).
-    THRESHOLDS = {"rms_chordal": 0.154, "chordal": 0.029, "geodesic": 0.074}
-    threshold = THRESHOLDS["rms_chordal"]
+    # One global threshold per distance and weighting on the normalised cost (DTW cost / query
+    # frames), the F1-best over all 7 x 94 (query, clip) pairs of the shared labels
+    # (bench/dtw_ap.py dtw_quat distance=... weighting=... --thresholds).
+    THRESHOLDS = {("rms_chordal", "motion"): 0.1705, ("chordal", "motion"): 0.0209, ("geodesic", "motion"): 0.0753,
+                  ("rms_chordal", "none"): 0.154, ("chordal", "none"): 0.029, ("geodesic", "none"): 0.074}
+    threshold = THRESHOLDS[("rms_chordal", "motion")]
     # Whole-clip mode: the thesis's regression (section 4.1) fitted on the same pairs
     # (bench/dtw_ap.py dtw_quat --fit-whole), threshold (Y+ + Y-) / 2 as in the thesis.
     whole_coefficients = np.array([272.71333, 53.7207, 16.02773, 0.59743, 2.08339])
@@ -110,7 +112,7 @@ class DTWQuat(DTWTechnique):
         super().__init__(**params)
         if self.params["distance"] not in DISTANCES:
             raise ValueError(f"dtw_quat: distance must be one of {', '.join(DISTANCES)}, not {self.params['distance']!r}")
-        self.threshold = self.THRESHOLDS[self.params["distance"]]
+        self.threshold = self.THRESHOLDS[(self.params["distance"], self.params["weighting"])]
 
     def features(self, data):
         return {"quat": relative_rotations(data.world, data.joint_names).astype(np.float32),

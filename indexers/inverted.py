@@ -508,7 +508,9 @@ class SegmentIndex:
            segments), and K tightens;
         3. the top clips are computed whole once more for their scores and locations.
 
-        Returns (clip numbers best first, scores, first segments, last segments)."""
+        ``batch``: size of the first chunk (default ``top``). Counts of the work done are left
+        in ``last_stats``. Returns (clip numbers best first, scores, first segments, last
+        segments)."""
         query = np.asarray(query, dtype=np.uint64)
         none = (np.zeros(0, dtype=np.int64), np.zeros(0), np.zeros(0, dtype=np.int64), np.zeros(0, dtype=np.int64))
         if len(query) == 0 or len(self.codes) == 0 or top <= 0:

@@ -193,7 +193,7 @@ def test_planted_query_found_at_its_frames(real_entries, tname):
     assert abs(best.end - end) <= 3                 # the last row maps to a frame <= end
 
 
-@pytest.mark.parametrize("tname,params", [("dtw_3d", {}), ("dtw_quat", {}), ("dtw_3d", {"mirror": True}),
+@pytest.mark.parametrize("tname,params", [("dtw_3d", {}), ("dtw_quat", {}), ("dtw_3d", {"mirror": False}),
                                           ("dtw_quat", {"distance": "geodesic"}),
                                           ("dtw_quat", {"weighting": "none"}), ("dtw_3d", {"weighting": "none"})])
 def test_fast_search_equals_plain_on_real_clips(real_entries, tname, params, amc_path):

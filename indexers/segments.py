@@ -12,6 +12,7 @@ subset of dims is the principal sub-block of the scatter), so body-part queries 
 import numpy as np
 
 from .base import Technique, Match
+from .body_parts import resolve_joints
 
 THESIS_FPS = 120.0  # the thesis's frame parameters (k, l, i0, T, Delta) are counts at 120 frames/s
 
@@ -253,7 +254,7 @@ class SegmentTechnique(Technique):
         if not entries or self.params["similarity"] == "information":
             return self._search_plain(query, entries, top, joints)
         qs, chosen = self._query_models(query, joints)
-        index = self.prepare(entries, chosen)
+        index = self._index(entries, chosen)
         dist = np.stack([self.distances(a, index) for a in qs])  # (query segments, library segments)
         dist = np.where(np.isnan(dist), np.inf, dist)
         score, qa, lb = index.best_pairs(dist)
@@ -269,11 +270,16 @@ class SegmentTechnique(Technique):
                              int(fm[index.end[b] - 1]), entry.path))
         return out
 
-    def prepare(self, entries, chosen=None):
-        """The :class:`SegmentIndex` of ``entries`` for the joints ``chosen`` (names; None = all of the
-        first entry's), built once and kept while the same list (same feature dicts) is searched."""
-        if chosen is None:
-            chosen = [str(n) for n in entries[0].features["joint_names"]]
+    def prepare(self, entries, joints=None):
+        """Stack ``entries`` for searches with ``joints`` (a body part as in :meth:`search`; None = the
+        whole body), so that the first search does not pay for it. Returns the :class:`SegmentIndex`."""
+        names = [str(n) for n in entries[0].features["joint_names"]]
+        chosen = names if joints is None else [names[j] for j in resolve_joints(names, joints)]
+        return self._index(entries, chosen)
+
+    def _index(self, entries, chosen):
+        """The :class:`SegmentIndex` of ``entries`` for the joints ``chosen`` (names), built once and kept
+        while the same list (with the same feature dicts) is searched."""
         key = tuple(chosen)
         feats = [e.features for e in entries]
         cache = getattr(self, "_indexes", None)

@@ -219,4 +219,6 @@ def test_vectorised_search_equals_plain_loop(library, amc_path):
                                     t._search_plain(q, entries, top, joints))
     index = t.prepare(entries)
     assert t.prepare(entries) is index  # kept for the same list
+    legs = t.prepare(entries, "legs")
+    assert legs is not index and legs.dim == 4 * 10 and t.prepare(entries, "legs") is legs  # 10 leg bones
     assert t.prepare(entries[:3]) is not index

@@ -233,7 +233,7 @@ def _dp_last_row(c, limit):
 
 
 def subsequence_search(blocks, local_cost, n, top=10, pad_cost=1e4, tolerance=1e-3, slack=0.0,
-                       clip_bounds=None, cheap_bound=None):
+                       clip_bounds=None):
     """Subsequence DTW of an n-frame query over every clip of ``blocks``.
 
     ``local_cost(ops)`` returns the (n, clips * width) float32 local costs of a block's operands.
@@ -242,12 +242,9 @@ def subsequence_search(blocks, local_cost, n, top=10, pad_cost=1e4, tolerance=1e
     than the top-th best found so far: by ``clip_bounds`` (one array per block of lower bounds
     on each clip's DTW cost, computed without its local costs; blocks are visited in the order of
     their smallest bound), by sum_i min_j C[i, j], or by a partial row minimum (rows of
-    subsequence DTW never get cheaper). ``cheap_bound(ops)``, if given, returns float32 local
-    costs that are cell by cell at most those of ``local_cost`` but cheaper to compute: the
-    subsequence DTW over them is a lower bound of a clip's cost, so a clip whose bound DTW
-    reaches the top-th best is skipped before its expensive local costs are computed. ``slack``
-    bounds the float32 error of a path cost: clips within twice that (and a relative
-    ``tolerance``) of the top-th best are kept for exact rescoring."""
+    subsequence DTW never get cheaper). ``slack`` bounds the float32 error of a path cost: clips
+    within twice that (and a relative ``tolerance``) of the top-th best are kept for exact
+    rescoring."""
     best = []                                   # max-heap (negated) of the top costs so far
     out = {}
 
@@ -268,19 +265,6 @@ def subsequence_search(blocks, local_cost, n, top=10, pad_cost=1e4, tolerance=1e
                 ops = tuple(o.reshape(len(idx), width, -1)[keep].reshape(len(keep) * width, -1) for o in ops)
                 idx, lens = idx[keep], lens[keep]
         pad = np.arange(width)[None, :] >= lens[:, None]
-        if cheap_bound is not None and np.isfinite(limit):
-            cb = cheap_bound(ops).reshape(n, len(idx), width)
-            if pad.any():
-                cb[:, pad] = pad_cost
-            alive, row = _dp_last_row(cb, limit)
-            if len(alive):
-                row[pad[alive]] = INF
-                alive = alive[row.min(axis=1) < limit]
-            if not len(alive):
-                continue
-            if len(alive) < len(idx):
-                ops = tuple(o.reshape(len(idx), width, -1)[alive].reshape(len(alive) * width, -1) for o in ops)
-                idx, lens, pad = idx[alive], lens[alive], pad[alive]
         c = local_cost(ops).reshape(n, len(idx), width)
         if pad.any():
             c[:, pad] = pad_cost
@@ -507,12 +491,9 @@ class DTWTechnique(Technique):
             lb = clip_lower_bounds(blocks, bound_query(self.bound_features(local_cost.ops, blocks.basis)),
                                    self.bound_to_cost, n, rw)
             lb = [np.maximum(b - slack, 0.0) for b in lb]
-            cheap = getattr(local_cost, "cheap_bound", None)
             if rw is not None:
-                r32 = rw.astype(np.float32)
-                local_cost = _row_weighted(local_cost, r32)
-                cheap = None if cheap is None else _row_weighted(cheap, r32)
-            res = subsequence_search(blocks, local_cost, n, top, slack=slack, clip_bounds=lb, cheap_bound=cheap)
+                local_cost = _row_weighted(local_cost, rw.astype(np.float32))
+            res = subsequence_search(blocks, local_cost, n, top, slack=slack, clip_bounds=lb)
             for k, (cost, end) in res.items():
                 if k not in found or cost < found[k][0]:
                     found[k] = (cost, end, tag)

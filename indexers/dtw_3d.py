@@ -6,10 +6,18 @@ vertical z axis and the shift in the ground (x, y) plane that align them best, i
 (:func:`local_costs.optimal_alignment`), so neither where the actor stands nor where he faces
 matters. The local cost is the weighted root mean square distance in meters (weights sum to 1).
 
-The thesis gives neither rho nor weights: rho = 1 at 30 frames/s (a window of 3 frames, 0.1 s,
-like rho = 4 at the CMU's 120 frames/s) and equal weights over 18 joints that span the body
+The thesis gives neither the window nor weights. The window is rho = 1 frame either side at
+30 frames/s (0.1 s in all, like rho = 4 at the CMU's 120 frames/s); ``window_step`` spaces the
+window's frames further apart (frames i - rho step .. i + rho step), so that each cloud holds
+more of how the pose moves: window_step = 6 (+-0.2 s) ranks better on the shared labels but
+prunes far less at scale (notes/dtw.md). Equal weights over 18 joints that span the body
 (pelvis, hips, knees, ankles, toes bases, spine, neck, head top, shoulders, elbows, wrists);
 hands, fingers and toes add little but cost.
+
+Defaults beyond the thesis (bench/dtw_ap.py, notes): the query frames are weighted by how much
+the query moves (``weighting="motion"``, :func:`dtw.motion_weights`), and the mirrored query is
+tried too (``mirror=True``: a movement done with the other side matches); ``mode="whole",
+mirror=False`` is the thesis's whole-clip DTW.
 """
 
 import numpy as np
@@ -30,15 +38,18 @@ CLOUD_JOINTS = ["root", "lhipjoint", "lfemur", "ltibia", "lfoot", "rhipjoint", "
 class DTW3D(DTWTechnique):
     name = "dtw_3d"
     title = "DTW, 3-D point cloud distance"
-    defaults = {"mode": "subsequence", "band": None, "rho": 1, "mirror": True, "normalise_size": True,
-                "weighting": "motion"}
+    defaults = {"mode": "subsequence", "band": None, "rho": 1, "window_step": 1, "mirror": True,
+                "normalise_size": True, "weighting": "motion"}
     default_joints = CLOUD_JOINTS
     # Global threshold on the normalised cost (mean RMS distance in meters per query frame), the
     # F1-best over all (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds),
-    # per (weighting of the query frames, mirror).
-    THRESHOLDS = {("motion", True): 0.1154, ("motion", False): 0.1264,
-                  ("none", True): 0.0947, ("none", False): 0.095}
-    threshold = THRESHOLDS[("motion", True)]
+    # per (weighting of the query frames, mirror, window_step); measured for window_step 1 and 6,
+    # other steps use the nearer of the two.
+    THRESHOLDS = {("motion", True, 1): 0.1154, ("motion", False, 1): 0.1264,
+                  ("none", True, 1): 0.0947, ("none", False, 1): 0.095,
+                  ("motion", True, 6): 0.1812, ("motion", False, 6): 0.1408,
+                  ("none", True, 6): 0.1173, ("none", False, 6): 0.1410}
+    threshold = THRESHOLDS[("motion", True, 1)]
     # Whole-clip mode: the thesis's regression (section 4.1) fitted on the same pairs
     # (bench/dtw_ap.py dtw_3d --fit-whole), threshold (Y+ + Y-) / 2 as in the thesis.
     whole_coefficients = np.array([116.04494, 38.9434, 9.60839, 0.2427, 44.97548])
@@ -46,7 +57,10 @@ class DTW3D(DTWTechnique):
 
     def __init__(self, **params):
         super().__init__(**params)
-        self.threshold = self.THRESHOLDS[(self.params["weighting"], bool(self.params["mirror"]))]
+        if int(self.params["window_step"]) < 1 or int(self.params["rho"]) < 0:
+            raise ValueError("dtw_3d: window_step must be at least 1 and rho at least 0")
+        step = 1 if int(self.params["window_step"]) < 4 else 6
+        self.threshold = self.THRESHOLDS[(self.params["weighting"], bool(self.params["mirror"]), step)]
 
     def features(self, data):
         p = np.asarray(data.positions, np.float64)
@@ -61,7 +75,8 @@ class DTW3D(DTWTechnique):
         return self._clouds(self._query_positions(qdata, mirror), self.query_indices(qdata, idx))
 
     def _clouds(self, positions, idx):
-        return lc.window_clouds(np.asarray(positions, np.float64)[:, idx], self.params["rho"])
+        return lc.window_clouds(np.asarray(positions, np.float64)[:, idx], self.params["rho"],
+                                int(self.params["window_step"]))
 
     def _query_positions(self, qdata, mirror):
         p = np.asarray(qdata.positions, np.float64)

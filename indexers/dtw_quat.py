@@ -7,11 +7,13 @@ every CMU subject, whose ASF files give each bone its own axes. The root is kept
 only (its world rotation with the turn about the vertical removed), so the distance does not
 depend on where the actor faces, yet lying, handstands and cartwheels still count.
 
-Local cost: ``distance="chordal"`` (default) sum_b w_b (1 - (q_b . q'_b)^2) = sum_b w_b
-sin^2(theta_b), which is the squared Frobenius distance of the rotation matrices / 8, a monotone
-function of each joint's geodesic angle theta_b, and one matrix product per block of library;
-``distance="geodesic"`` is the thesis's sum_b w_b 2/pi theta_b (exact, but an arccos per joint
-and cell: about 20 times slower at scale).
+Local cost: ``distance="chordal"`` sum_b w_b (1 - (q_b . q'_b)^2) = sum_b w_b sin^2(theta_b),
+which is the squared Frobenius distance of the rotation matrices / 8, a monotone function of
+each joint's geodesic angle theta_b, and one matrix product per block of library;
+``distance="rms_chordal"`` (default) its square root; ``distance="geodesic"`` is the thesis's
+sum_b w_b 2/pi theta_b (exact, but an arccos per joint and cell: about 20 times slower at scale).
+With ``weighting="motion"`` (default) the query frames are weighted by how much the query moves
+(:func:`dtw.motion_weights`).
 """
 
 import numpy as np
@@ -144,8 +146,8 @@ class DTWQuat(DTWTechnique):
             else:
                 qq = q.astype(np.float32)
                 cost = (lambda ops, qq=qq: lc.geodesic(qq, ops[0].reshape(len(ops[0]), -1, 4), w))
-            cost.ops = ((lc.quat_embedding(q, w) if self.params["distance"] != "geodesic"
-                         else np.ascontiguousarray(q.reshape(len(q), -1), dtype=np.float32)),)
+            cost.ops = ((lc.quat_embedding(q, w),) if self.params["distance"] != "geodesic"
+                        else (np.ascontiguousarray(q.reshape(len(q), -1), dtype=np.float32),))
             cost.weights = w
             out.append((cost, len(q), mirror))
         return out

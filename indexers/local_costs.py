@@ -94,12 +94,13 @@ def chordal(qa, qb, weights):
 
 # ---------------------------------------------------------------------------- point clouds
 
-def window_clouds(positions, rho):
+def window_clouds(positions, rho, step=1):
     """(F, J, 3) positions -> (F, (2 rho + 1) J, 3): each frame with rho frames either side,
-    the clip's first and last frames repeated at its ends (a window never leaves its clip)."""
+    ``step`` frames apart (frames i - rho step, ..., i, ..., i + rho step), the clip's first and
+    last frames repeated at its ends (a window never leaves its clip)."""
     p = np.asarray(positions)
     f = len(p)
-    idx = np.clip(np.arange(f)[:, None] + np.arange(-rho, rho + 1)[None, :], 0, f - 1)
+    idx = np.clip(np.arange(f)[:, None] + step * np.arange(-rho, rho + 1)[None, :], 0, f - 1)
     return p[idx].reshape(f, -1, 3)
 
 

@@ -195,7 +195,8 @@ def test_planted_query_found_at_its_frames(real_entries, tname):
 
 @pytest.mark.parametrize("tname,params", [("dtw_3d", {}), ("dtw_quat", {}), ("dtw_3d", {"mirror": False}),
                                           ("dtw_quat", {"distance": "geodesic"}),
-                                          ("dtw_quat", {"weighting": "none"}), ("dtw_3d", {"weighting": "none"})])
+                                          ("dtw_quat", {"weighting": "none"}), ("dtw_3d", {"weighting": "none"}),
+                                          ("dtw_3d", {"window_step": 6})])
 def test_fast_search_equals_plain_on_real_clips(real_entries, tname, params, amc_path):
     (techs, clips) = real_entries
     entries = techs[tname][1]

@@ -81,6 +81,9 @@ def test_window_clouds_and_weights():
     assert np.array_equal(c[0], np.concatenate([p[0], p[0], p[1]]))
     assert np.array_equal(c[3], np.concatenate([p[2], p[3], p[3]]))
     assert lc.cloud_weights([1, 3], 2).sum() == pytest.approx(1.0)
+    s = lc.window_clouds(np.arange(10.0).reshape(10, 1, 1) * np.ones((1, 1, 3)), 2, step=3)
+    assert s.shape == (10, 5, 3)
+    assert list(s[4, :, 0]) == [0, 1, 4, 7, 9] and list(s[0, :, 0]) == [0, 0, 0, 3, 6]
 
 
 def random_quats(rng, shape):

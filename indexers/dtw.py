@@ -23,6 +23,7 @@ import heapq
 import numpy as np
 
 from .base import Match, Technique
+from .entries import frame_range
 
 INF = np.inf
 
@@ -554,8 +555,7 @@ class DTWTechnique(Technique):
     def _match(self, entry, cost, n, path):
         score = cost / n
         j0, j1 = path[0][1], path[-1][1]
-        fm = np.asarray(entry.frame_map)
-        return Match(entry.clip, score, bool(score <= self.threshold), int(fm[j0]), int(fm[j1]), entry.path)
+        return Match(entry.clip, score, bool(score <= self.threshold), *frame_range(entry, j0, j1), entry.path)
 
     def _search_whole(self, query, entries, top, joints):
         names = self._names(entries[0])
@@ -572,9 +572,8 @@ class DTWTechnique(Technique):
                 if best is None or score < best[0]:
                     best = (score, path)
             score, path = best
-            fm = np.asarray(e.frame_map)
-            out.append(Match(e.clip, score, bool(score <= self.whole_threshold), int(fm[path[0][1]]),
-                             int(fm[path[-1][1]]), e.path))
+            out.append(Match(e.clip, score, bool(score <= self.whole_threshold),
+                             *frame_range(e, path[0][1], path[-1][1]), e.path))
         out.sort(key=lambda m: m.score)
         return out[:top] if top is not None else out
 

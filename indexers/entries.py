@@ -22,15 +22,19 @@ class Entry:
     classes: tuple = field(default_factory=tuple)
 
     def frames_of(self, first_row, last_row):
-        """1-based inclusive file frames covered by feature rows first_row..last_row: a row
-        stands for the source frames up to the next row, the last row up to the clip's end."""
-        fm = np.asarray(self.frame_map)
-        start = int(fm[first_row])
-        if last_row + 1 < len(fm):
-            end = int(fm[last_row + 1]) - 1
-        else:
-            end = max(int(fm[last_row]), int(self.frames) or 0)
-        return start, max(start, end)
+        return frame_range(self, first_row, last_row)
+
+
+def frame_range(entry, first_row, last_row):
+    """1-based inclusive file frames covered by feature rows first_row..last_row of ``entry``:
+    a row stands for the source frames up to the next row, the last row up to the clip's end."""
+    fm = np.asarray(entry.frame_map)
+    start = int(fm[first_row])
+    if last_row + 1 < len(fm):
+        end = int(fm[last_row + 1]) - 1
+    else:
+        end = max(int(fm[last_row]), int(getattr(entry, "frames", 0) or 0))
+    return start, max(start, end)
 
 
 def entry_from_clip(technique, clip, fps=INDEX_FPS):

@@ -23,6 +23,7 @@ import operator
 import numpy as np
 
 from .base import Match, Technique, register
+from .entries import frame_range
 from .inverted import SegmentIndex, segment
 from . import relational
 
@@ -189,8 +190,6 @@ class RelationalFeatures(Technique):
             e = entries[c]
             start = end = None
             if first[c] >= 0:
-                fm = np.asarray(e.frame_map)
-                start = int(fm[lib.rows[first[c]]])
-                end = int(fm[lib.ends[last[c]]])
+                start, end = frame_range(e, lib.rows[first[c]], lib.ends[last[c]])
             out.append(Match(e.clip, float(score[c]), bool(matched[c]), start, end, e.path))
         return out

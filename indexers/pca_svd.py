@@ -7,10 +7,7 @@ d_i = e_i - e_{i-l} exceeds the mean of the earlier d_j by k_sigma standard devi
 i0 frames); the search then restarts at the boundary. e_i is the sum of the D - r smallest eigenvalues
 of the scatter matrix of the first i frames, which equals the SVD projection error exactly; the scatter
 matrices come from running sums (no SVD per frame) and are diagonalised in vectorised blocks (while
-fewer than D frames are in, the smaller centred Gram matrix is diagonalised instead). Past D frames,
-e_i is estimated by Rayleigh-Ritz with a rigorous error bound, and a test is redone with exact
-eigenvalues when it is closer to its threshold than the bounds allow, so the boundaries are exactly
-those of one full eigen-decomposition per frame (see :func:`first_boundary`). ``warmup`` (ours,
+fewer than D frames are in, the smaller centred Gram matrix is diagonalised instead). ``warmup`` (ours,
 0 = the thesis) waits for 0.5 s of derivatives before the first test, so the standard deviation is not
 taken from two or three samples.
 
@@ -27,11 +24,6 @@ from .segments import (SegmentTechnique, combined_information, live_columns, own
 
 BLOCK = 16  # frames diagonalised per vectorised block
 MIN_PREVIOUS = 2  # earlier derivatives needed before any boundary test (a standard deviation needs two)
-RITZ_EXTRA = 6  # Rayleigh-Ritz subspace: r + RITZ_EXTRA dims
-RITZ_STEPS = 2  # subspace iterations per frame, from the previous block's Ritz vectors
-RITZ_MORE = 4  # further iterations for the frames whose bound is still too large
-RITZ_MAX_REL = 1e-7  # frames whose error bound exceeds this (relative to e_i) are diagonalised exactly
-ROUNDING = 1e-10  # slack (relative to the scatter trace) for rounding in the exact and estimated e_i
 
 
 def projection_errors(y, r, first, last):
@@ -53,76 +45,6 @@ def projection_errors(y, r, first, last):
     return out
 
 
-def bounded_projection_errors(y, r, first, last, start=None):
-    """(e, bound, ritz): e_i for i = first..last as :func:`projection_errors`, with |e_i - exact| <= bound_i.
-
-    In scatter blocks e_i comes from Rayleigh-Ritz on a subspace of r + RITZ_EXTRA dims, refined by
-    RITZ_STEPS subspace iterations per frame from ``start`` (the Ritz vectors of the previous block's last
-    frame; one exact eigh when None), vectorised over the block. The Ritz values are lower bounds of the
-    top eigenvalues (interlacing), and each is within |res|^2 / gap of its eigenvalue (quadratic residual
-    bound, with the gap to an upper bound of the rest of the spectrum from the Frobenius norms), so
-    e_i - bound_i <= exact e_i <= e_i up to rounding (ROUNDING * trace is added). A frame whose bound is
-    not below RITZ_MAX_REL * e_i is diagonalised exactly (bound = rounding only). ``ritz``: the Ritz
-    vectors of the last frame (start of the next call), None when everything was exact."""
-    d = y.shape[1]
-    p = r + RITZ_EXTRA
-    if p + 2 > d:  # too few live dims for a subspace: exact
-        e = projection_errors(y, r, first, last)
-        return e, np.zeros_like(e), None
-    out = np.empty(last - first + 1)
-    bound = np.zeros(last - first + 1)
-    q0 = start
-    for a in range(first - 1, last, BLOCK):
-        b = min(last, a + BLOCK)
-        sl = slice(a + 1 - first, b + 1 - first)
-        if b < d:
-            w = np.linalg.eigvalsh(prefix_grams(y, a, b))
-            out[sl] = w[:, :b - r].sum(axis=1)
-            bound[sl] = ROUNDING * np.abs(w).sum(axis=1)
-            continue
-        s = prefix_scatters(y, a, b)
-        if q0 is None:
-            q0 = np.linalg.eigh(s[0])[1][:, ::-1][:, :p]
-        q = np.broadcast_to(q0, (len(s),) + q0.shape)
-        for _ in range(RITZ_STEPS):
-            q = np.linalg.qr(np.matmul(s, q))[0]
-        e, err, ritz = ritz_errors(s, q, r)
-        trace = np.trace(s, axis1=1, axis2=2)
-        for _ in range(RITZ_MORE):  # frames not yet within RITZ_MAX_REL: more iterations, those only
-            bad = np.nonzero(~(err <= RITZ_MAX_REL * np.abs(e)))[0]
-            if len(bad) == 0:
-                break
-            e[bad], err[bad], ritz[bad] = ritz_errors(s[bad], np.linalg.qr(np.matmul(s[bad], ritz[bad]))[0], r)
-        bad = ~(err <= RITZ_MAX_REL * np.abs(e))
-        if bad.any():
-            e[bad] = np.linalg.eigvalsh(s[bad])[:, :d - r].sum(axis=1)
-            err[bad] = 0.0
-        out[sl] = e
-        bound[sl] = err + ROUNDING * np.abs(trace)
-        q0 = ritz[-1, :, :p]
-    return out, bound, q0
-
-
-def ritz_errors(s, q, r):
-    """(trace - sum of the top r Ritz values, their error bound, the Ritz vectors) of the scatter
-    matrices ``s`` (B, D, D) on the orthonormal bases ``q`` (B, D, p); see bounded_projection_errors."""
-    sq = np.matmul(s, q)
-    theta, u = np.linalg.eigh(np.matmul(q.transpose(0, 2, 1), sq))
-    theta, u = theta[:, ::-1], u[:, :, ::-1]
-    ritz = np.matmul(q, u)
-    res = np.matmul(sq, u) - ritz * theta[:, None, :]
-    res2 = np.sum(res * res, axis=1)                           # squared residual norm per Ritz vector
-    # S in the basis [top r Ritz vectors, other Ritz vectors, complement]: the complement block's
-    # Frobenius norm, then an upper bound of the spectrum outside the top r Ritz pairs
-    rest2 = np.sum(s * s, axis=(1, 2)) - np.sum(theta * theta, axis=1) - 2.0 * res2.sum(axis=1)
-    upper = np.maximum(theta[:, r], np.sqrt(np.maximum(rest2, 0.0))) + np.sqrt(res2[:, r:].sum(axis=1))
-    gap = theta[:, r - 1] - upper
-    e = np.trace(s, axis1=1, axis2=2) - theta[:, :r].sum(axis=1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        err = np.where(gap > 0, r * res2[:, :r].sum(axis=1) / gap, np.inf)
-    return e, err, ritz
-
-
 def prefix_grams(y, a, b):
     """Centred Gram matrices of the first i rows of ``y`` for i = a+1..b, zero-padded to (b, b)."""
     h = y[:b] @ y[:b].T
@@ -142,16 +64,11 @@ def initial_rank(y, k, tau):
     return reduced_dimension(np.maximum(w, 0), float(np.sum(z * z)), tau)
 
 
-def first_boundary(y, k, tau, l, i0, k_sigma, warmup=0, full_dim=None, exact=False):
+def first_boundary(y, k, tau, l, i0, k_sigma, warmup=0, full_dim=None):
     """Frames from the start of ``y`` to the first boundary (the i at which d_i jumps), or None.
 
     A boundary is tested once ``warmup`` (at least 2) derivatives d_j have been collected. ``full_dim``:
-    the frame dimension before :func:`segments.live_columns` dropped constant columns (caps r).
-
-    By default e_i comes from :func:`bounded_projection_errors`; every test is decided only when it is
-    farther from its threshold than the errors of e_i (and of the mean and standard deviation of the
-    earlier d_j, which move by at most the largest error of a d_j) can reach; otherwise the search is
-    redone with the exact e_i (``exact=True``, one eigvalsh per frame), so the boundary is the exact one."""
+    the frame dimension before :func:`segments.live_columns` dropped constant columns (caps r)."""
     m, d = y.shape
     d = full_dim or d
     i0 = max(i0, k + l)
@@ -160,19 +77,13 @@ def first_boundary(y, k, tau, l, i0, k_sigma, warmup=0, full_dim=None, exact=Fal
         return None
     r = min(initial_rank(y, k, tau), d - 1)
     e = np.full(m + 1, np.nan)
-    worst = 0.0  # largest error bound of any e_i so far
-    ritz = None
     total = total_sq = 0.0
     count = 0
     a, block = k - 1, max(8, i0 + warmup - k + 2)  # first block: just past the first test
     while a < m:
         b = min(m, a + block)
         block = min(2 * block, BLOCK)
-        if exact:
-            e[a + 1:b + 1] = projection_errors(y, r, a + 1, b)
-        else:
-            e[a + 1:b + 1], bound, ritz = bounded_projection_errors(y, r, a + 1, b, ritz)
-            worst = max(worst, float(bound.max()))
+        e[a + 1:b + 1] = projection_errors(y, r, a + 1, b)
         lo = max(a + 1, i0)
         if lo > b:
             a = b
@@ -185,17 +96,7 @@ def first_boundary(y, k, tau, l, i0, k_sigma, warmup=0, full_dim=None, exact=Fal
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = before / n_before
             std = np.sqrt(np.maximum(before_sq / n_before - mean * mean, 0.0))
-        tested = n_before >= warmup
-        hit = tested & (dv > mean + k_sigma * std)
-        if not exact:
-            # d_j errs by <= 2 worst, so do the mean and the standard deviation (1-Lipschitz in the
-            # largest change of the samples); plus rounding of the running sums
-            margin = 2.0 * worst * (2.0 + k_sigma) + 1e-9 * (np.abs(dv) + np.abs(mean) + k_sigma * std)
-            close = tested & (np.abs(dv - (mean + k_sigma * std)) <= margin)
-            if hit.any():
-                close &= i <= i[np.argmax(hit)]  # tests after the first hit do not matter
-            if close.any():
-                return first_boundary(y, k, tau, l, i0, k_sigma, warmup, full_dim, exact=True)
+        hit = (n_before >= warmup) & (dv > mean + k_sigma * std)
         if hit.any():
             return int(i[np.argmax(hit)])
         total += dv.sum()

@@ -12,6 +12,7 @@ subset of dims is the principal sub-block of the scatter), so body-part queries 
 import numpy as np
 
 from .base import Technique, Match
+from .entries import frame_range
 from .body_parts import resolve_joints
 
 THESIS_FPS = 120.0  # the thesis's frame parameters (k, l, i0, T, Delta) are counts at 120 frames/s
@@ -264,10 +265,9 @@ class SegmentTechnique(Technique):
         out = []
         for k in order:
             entry, b = entries[k], lb[k]
-            fm = np.asarray(entry.frame_map)
             d = float(score[k])
-            out.append(Match(entry.clip, d, bool(d <= self.threshold), int(fm[index.start[b]]),
-                             int(fm[index.end[b] - 1]), entry.path))
+            out.append(Match(entry.clip, d, bool(d <= self.threshold),
+                             *frame_range(entry, index.start[b], index.end[b] - 1), entry.path))
         return out
 
     def prepare(self, entries, joints=None):
@@ -317,9 +317,8 @@ class SegmentTechnique(Technique):
                     if best is None or d < best[0]:
                         best = (d, a, b)
             d, a, b = best
-            fm = np.asarray(entry.frame_map)
             results.append(Match(entry.clip, float(d), bool(self.pair_match(a, b, d)),
-                                 int(fm[b.start]), int(fm[b.end - 1]), entry.path))
+                                 *frame_range(entry, b.start, b.end - 1), entry.path))
         results.sort(key=lambda m: m.score)
         return results if top is None else results[:top]
 

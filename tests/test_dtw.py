@@ -229,7 +229,7 @@ def test_whole_mode_and_joint_subset(real_entries):
     qd = motion_data(clips["35_01"], 30)
     ms = tech.search(Query(qd), entries, top=None)
     assert len(ms) == len(entries) and ms[0].clip == "35_01"
-    assert (ms[0].start, ms[0].end) == (1, int(entries[0].frame_map[-1]))
+    assert (ms[0].start, ms[0].end) == (1, entries[0].frames)  # the whole file, to its last frame
     legs = technique("dtw_quat").search(Query(qd), entries, top=None, joints="legs")
     assert len(legs) == len(entries) and legs[0].clip == "35_01"
     assert legs[1].score != ms[1].score

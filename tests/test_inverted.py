@@ -417,7 +417,7 @@ def test_whole_clip_query_has_an_exact_hit_in_itself(library):
     q = Query(datas["35_02"], "35_02")
     res = t.search(q, entries, top=None)
     assert res[0].clip == "35_02" and res[0].match and res[0].score < 1
-    assert (res[0].start, res[0].end) == (1, int(datas["35_02"].frame_map[-1]))
+    assert (res[0].start, res[0].end) == (1, entries[0].frames)  # the whole file, to its last frame
     assert not any(m.match for m in res[1:])
 
 

@@ -8,9 +8,8 @@ import pytest
 from motion_index.indexers.base import Query, technique
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.motion_data import MotionData, motion_data
-from motion_index.indexers import pca_svd
-from motion_index.indexers.pca_svd import (bounded_projection_errors, first_boundary, information_match,
-                                           pca_svd_boundaries, projection_errors)
+from motion_index.indexers.pca_svd import (first_boundary, information_match, pca_svd_boundaries,
+                                           projection_errors)
 from motion_index.indexers.segments import (combined_information, live_columns, quaternion_frames,
                                             scale_frames, segment_models, summarise)
 from motion_index.io_amc.clip import load_clip
@@ -89,42 +88,6 @@ def test_fast_segmentation_equals_naive_svd_loop(walk_then_salsa):
         live, full = live_columns(y)  # as pca_svd_boundaries runs it: the frozen dofs' columns dropped
         assert live.shape[1] < full == y.shape[1]
         assert first_boundary(live, k, 0.9, l, i0, 3.0, warmup, full) == want
-
-
-def test_estimated_errors_are_within_their_bounds_of_full_svd(walk_then_salsa):
-    """The Rayleigh-Ritz e_i (warm-started across blocks) against a full SVD per window: the exact value
-    lies in [e_i - bound_i, e_i + rounding], on real frames (frozen dofs dropped) and on noisy ones."""
-    data, _ = walk_then_salsa
-    x, _ = quaternion_frames(data.local)
-    rng = np.random.default_rng(3)
-    n = len(x)  # 390 rows
-    for frames in (live_columns(x - x[0])[0], x - x[0] + 0.005 * rng.normal(size=x.shape)):
-        ritz = None
-        for a in range(60, n, 16):  # consecutive blocks, as first_boundary calls it
-            b = min(n, a + 15)
-            e, bound, ritz = bounded_projection_errors(frames, 5, a, b, ritz)
-            want = np.array([svd_error(frames[:i], 5) for i in range(a, b + 1)])
-            assert np.all(bound <= 1e-6 * want)
-            assert np.all(np.abs(e - want) <= bound + 1e-9 * want)
-        assert ritz is not None  # the scatter blocks were estimated (Ritz vectors carried on)
-
-
-def test_segmentation_falls_back_to_exact_errors_near_a_threshold(walk_then_salsa, monkeypatch):
-    """With a huge rounding slack every test is "close", so the search is redone with exact e_i; the
-    boundary is still the naive loop's."""
-    data, _ = walk_then_salsa
-    x, _ = quaternion_frames(data.local)
-    k, l, i0 = scale_frames(240, 30), scale_frames(60, 30), scale_frames(300, 30)
-    live, full = live_columns(x - x[0])
-    want = naive_first_boundary(x - x[0], k, 0.9, l, i0, 3.0, l)
-    calls = []
-    exact = pca_svd.projection_errors
-    monkeypatch.setattr(pca_svd, "projection_errors", lambda *a: calls.append(a) or exact(*a))
-    assert first_boundary(live, k, 0.9, l, i0, 3.0, l, full) == want
-    assert not calls  # the estimates decided every test
-    monkeypatch.setattr(pca_svd, "ROUNDING", 1.0)
-    assert first_boundary(live, k, 0.9, l, i0, 3.0, l, full) == want
-    assert calls  # redone exactly
 
 
 def test_boundary_at_walk_salsa_join(walk_then_salsa):

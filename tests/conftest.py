@@ -1,8 +1,11 @@
 """Shared fixtures: where the real CMU data lives."""
 
+import importlib.util
 import os
 import pathlib
+import sys
 
+import numpy as np
 import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -41,3 +44,31 @@ def registered():
     yield motion_index
     if mine:
         motion_index.unregister()
+
+
+@pytest.fixture(scope="session")
+def walk_then_salsa(amc_path):
+    """35_01 (walk) followed by frames 1-600 of 60_01 (salsa) at 30 frames/s, and the join row:
+    the segmentation techniques must cut within a second of it."""
+    from motion_index.indexers.motion_data import MotionData, motion_data
+    from motion_index.io_amc import load_clip
+    from motion_index.io_amc.rotations import make_continuous
+    a = motion_data(load_clip(amc_path("35_01")), 30)
+    b = motion_data(load_clip(amc_path("60_01")), 30, 1, 600)
+    local = make_continuous(np.concatenate([a.local, b.local]))
+    data = MotionData(a.joint_names, np.concatenate([a.positions, b.positions]), local, local, 30.0,
+                      np.arange(1, len(local) + 1), a.rest_offsets, "walk+salsa")
+    return data, a.frame_count
+
+
+def _load_toy_technique():
+    """tests/toy_technique.py as module ``motion_index_test_toy`` (tests import it by that name)."""
+    name = "motion_index_test_toy"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, pathlib.Path(__file__).with_name("toy_technique.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+
+
+_load_toy_technique()

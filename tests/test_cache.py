@@ -1,11 +1,9 @@
 """The on-disk store: corrupt, truncated, foreign and pickled cache files are detected and rebuilt."""
 
-import importlib.util
 import os
 import pathlib
 import shutil
 import sqlite3
-import sys
 
 import numpy as np
 import pytest
@@ -16,17 +14,7 @@ from motion_index.indexers.entries import entries_from_paths
 from motion_index.indexers.library import LibraryIndex
 
 
-def _toy():
-    name = "motion_index_test_toy"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, pathlib.Path(__file__).with_name("toy_technique.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-toy = _toy()
+import motion_index_test_toy as toy  # noqa: E402  (loaded by conftest.py)
 CLIPS = ("07_09", "07_10", "07_11")
 
 

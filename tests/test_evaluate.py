@@ -1,12 +1,10 @@
 """Evaluation measures against hand-computed values, the random baseline against enumeration,
 and the report files."""
 
-import importlib.util
 import itertools
 import json
 import pathlib
 import re
-import sys
 from types import SimpleNamespace
 
 import numpy as np
@@ -20,17 +18,7 @@ from motion_index.indexers.library import LibraryIndex
 from motion_index.indexers.report import svg_bars, write_report
 
 
-def _toy():
-    name = "motion_index_test_toy"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, pathlib.Path(__file__).with_name("toy_technique.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-toy = _toy()
+import motion_index_test_toy as toy  # noqa: E402  (loaded by conftest.py)
 
 
 def test_average_precision_by_hand():

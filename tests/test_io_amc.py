@@ -7,7 +7,7 @@ import os
 import numpy as np
 import pytest
 
-from motion_index.io_amc import (AcclaimError, Rest, find_asf, load_clip, parse_amc, parse_asf,
+from motion_index.io_amc import (AcclaimError, find_asf, load_clip, parse_amc, parse_asf,
                                  read_amc, read_asf)
 from motion_index.io_amc.amc import _parse_exact
 from motion_index.io_amc.resample import resample, sample_times

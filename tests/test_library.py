@@ -1,6 +1,5 @@
 """The library index: scanning, incremental updates, broken clips, cancel, parallel builds, search."""
 
-import importlib.util
 import os
 import pathlib
 import shutil
@@ -18,17 +17,7 @@ from motion_index.indexers.motion_data import motion_data
 from motion_index.io_amc.clip import load_clip
 
 
-def _toy():
-    name = "motion_index_test_toy"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, pathlib.Path(__file__).with_name("toy_technique.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-toy = _toy()
+import motion_index_test_toy as toy  # noqa: E402  (loaded by conftest.py)
 
 SMALL = {"07": ["07_09", "07_10", "07_11"], "09": ["09_06"], "02": ["02_02"]}
 

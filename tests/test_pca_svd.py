@@ -7,13 +7,12 @@ import pytest
 
 from motion_index.indexers.base import Query, technique
 from motion_index.indexers.entries import Entry
-from motion_index.indexers.motion_data import MotionData, motion_data
+from motion_index.indexers.motion_data import motion_data
 from motion_index.indexers.pca_svd import (first_boundary, information_match, pca_svd_boundaries,
                                            projection_errors)
 from motion_index.indexers.segments import (combined_information, live_columns, quaternion_frames,
                                             scale_frames, segment_models, summarise)
 from motion_index.io_amc.clip import load_clip
-from motion_index.io_amc.rotations import make_continuous
 
 
 def svd_error(frames, r):
@@ -63,17 +62,6 @@ def naive_first_boundary(y, k, tau, l, i0, k_sigma, warmup):
             return i
         ds.append(d)
     return None
-
-
-@pytest.fixture(scope="module")
-def walk_then_salsa(amc_path):
-    """35_01 (walk) followed by frames 1-600 of 60_01 (salsa) at 30 frames/s, and the join row."""
-    a = motion_data(load_clip(amc_path("35_01")), 30)
-    b = motion_data(load_clip(amc_path("60_01")), 30, 1, 600)
-    local = make_continuous(np.concatenate([a.local, b.local]))
-    data = MotionData(a.joint_names, np.concatenate([a.positions, b.positions]), local, local, 30.0,
-                      np.arange(1, len(local) + 1), a.rest_offsets, "walk+salsa")
-    return data, a.frame_count
 
 
 def test_fast_segmentation_equals_naive_svd_loop(walk_then_salsa):

@@ -5,11 +5,10 @@ import pytest
 
 from motion_index.indexers.base import Query, technique
 from motion_index.indexers.entries import Entry
-from motion_index.indexers.motion_data import MotionData, motion_data
+from motion_index.indexers.motion_data import motion_data
 from motion_index.indexers.ppca import mahalanobis_curve, ppca_boundaries, valley_peak
 from motion_index.indexers.segments import live_columns, ppca_mahalanobis, segment_models, summarise
 from motion_index.io_amc.clip import load_clip
-from motion_index.io_amc.rotations import make_continuous
 
 
 def ppca_gaussian(frames, r):
@@ -81,16 +80,6 @@ def test_valley_then_peak():
     assert valley_peak(h) == 7                         # valley 3 at 3, peak 8 at 7
     assert valley_peak(np.array([9.0, 7, 5, 4, 3.5, 3.6, 3.4, 3.3])) is None  # wiggle below R
     assert valley_peak(np.full(8, 2.0)) is None
-
-
-@pytest.fixture(scope="module")
-def walk_then_salsa(amc_path):
-    a = motion_data(load_clip(amc_path("35_01")), 30)
-    b = motion_data(load_clip(amc_path("60_01")), 30, 1, 600)
-    local = make_continuous(np.concatenate([a.local, b.local]))
-    data = MotionData(a.joint_names, np.concatenate([a.positions, b.positions]), local, local, 30.0,
-                      np.arange(1, len(local) + 1), a.rest_offsets, "walk+salsa")
-    return data, a.frame_count
 
 
 def test_boundary_at_walk_salsa_join(walk_then_salsa):

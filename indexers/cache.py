@@ -19,12 +19,13 @@ import os
 import re
 import shutil
 import sqlite3
-import tempfile
 import time
 import zipfile
 from dataclasses import dataclass
 
 import numpy as np
+
+from .atomic import atomic_write
 
 FORMAT_VERSION = 1
 CATALOGUE = "catalogue.sqlite"
@@ -116,19 +117,7 @@ def _safe(name):
 
 
 def _atomic_savez(path, arrays):
-    folder = os.path.dirname(path)
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=".npz")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    atomic_write(path, lambda f: np.savez(f, **arrays), suffix=".npz")
     return os.path.getsize(path)
 
 

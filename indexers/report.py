@@ -5,7 +5,8 @@ import html
 import json
 import math
 import os
-import tempfile
+
+from .atomic import atomic_write
 
 _FILE_MODE = 0o644  # mkstemp makes private files; a report is meant to be shared
 COLOURS = ("#4e79a7", "#e15759", "#59a14f", "#f28e2b", "#76b7b2", "#b07aa1", "#9c755f")
@@ -142,20 +143,7 @@ def render_html(result):
 
 
 def _atomic_write(path, text):
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-")
-    try:
-        os.chmod(tmp, _FILE_MODE)
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    atomic_write(path, lambda f: f.write(text), binary=False, mode=_FILE_MODE)
 
 
 def json_safe(obj):

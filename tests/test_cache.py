@@ -170,3 +170,19 @@ def test_technique_key_is_canonical():
     assert technique_key(a, 30)[0] != technique_key(toy.ToyMean(), 30)[0]
     assert technique_key(a, 30)[0] != technique_key(a, 60)[0]
     assert canonical_json({"b": np.float64(1.5), "a": (1, 2)}) == '{"a":[1,2],"b":1.5}'
+
+
+def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
+    from motion_index.indexers.atomic import atomic_write
+    target = tmp_path / "a.npz"
+    target.write_bytes(b"old")
+
+    def half(f):
+        f.write(b"new but")
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError, match="disk full"):
+        atomic_write(target, half)
+    assert target.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["a.npz"]
+    atomic_write(target, lambda f: f.write("new"), binary=False, mode=0o644)
+    assert target.read_text() == "new" and (target.stat().st_mode & 0o777) == 0o644

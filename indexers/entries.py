@@ -21,9 +21,6 @@ class Entry:
     description: str = ""
     classes: tuple = field(default_factory=tuple)
 
-    def frames_of(self, first_row, last_row):
-        return frame_range(self, first_row, last_row)
-
 
 def frame_range(entry, first_row, last_row):
     """1-based inclusive file frames covered by feature rows first_row..last_row of ``entry``:

@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from .rotations import matrix_to_quat, quat_conjugate, quat_multiply, quat_to_matrix, rotate_vectors
+from .rotations import matrix_to_quat, quat_conjugate, quat_multiply, rotate_vectors
 from .skeleton import Y_UP_TO_Z_UP
 
 G_QUAT = matrix_to_quat(Y_UP_TO_Z_UP)
@@ -20,11 +20,6 @@ def world_quaternions(rest, rotations):
     for j in range(1, len(rest)):
         world[:, j] = quat_multiply(world[:, rest.parents[j]], local[:, j])
     return world
-
-
-def world_matrices(rest, local_matrices):
-    """Matrix form of :func:`world_quaternions` (kept for callers that hold matrices)."""
-    return quat_to_matrix(world_quaternions(rest, matrix_to_quat(local_matrices)))
 
 
 def joint_positions(rest, translation, world):

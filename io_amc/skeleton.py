@@ -41,10 +41,3 @@ class Rest:
 
     def __len__(self):
         return len(self.names)
-
-    def children(self, j):
-        return [int(c) for c in np.nonzero(self.parents == j)[0]]
-
-    def joints(self, names):
-        """Joint indices for bone names (unknown names raise KeyError)."""
-        return [self.index[n] for n in names]

@@ -44,6 +44,7 @@ bench: bench-deps
 	$(PY) bench/import.py
 	$(PY) bench/segmentation.py
 	$(PY) bench/features_speed.py
+	$(PY) bench/fusion_map.py --sweep
 	$(PY) -m motion_index bench-pairs --library $(DATA)/asfamc --technique all
 	$(PY) bench/library_cache.py
 	$(PY) bench/library_scale.py

@@ -25,7 +25,7 @@ class CliError(Exception):
 def _techniques(name, params=()):
     """Technique objects for a name or ``all`` (every technique module present)."""
     load_all()
-    known = [n for n in ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d") if n in _base.TECHNIQUES]
+    known = [n for n in ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d", "fusion") if n in _base.TECHNIQUES]
     known += sorted(n for n in _base.TECHNIQUES if n not in known)
     kwargs = _params(params)
     if name == "all":

@@ -4,7 +4,7 @@ from .base import Match, Query, Technique, TECHNIQUES, technique, register
 
 __all__ = ["Match", "Query", "Technique", "TECHNIQUES", "technique", "register", "load_all"]
 
-_MODULES = ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d")
+_MODULES = ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d", "fusion")
 
 
 def load_all():

@@ -186,6 +186,30 @@ def _make_pool(workers):
                                initargs=(_worker_bootstrap(),))
 
 
+def _stored(techniques):
+    """The techniques whose features the cache holds: a composite technique (one with
+    ``members``, e.g. fusion) stands for its members; each key once."""
+    out, seen = [], set()
+    for t in techniques:
+        for s in getattr(t, "members", None) or [t]:
+            key = technique_key(s, 0)[0]
+            if key not in seen:
+                seen.add(key)
+                out.append(s)
+    return out
+
+
+def _joined(names, lists):
+    """Entries of the clips every member list has, features ``{member name: features}``."""
+    by_clip = [{e.clip: e for e in entries} for entries in lists]
+    out = []
+    for e in lists[0]:
+        if all(e.clip in d for d in by_clip):
+            feats = {n: d[e.clip].features for n, d in zip(names, by_clip)}
+            out.append(Entry(e.clip, e.path, feats, e.frame_map, e.frames, e.description, e.classes))
+    return out
+
+
 class LibraryIndex:
     """A library folder and its feature cache. ``labels`` is a labels.tsv path (default: one found
     in the library folder or its parent), used for descriptions and classes of entries."""
@@ -272,6 +296,7 @@ class LibraryIndex:
         t0 = time.perf_counter()
         techniques = list(techniques)
         report = BuildReport([t.name for t in techniques])
+        techniques = _stored(techniques)
         store = self.store
         report.reset_reason, store.reset_reason = store.reset_reason, None
         rows = self._sync_catalogue(report)
@@ -381,6 +406,10 @@ class LibraryIndex:
         update=False). Array files found corrupt are recomputed."""
         if update:
             self.update([technique], workers=workers, progress=progress, cancel=cancel)
+        members = getattr(technique, "members", None)
+        if members:
+            return _joined([m.name for m in members],
+                           [self.entries(m, update=False, workers=workers) for m in members])
         store = self.store
         key, _ = technique_key(technique, self.fps)
         for attempt in range(2):

@@ -127,19 +127,20 @@ def index_state(settings):
     from ..indexers.cache import technique_key
     index = open_index(settings)
     tech = make_technique(settings)
-    key, _ = technique_key(tech, index.fps)
     store = index.store
     rows = store.clips()
-    have = store.feature_rows(key)
-    indexed = [c for c, f in have.items() if c in rows and f.content == rows[c].content]
+    # a composite technique (fusion) is indexed where all of its members are
+    stored = [store.feature_rows(technique_key(t, index.fps)[0]) for t in getattr(tech, "members", None) or [tech]]
+    indexed = [c for c in rows if all(c in have and have[c].content == rows[c].content for have in stored)]
     state["clips"] = len(indexed)
     state["frames"] = sum(rows[c].frames for c in indexed)
     mtimes = []
     for c in indexed:
-        try:
-            mtimes.append(os.path.getmtime(os.path.join(store.root, have[c].file)))
-        except OSError:
-            pass
+        for have in stored:
+            try:
+                mtimes.append(os.path.getmtime(os.path.join(store.root, have[c].file)))
+            except OSError:
+                pass
     if mtimes:
         state["built"] = time.strftime("%Y-%m-%d %H:%M", time.localtime(max(mtimes)))
     # clips changed since: new, modified (size or time) or removed files

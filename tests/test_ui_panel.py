@@ -104,6 +104,29 @@ def test_property_updates_and_index_state(registered, small_library, tmp_path):
     (small_library / "35" / "35_99.amc").unlink()
 
 
+def test_fusion_is_built_from_its_members(registered, small_library, tmp_path):
+    """fusion counts as indexed once its members are, and its results list sorts high first."""
+    settings = fresh(small_library, tmp_path / "cache")
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}  # features only
+    settings.technique = "fusion"
+    assert settings.index_clips == 0  # dtw_quat and dtw_3d are missing
+    settings.technique = "dtw_quat"
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    settings.technique = "fusion"
+    assert settings.index_clips == 0
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}  # builds what is missing: dtw_3d
+    settings.technique = "dtw_3d"
+    assert settings.index_clips == 3
+    settings.technique = "fusion"
+    assert settings.index_clips == 3 and settings.index_built
+    settings.query_source, settings.query_clip, settings.query_start, settings.query_end = "CLIP", "35_01", 1, 240
+    settings.top_k = 2
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    assert [r.clip for r in settings.results] == ["35_02", "60_01"]  # the other walk first
+    assert settings.results_higher_is_better and settings.results_technique == "fusion"
+    assert settings.results[0].score > settings.results[1].score
+
+
 # ---------------------------------------------------------------- the results list
 
 def rows():

@@ -17,6 +17,7 @@ TECHNIQUE_ITEMS = [
     ("dtw_quat", "DTW quaternions", "Dynamic time warping on joint rotations"),
     ("pca_svd", "PCA-SVD", "Segment-wise PCA subspaces (Barbic et al.)"),
     ("ppca", "PPCA", "Probabilistic PCA segments (Barbic et al.)"),
+    ("fusion", "Fusion", "Rank fusion of relational features, DTW quaternions and DTW 3-D points (best ranking)"),
 ]
 
 BODY_PART_ITEMS = [

@@ -1,0 +1,130 @@
+"""Mean average precision of rank fusion beside its members, on two query sets in one run.
+
+* queries.tsv: the shared example queries (kick has no other relevant clip: not averaged);
+* clip queries: the middle 4 seconds of every labelled clip, once per class that another clip
+  shares (relevant = the other clips of that class), a larger set that nothing was tuned on;
+  printed as the mean over queries and the mean over classes (walk is 44 of the 95 clips).
+
+Each member ranks every clip once per query (top=None); fusion fuses those very rankings with
+its own code (``Fusion._fuse``), so the figures are those of ``technique("fusion")``. AP is the
+tie-aware AP of ``evaluate``; a random ranking's expected AP is printed too.
+
+    .venv/bin/python bench/fusion_map.py            # default members and k
+    .venv/bin/python bench/fusion_map.py --sweep    # k = 0, 1, 5, 10, 20, 60 and member subsets
+"""
+
+import argparse
+import itertools
+import os
+import pathlib
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parent))
+from features_map import clip_queries, load  # noqa: E402
+
+from motion_index.indexers import technique  # noqa: E402
+from motion_index.indexers.base import Query  # noqa: E402
+from motion_index.indexers.entries import Entry  # noqa: E402
+from motion_index.indexers.evaluate import score_ranking  # noqa: E402
+
+DATA = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", pathlib.Path(__file__).resolve().parents[2] / "shared" / "cmu"))
+
+
+def query_sets(datas, classes, qdata):
+    tsv = [(q["query"], q["clip"], q["class"], d) for q, d in qdata]
+    loo = [(f"{n}:{c}", n, c, seg) for n, c, seg in clip_queries(datas, classes, 4)]
+    return tsv, loo
+
+
+def rankings(members, datas, clips, queries):
+    """{member: [matches of every clip, per query]} and the seconds each member took."""
+    out, secs = {}, {}
+    for m in members:
+        entries = [Entry(n, "", m.features(d), d.frame_map, clips[n].frame_count) for n, d in datas.items()]
+        t0 = time.perf_counter()
+        out[m.name] = [m.search(Query(d, qc, label=cls), entries, top=None) for _, qc, cls, d in queries]
+        secs[m.name] = time.perf_counter() - t0
+    return out, secs
+
+
+def aps(lists, queries, classes):
+    res = []
+    for ms, (_, qc, cls, _) in zip(lists, queries):
+        row = score_ranking(ms, classes, cls, own_clip=qc)
+        res.append((row["ap"], row["random_ap"], cls))
+    return res
+
+
+def summary(res, by_class=False):
+    got = [(a, r, c) for a, r, c in res if a is not None]
+    mean = float(np.mean([a for a, _, _ in got]))
+    if not by_class:
+        return mean
+    per = {}
+    for a, _, c in got:
+        per.setdefault(c, []).append(a)
+    return mean, float(np.mean([np.mean(v) for v in per.values()]))
+
+
+def fused(fusion, member_lists, members, n):
+    """Fusion of the given members' rankings with fusion's own code, every query."""
+    fusion.members = members
+    return [fusion._fuse([member_lists[m.name][i] for m in members], n, n, None)
+            for i in range(len(next(iter(member_lists.values()))))]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--sweep", action="store_true", help="also other k values and member subsets")
+    args = ap.parse_args(argv)
+    datas, classes, qdata, clips = load(DATA)
+    classes = {c: tuple(v) for c, v in classes.items()}
+    tsv, loo = query_sets(datas, classes, qdata)
+    fusion = technique("fusion")
+    members = list(fusion.members)
+    n = len(datas)
+    print(f"{n} clips; {len(tsv)} example queries (queries.tsv), {len(loo)} clip queries (4 s, leave one out)")
+    lists = {}
+    for name, qs in (("tsv", tsv), ("loo", loo)):
+        lists[name], secs = rankings(members, datas, clips, qs)
+        print(f"  ranked {name}: " + ", ".join(f"{m} {s:.0f} s" for m, s in secs.items()))
+
+    names_tsv = [q[0] for q in tsv]
+    print()
+    print(f"{'ranking':34s} {'queries.tsv':>11s}  {' '.join(f'{q[:6]:>6s}' for q in names_tsv)}  "
+          f"{'clip q.':>7s} {'classes':>7s}")
+
+    def line(label, res_tsv, res_loo):
+        per = " ".join(f"{a:6.3f}" if a is not None else f"{'n/a':>6s}" for a, _, _ in res_tsv)
+        mean_loo, mean_cls = summary(res_loo, by_class=True)
+        print(f"{label:34s} {summary(res_tsv):11.3f}  {per}  {mean_loo:7.3f} {mean_cls:7.3f}")
+
+    rnd = [(r, r, c) for _, r, c in aps(lists["tsv"]["features"], tsv, classes)]
+    rnd_loo = [(r, r, c) for _, r, c in aps(lists["loo"]["features"], loo, classes)]
+    line("random ranking (expected AP)", rnd, rnd_loo)
+    for m in members:
+        line(m.name, aps(lists["tsv"][m.name], tsv, classes), aps(lists["loo"][m.name], loo, classes))
+
+    def fusion_line(ms, k):
+        fusion.params["k"] = k
+        label = f"fusion {'+'.join(m.name for m in ms)} k={k:g}"
+        line(label, aps(fused(fusion, lists["tsv"], ms, n), tsv, classes),
+             aps(fused(fusion, lists["loo"], ms, n), loo, classes))
+
+    default_k = float(fusion.defaults["k"])
+    fusion_line(members, default_k)
+    if args.sweep:
+        for k in (0.0, 1.0, 5.0, 20.0, 60.0):
+            fusion_line(members, k)
+        for size in (2,):
+            for ms in itertools.combinations(members, size):
+                fusion_line(list(ms), default_k)
+    fusion.members, fusion.params["k"] = members, default_k
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,146 @@
+"""Rank fusion against a brute-force reciprocal rank fusion of the members' complete rankings."""
+
+import numpy as np
+import pytest
+
+from motion_index.indexers import technique
+from motion_index.indexers.base import Match, Query, Technique, register
+from motion_index.indexers.entries import Entry
+from motion_index.indexers.fusion import competition_ranks
+from motion_index.indexers.library import LibraryIndex
+
+
+class TableScores(Technique):
+    """A member whose scores are a fixed table {clip: score}; it honours ``top`` like a real one."""
+
+    defaults = {}
+    table = {}
+    threshold = 0.5
+
+    def features(self, data):
+        return {"x": np.zeros(1)}
+
+    def search(self, query, entries, top=10, joints=None):
+        order = sorted(entries, key=lambda e: (self.table[e.clip] * (-1 if self.higher_is_better else 1), e.clip))
+        ms = [Match(e.clip, self.table[e.clip],
+                    (self.table[e.clip] >= self.threshold) if self.higher_is_better else
+                    (self.table[e.clip] <= self.threshold), 1, 2, e.path) for e in order]
+        return ms if top is None else ms[:top]
+
+
+@register
+class TableA(TableScores):
+    name = "test_table_a"
+
+
+@register
+class TableB(TableScores):
+    name = "test_table_b"
+    higher_is_better = True
+
+
+@register
+class TableC(TableScores):
+    name = "test_table_c"
+    localises = True
+
+
+def brute_force(tables, directions, k):
+    """sum_m 1 / (k + 1 + #clips strictly better in member m), written out pair by pair."""
+    clips = sorted(tables[0])
+    fused = {}
+    for c in clips:
+        total = 0.0
+        for table, higher in zip(tables, directions):
+            better = sum(1 for o in clips if (table[o] > table[c] if higher else table[o] < table[c]))
+            total += 1.0 / (k + 1 + better)
+        fused[c] = total
+    return fused
+
+
+def test_competition_ranks_by_hand():
+    assert competition_ranks([0.1, 0.2, 0.2, 0.5]).tolist() == [1, 2, 2, 4]
+    assert competition_ranks([9, 7, 7, 7, 1], higher_is_better=True).tolist() == [1, 2, 2, 2, 5]
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_top_k_equals_brute_force_fusion(seed):
+    """Random tables with ties, every top and a small first depth: the certain-top loop must give
+    the brute-force fused scores and order."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(3, 60))
+    clips = [f"{i:02d}_{j:02d}" for i, j in zip(rng.permutation(99)[:n], rng.integers(1, 20, n))]
+    clips = sorted(set(clips))
+    n = len(clips)
+    levels = int(rng.integers(2, 12))  # few levels: many ties
+    TableA.table = {c: float(rng.integers(levels)) / levels for c in clips}
+    TableB.table = {c: float(rng.integers(levels)) / levels for c in clips}
+    TableC.table = {c: float(rng.random()) for c in clips}
+    k = float(rng.choice([0.0, 1.0, 10.0, 60.0]))
+    fusion = technique("fusion", members="test_table_a,test_table_b,test_table_c", k=k)
+    fusion.first_depth = int(rng.integers(1, 6))
+    entries = [Entry(c, f"/{c}.amc", {m: {"x": np.zeros(1)} for m in ("test_table_a", "test_table_b", "test_table_c")},
+                     np.arange(1, 3), 2) for c in clips]
+    expected = brute_force([TableA.table, TableB.table, TableC.table], [False, True, False], k)
+    for top in [1, 2, 5, None]:
+        got = fusion.search(Query(None), entries, top=top)
+        want = sorted(expected, key=lambda c: -expected[c])[:top]  # ties by clip id
+        assert [m.clip for m in got] == want
+        assert [m.score for m in got] == pytest.approx([expected[c] for c in want], abs=1e-12)
+        for m in got:  # majority of the members' own decisions
+            votes = (TableA.table[m.clip] <= 0.5) + (TableB.table[m.clip] >= 0.5) + (TableC.table[m.clip] <= 0.5)
+            assert m.match == (votes >= 2)
+            assert (m.start, m.end) == (1, 2)  # only test_table_c localises
+
+
+def test_unknown_and_repeated_members():
+    with pytest.raises(ValueError, match="cannot fuse nope"):
+        technique("fusion", members="features,nope")
+    with pytest.raises(ValueError, match="repeat"):
+        technique("fusion", members="features,features")
+    with pytest.raises(ValueError, match="cannot fuse fusion"):
+        technique("fusion", members="features,fusion")
+
+
+def test_library_stores_only_the_members(cmu, tmp_path):
+    """fusion in a library: the cache holds the members' features once; the joined entries
+    rank like the members fused by hand; a real walk query finds walks."""
+    lib = tmp_path / "lib"
+    for subject, names in {"07": ["07_09", "07_10", "07_11"], "49": ["49_08"], "60": ["60_03"],
+                           "05": ["05_06"], "131": ["131_03"]}.items():
+        (lib / subject).mkdir(parents=True)
+        (lib / subject / f"{subject}.asf").symlink_to(cmu / "asfamc" / subject / f"{subject}.asf")
+        for n in names:
+            (lib / subject / f"{n}.amc").symlink_to(cmu / "asfamc" / subject / f"{n}.amc")
+    index = LibraryIndex(lib, cache=tmp_path / "cache")
+    fusion = technique("fusion")
+    report = index.update([fusion], workers=1)
+    assert report.reused == 0 and len(report.computed) == 7
+    again = index.update([technique(n) for n in ("features", "dtw_quat", "dtw_3d")], workers=1)
+    assert not again.computed and again.reused == 3 * 7  # the members' own entries
+    entries = index.entries(fusion)
+    assert sorted(e.clip for e in entries) == sorted(index.clips())
+    q = index.query("07_09:1-200")
+    got = index.search(q, fusion, top=None)
+    tables, directions = [], []
+    for m in fusion.members:
+        ranking = index.search(q, m, top=None)
+        tables.append({x.clip: x.score for x in ranking})
+        directions.append(m.higher_is_better)
+    expected = brute_force(tables, directions, fusion.params["k"])
+    assert [x.score for x in got] == pytest.approx(sorted(expected.values(), reverse=True), abs=1e-12)
+    assert {x.clip for x in got[:3]} == {"07_09", "07_10", "07_11"}  # the walks
+    assert got[0].start is not None and all(x.path.endswith(x.clip + ".amc") for x in got)
+    top2 = index.search(q, fusion, top=2)
+    assert [x.clip for x in top2] == [x.clip for x in got[:2]]
+
+
+def test_one_member_keeps_its_order():
+    """One member: the fused order is the member's order."""
+    rng = np.random.default_rng(3)
+    clips = [f"{i:02d}_01" for i in range(12)]
+    TableC.table = {c: float(rng.random()) for c in clips}
+    fusion = technique("fusion", members="test_table_c", k=10.0)
+    entries = [Entry(c, "", {"test_table_c": {"x": np.zeros(1)}}, np.arange(1, 3), 2) for c in clips]
+    got = [m.clip for m in fusion.search(Query(None), entries, top=None)]
+    assert got == sorted(clips, key=lambda c: TableC.table[c])

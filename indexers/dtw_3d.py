@@ -10,7 +10,7 @@ The thesis gives neither the window nor weights. The window is rho = 1 frame eit
 30 frames/s (0.1 s in all, like rho = 4 at the CMU's 120 frames/s); ``window_step`` spaces the
 window's frames further apart (frames i - rho step .. i + rho step), so that each cloud holds
 more of how the pose moves: window_step = 6 (+-0.2 s) ranks better on the shared labels but
-prunes far less at scale (notes/dtw.md). Equal weights over 18 joints that span the body
+prunes far less at scale (bench/dtw_ap.py, bench/scale.py). Equal weights over 18 joints that span the body
 (pelvis, hips, knees, ankles, toes bases, spine, neck, head top, shoulders, elbows, wrists);
 hands, fingers and toes add little but cost.
 

@@ -150,7 +150,7 @@ class PcaSvd(SegmentTechnique):
     title = "PCA-SVD segments"
     defaults = {"k": 240, "tau": 0.9, "l": 60, "i0": 300, "k_sigma": 3.0, "warmup": 60,
                 "similarity": "subspace", "equal_tol": 0.02}
-    threshold = 2.4  # global match threshold on the subspace distance, pooled-F1 optimum (notes/segmentation.md)
+    threshold = 2.4  # global match threshold on the subspace distance, pooled-F1 optimum (bench/segmentation.py --ap)
 
     def __init__(self, **params):
         super().__init__(**params)

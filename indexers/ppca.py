@@ -112,7 +112,7 @@ class Ppca(SegmentTechnique):
     title = "PPCA segments"
     defaults = {"k": 150, "T": 150, "tau": 0.95, "delta": 10, "r_divisor": 10.0,
                 "similarity": "mahalanobis", "equal_tol": 0.02}
-    threshold = 2.9  # global match threshold on the Mahalanobis log ratio, pooled-F1 optimum (notes/segmentation.md)
+    threshold = 2.9  # global match threshold on the Mahalanobis log ratio, pooled-F1 optimum (bench/segmentation.py --ap)
 
     def __init__(self, **params):
         super().__init__(**params)

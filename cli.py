@@ -11,7 +11,7 @@ import time
 
 from .io_amc.errors import AcclaimError
 from .indexers import base as _base
-from .indexers import load_all
+from .indexers import MODULES, load_all
 from .indexers.labels import LabelsError, read_labels, read_queries
 from .indexers.library import LibraryError, LibraryIndex
 
@@ -25,7 +25,7 @@ class CliError(Exception):
 def _techniques(name, params=()):
     """Technique objects for a name or ``all`` (every technique module present)."""
     load_all()
-    known = [n for n in ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d", "fusion") if n in _base.TECHNIQUES]
+    known = [n for n in MODULES if n in _base.TECHNIQUES]
     known += sorted(n for n in _base.TECHNIQUES if n not in known)
     kwargs = _params(params)
     if name == "all":

@@ -69,11 +69,11 @@ def summary(res, by_class=False):
     return mean, float(np.mean([np.mean(v) for v in per.values()]))
 
 
-def fused(fusion, member_lists, members, n):
-    """Fusion of the given members' rankings with fusion's own code, every query."""
-    fusion.members = members
-    return [fusion._fuse([member_lists[m.name][i] for m in members], n, n, None)
-            for i in range(len(next(iter(member_lists.values()))))]
+def fused(member_lists, names, k, n):
+    """``technique("fusion", members=names, k=k)`` on the members' rankings of every query."""
+    fusion = technique("fusion", members=",".join(names), k=k)
+    return [fusion._fuse([member_lists[m][i] for m in names], n, n, None)
+            for i in range(len(member_lists[names[0]]))]
 
 
 def main(argv=None):
@@ -108,21 +108,19 @@ def main(argv=None):
     for m in members:
         line(m.name, aps(lists["tsv"][m.name], tsv, classes), aps(lists["loo"][m.name], loo, classes))
 
-    def fusion_line(ms, k):
-        fusion.params["k"] = k
-        label = f"fusion {'+'.join(m.name for m in ms)} k={k:g}"
-        line(label, aps(fused(fusion, lists["tsv"], ms, n), tsv, classes),
-             aps(fused(fusion, lists["loo"], ms, n), loo, classes))
+    def fusion_line(names, k):
+        label = f"fusion {'+'.join(names)} k={k:g}"
+        line(label, aps(fused(lists["tsv"], names, k, n), tsv, classes),
+             aps(fused(lists["loo"], names, k, n), loo, classes))
 
+    names = [m.name for m in members]
     default_k = float(fusion.defaults["k"])
-    fusion_line(members, default_k)
+    fusion_line(names, default_k)
     if args.sweep:
         for k in (0.0, 1.0, 5.0, 20.0, 60.0):
-            fusion_line(members, k)
-        for size in (2,):
-            for ms in itertools.combinations(members, size):
-                fusion_line(list(ms), default_k)
-    fusion.members, fusion.params["k"] = members, default_k
+            fusion_line(names, k)
+        for pair in itertools.combinations(names, 2):
+            fusion_line(list(pair), default_k)
     return 0
 
 

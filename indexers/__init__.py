@@ -2,15 +2,15 @@
 
 from .base import Match, Query, Technique, TECHNIQUES, technique, register
 
-__all__ = ["Match", "Query", "Technique", "TECHNIQUES", "technique", "register", "load_all"]
+__all__ = ["Match", "Query", "Technique", "TECHNIQUES", "technique", "register", "load_all", "MODULES"]
 
-_MODULES = ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d", "fusion")
+MODULES = ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d", "fusion")  # also the order listed
 
 
 def load_all():
     """Import every technique module present so each registers itself."""
     import importlib
-    for name in _MODULES:
+    for name in MODULES:
         try:
             importlib.import_module(f"{__name__}.{name}")
         except ModuleNotFoundError as e:

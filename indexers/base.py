@@ -54,6 +54,11 @@ class Technique:
                              f"known: {', '.join(sorted(self.defaults))}")
         self.params = {**self.defaults, **params}
 
+    def stored_techniques(self):
+        """The techniques whose features the library's cache holds for this one: itself, or the
+        members of a technique built from others (fusion)."""
+        return [self]
+
     def cache_key(self):
         """Parameters that change the stored features (all of them unless narrowed)."""
         return {k: self.params[k] for k in sorted(self.params)}

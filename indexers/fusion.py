@@ -18,7 +18,7 @@ A clip matches when most members say it matches (each member's own global thresh
 frame range comes from the member that ranks the clip highest among those that localise.
 
 The library index stores no features of its own for fusion: it builds and caches the members'
-(:attr:`members`) and joins their entries (``LibraryIndex.entries``).
+(:meth:`stored_techniques`) and joins their entries (``LibraryIndex.entries``).
 """
 
 import numpy as np
@@ -68,6 +68,9 @@ class Fusion(Technique):
             raise ValueError(f"fusion: k must be >= 0, not {self.params['k']}")
         self.members = [TECHNIQUES[n]() for n in names]
         self._views = None
+
+    def stored_techniques(self):
+        return list(self.members)
 
     def cache_key(self):
         return {"members": [[m.name, m.cache_key()] for m in self.members]}

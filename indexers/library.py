@@ -186,13 +186,12 @@ def _make_pool(workers):
                                initargs=(_worker_bootstrap(),))
 
 
-def _stored(techniques):
-    """The techniques whose features the cache holds: a composite technique (one with
-    ``members``, e.g. fusion) stands for its members; each key once."""
+def _stored(techniques, fps):
+    """The techniques whose features the cache holds (``stored_techniques``), each key once."""
     out, seen = [], set()
     for t in techniques:
-        for s in getattr(t, "members", None) or [t]:
-            key = technique_key(s, 0)[0]
+        for s in t.stored_techniques():
+            key = technique_key(s, fps)[0]
             if key not in seen:
                 seen.add(key)
                 out.append(s)
@@ -296,7 +295,7 @@ class LibraryIndex:
         t0 = time.perf_counter()
         techniques = list(techniques)
         report = BuildReport([t.name for t in techniques])
-        techniques = _stored(techniques)
+        techniques = _stored(techniques, self.fps)
         store = self.store
         report.reset_reason, store.reset_reason = store.reset_reason, None
         rows = self._sync_catalogue(report)
@@ -406,10 +405,9 @@ class LibraryIndex:
         update=False). Array files found corrupt are recomputed."""
         if update:
             self.update([technique], workers=workers, progress=progress, cancel=cancel)
-        members = getattr(technique, "members", None)
-        if members:
-            return _joined([m.name for m in members],
-                           [self.entries(m, update=False, workers=workers) for m in members])
+        parts = technique.stored_techniques()
+        if parts != [technique]:
+            return _joined([m.name for m in parts], [self.entries(m, update=False, workers=workers) for m in parts])
         store = self.store
         key, _ = technique_key(technique, self.fps)
         for attempt in range(2):

@@ -129,8 +129,8 @@ def index_state(settings):
     tech = make_technique(settings)
     store = index.store
     rows = store.clips()
-    # a composite technique (fusion) is indexed where all of its members are
-    stored = [store.feature_rows(technique_key(t, index.fps)[0]) for t in getattr(tech, "members", None) or [tech]]
+    # a technique built from others (fusion) is indexed where all of them are
+    stored = [store.feature_rows(technique_key(t, index.fps)[0]) for t in tech.stored_techniques()]
     indexed = [c for c in rows if all(c in have and have[c].content == rows[c].content for have in stored)]
     state["clips"] = len(indexed)
     state["frames"] = sum(rows[c].frames for c in indexed)

@@ -2,15 +2,21 @@
 
 * queries.tsv: the shared example queries (kick has no other relevant clip: not averaged);
 * clip queries: the middle 4 seconds of every labelled clip, once per class that another clip
-  shares (relevant = the other clips of that class), a larger set that nothing was tuned on;
-  printed as the mean over queries and the mean over classes (walk is 44 of the 95 clips).
+  shares (relevant = the other clips of that class), a larger set that the members and k were
+  not tuned on (the feedback window was chosen on both sets: README); printed as the mean over
+  queries and the mean over classes (walk is 44 of the 95 clips).
 
-Each member ranks every clip once per query (top=None); fusion fuses those very rankings with
-its own code (``Fusion._fuse``), so the figures are those of ``technique("fusion")``. AP is the
-tie-aware AP of ``evaluate``; a random ranking's expected AP is printed too.
+Each member ranks every clip once per query (top=None); fusion without feedback fuses those very
+rankings with its own code (``Fusion._fuse``), so the figures are those of
+``technique("fusion", feedback=0)``. AP is the tie-aware AP of ``evaluate``; a random ranking's
+expected AP is printed too.
 
-    .venv/bin/python bench/fusion_map.py            # default members and k
-    .venv/bin/python bench/fusion_map.py --sweep    # k = 0, 1, 5, 10, 20, 60 and member subsets
+    .venv/bin/python bench/fusion_map.py            # default members and k, without and with feedback
+    .venv/bin/python bench/fusion_map.py --sweep    # k = 0, 1, 5, 10, 20, 60, member subsets and
+                                                    # feedback seeds, weights and windows
+
+The feedback lines run ``technique("fusion").search`` itself for every query (the seed's middle
+is cut from the clip in memory, as the library would read it from its file), hence their time.
 """
 
 import argparse
@@ -29,6 +35,7 @@ from motion_index.indexers import technique  # noqa: E402
 from motion_index.indexers.base import Query  # noqa: E402
 from motion_index.indexers.entries import Entry  # noqa: E402
 from motion_index.indexers.evaluate import score_ranking  # noqa: E402
+from motion_index.indexers.motion_data import motion_data  # noqa: E402
 
 DATA = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", pathlib.Path(__file__).resolve().parents[2] / "shared" / "cmu"))
 
@@ -70,10 +77,20 @@ def summary(res, by_class=False):
 
 
 def fused(member_lists, names, k, n):
-    """``technique("fusion", members=names, k=k)`` on the members' rankings of every query."""
-    fusion = technique("fusion", members=",".join(names), k=k)
-    return [fusion._fuse([member_lists[m][i] for m in names], n, n, None)
+    """``technique("fusion", members=names, k=k, feedback=0)`` on the members' rankings of
+    every query."""
+    fusion = technique("fusion", members=",".join(names), k=k, feedback=0)
+    return [fusion._fuse([[member_lists[m][i] for m in names]], [1.0], n, n, None)
             for i in range(len(member_lists[names[0]]))]
+
+
+def with_feedback(datas, clips, queries, **params):
+    """``technique("fusion", **params)`` searched in full for every query; its seed queries are
+    cut from the clips already in memory (as the library would read them from their files)."""
+    fusion = technique("fusion", **params)
+    fusion.seed_data = lambda entry, start, end, fps: motion_data(clips[entry.clip], fps, start, end)
+    entries = [Entry(n, "", fusion.features(d), d.frame_map, clips[n].frame_count) for n, d in datas.items()]
+    return [fusion.search(Query(d, qc, label=cls), entries, top=None) for _, qc, cls, d in queries]
 
 
 def main(argv=None):
@@ -94,13 +111,13 @@ def main(argv=None):
 
     names_tsv = [q[0] for q in tsv]
     print()
-    print(f"{'ranking':34s} {'queries.tsv':>11s}  {' '.join(f'{q[:6]:>6s}' for q in names_tsv)}  "
+    print(f"{'ranking':40s} {'queries.tsv':>11s}  {' '.join(f'{q[:6]:>6s}' for q in names_tsv)}  "
           f"{'clip q.':>7s} {'classes':>7s}")
 
     def line(label, res_tsv, res_loo):
         per = " ".join(f"{a:6.3f}" if a is not None else f"{'n/a':>6s}" for a, _, _ in res_tsv)
         mean_loo, mean_cls = summary(res_loo, by_class=True)
-        print(f"{label:34s} {summary(res_tsv):11.3f}  {per}  {mean_loo:7.3f} {mean_cls:7.3f}")
+        print(f"{label:40s} {summary(res_tsv):11.3f}  {per}  {mean_loo:7.3f} {mean_cls:7.3f}")
 
     rnd = [(r, r, c) for _, r, c in aps(lists["tsv"]["features"], tsv, classes)]
     rnd_loo = [(r, r, c) for _, r, c in aps(lists["loo"]["features"], loo, classes)]
@@ -109,18 +126,29 @@ def main(argv=None):
         line(m.name, aps(lists["tsv"][m.name], tsv, classes), aps(lists["loo"][m.name], loo, classes))
 
     def fusion_line(names, k):
-        label = f"fusion {'+'.join(names)} k={k:g}"
+        label = f"fusion{'' if len(names) == 3 else ' ' + '+'.join(names)} k={k:g}, no feedback"
         line(label, aps(fused(lists["tsv"], names, k, n), tsv, classes),
              aps(fused(lists["loo"], names, k, n), loo, classes))
+
+    def feedback_line(seeds, weight, seconds):
+        t0 = time.perf_counter()
+        params = {"feedback": seeds, "feedback_weight": weight, "feedback_seconds": seconds}
+        got = [aps(with_feedback(datas, clips, qs, **params), qs, classes) for qs in (tsv, loo)]
+        line(f"fusion, feedback {seeds} x {weight:g}, {seconds:g} s", *got)
+        print(f"{'':40s} ({time.perf_counter() - t0:.0f} s for both query sets)")
 
     names = [m.name for m in members]
     default_k = float(fusion.defaults["k"])
     fusion_line(names, default_k)
+    d = fusion.defaults
+    feedback_line(int(d["feedback"]), float(d["feedback_weight"]), float(d["feedback_seconds"]))
     if args.sweep:
         for k in (0.0, 1.0, 5.0, 20.0, 60.0):
             fusion_line(names, k)
         for pair in itertools.combinations(names, 2):
             fusion_line(list(pair), default_k)
+        for seeds, weight, seconds in ((1, 0.5, 4.0), (1, 2.0, 4.0), (1, 1.0, 2.0), (1, 1.0, 6.0), (2, 1.0, 4.0)):
+            feedback_line(seeds, weight, seconds)
     return 0
 
 

@@ -93,18 +93,29 @@ def variant(md, copy, rng):
     return MotionData(names, pos, world, local, 30.0, frame_map, md.rest_offsets, f"{md.name}~{copy}")
 
 
-def library(sources, frames, seed=0):
-    """Yield (name, MotionData) copies until ``frames`` frames (deterministic for a seed)."""
+def library(sources, frames, seed=0, recipes=None):
+    """Yield (name, MotionData) copies until ``frames`` frames (deterministic for a seed).
+    ``recipes`` (a dict) gets, per copy, what :func:`remake` needs to make it again."""
     rng = np.random.default_rng(seed)
     total, copy = 0, 0
     while total < frames:
         for md in sources:
+            if recipes is not None:
+                recipes[f"{md.name}~{copy}"] = (md, copy, rng.bit_generator.state)
             v = variant(md, copy, rng)
             total += len(v.positions)
             yield v
             if total >= frames:
                 break
         copy += 1
+
+
+def remake(recipe):
+    """The copy a :func:`library` recipe stands for, made again (so none is kept in memory)."""
+    md, copy, state = recipe
+    rng = np.random.default_rng()
+    rng.bit_generator.state = state
+    return variant(md, copy, rng)
 
 
 def queries(sources, count, seed=1):
@@ -134,13 +145,15 @@ def run_technique(name, frames, nq, check, params=None):
         return {"name": name, "missing": str(e)}
     sources = source_clips()
     base_mb = peak_mb()
-    entries, nframes, build = [], 0, 0.0
-    for md in library(sources, frames):
+    entries, nframes, build, recipes = [], 0, 0.0, {}
+    for md in library(sources, frames, recipes=recipes):
         t0 = time.perf_counter()                  # only the technique's own work is timed
         feats = tech.features(md)
         build += time.perf_counter() - t0
         entries.append(Entry(md.name, "", feats, md.frame_map, len(md.frame_map)))
         nframes += len(md.frame_map)
+    if hasattr(tech, "seed_data"):  # fusion's feedback query: the copy made again, not read from a file
+        tech.seed_data = lambda entry, start, end, fps: remake(recipes[entry.clip]).segment(start, end)
     t1 = time.perf_counter()
     if hasattr(tech, "prepare"):
         tech.prepare(entries)

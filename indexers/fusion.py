@@ -8,6 +8,14 @@ all of them place high is a safe bet: on the shared CMU labels fusion ranks bett
 member, on the example queries and on the larger leave-one-out clip queries (README,
 ``bench/fusion_map.py``).
 
+Pseudo-relevance feedback (``feedback`` = 1 seed, on by default): the best clip other than the
+query's own is taken as relevant, and the middle ``feedback_seconds`` (4 s) of that clip is
+searched as a second query; its fused ranks are added with weight ``feedback_weight``. The labels
+say what a clip is about, not where, and so does the middle of the seed clip: it brings in clips
+like the seed as a whole, not only like the frames that matched (searching those again adds almost
+nothing: bench/fusion_map.py). Clips start and end standing, so the middle is where the action
+most likely is. The seed stays first, since it ranks first for its own middle.
+
 Ranks are competition ranks (1 + the number of strictly better clips), so ties do not depend on
 list order. With ``top`` set the members are asked for their top ``depth`` clips only, and the
 depth grows until the fused top is certain: every clip of the top has all its ranks, and no clip
@@ -15,7 +23,8 @@ outside can reach its scores (an unlisted clip's rank is at least the list's las
 result equals the fusion of complete rankings.
 
 A clip matches when most members say it matches (each member's own global threshold); the
-frame range comes from the member that ranks the clip highest among those that localise.
+frame range comes from the member that ranks the clip highest among those that localise. Both
+come from the user's query alone, not from the feedback query.
 
 The library index stores no features of its own for fusion: it builds and caches the members'
 (:meth:`stored_techniques`) and joins their entries (``LibraryIndex.entries``).
@@ -23,7 +32,10 @@ The library index stores no features of its own for fusion: it builds and caches
 
 import numpy as np
 
-from .base import Match, Technique, register, TECHNIQUES
+from ..io_amc.clip import load_clip
+from .base import Match, Query, Technique, register, TECHNIQUES
+from .entries import frame_range
+from .motion_data import INDEX_FPS, motion_data
 
 DEFAULT_MEMBERS = "features,dtw_quat,dtw_3d"
 
@@ -50,8 +62,10 @@ class Fusion(Technique):
     localises = True
     higher_is_better = True
     # k: 60 is the usual reciprocal-rank constant; on the shared labels any k from 5 to 60 is within
-    # 0.01 mean AP of k = 10 on the example queries (bench/fusion_map.py --sweep)
-    defaults = {"members": DEFAULT_MEMBERS, "k": 10.0}
+    # 0.01 mean AP of k = 10 on the example queries (bench/fusion_map.py --sweep); feedback = 0
+    # is plain reciprocal rank fusion
+    defaults = {"members": DEFAULT_MEMBERS, "k": 10.0, "feedback": 1, "feedback_weight": 1.0,
+                "feedback_seconds": 4.0}
     threshold = None  # decisions are the members' majority, not a threshold on the fused score
     first_depth = 50  # with top set: members list max(4 top, first_depth) clips, then 4x more
 
@@ -66,6 +80,10 @@ class Fusion(Technique):
                              f"{', '.join(n for n in sorted(TECHNIQUES) if n != self.name)}")
         if not float(self.params["k"]) >= 0:
             raise ValueError(f"fusion: k must be >= 0, not {self.params['k']}")
+        if int(self.params["feedback"]) != self.params["feedback"] or int(self.params["feedback"]) < 0:
+            raise ValueError(f"fusion: feedback must be a whole number of seed clips >= 0, not {self.params['feedback']}")
+        if not float(self.params["feedback_weight"]) >= 0 or not float(self.params["feedback_seconds"]) > 0:
+            raise ValueError("fusion: feedback_weight must be >= 0 and feedback_seconds > 0")
         self.members = [TECHNIQUES[n]() for n in names]
         self._views = None
 
@@ -95,53 +113,94 @@ class Fusion(Technique):
                 m.prepare(v)
 
     def _search_plain(self, query, entries, top, joints):
-        """The reference: the fusion of the members' complete rankings, cut to ``top``."""
-        lists = [m.search(query, v, top=None, joints=joints)
-                 for m, v in zip(self.members, self.member_entries(entries))]
-        return self._fuse(lists, len(entries), len(entries), top)
+        """The reference: the same fusion of the members' complete rankings, cut to ``top``."""
+        return self._search(query, entries, top, joints, complete=True)
 
     def search(self, query, entries, top=10, joints=None):
+        return self._search(query, entries, top, joints, complete=False)
+
+    def _search(self, query, entries, top, joints, complete):
         if not entries:
             return []
-        n = len(entries)
         views = self.member_entries(entries)
-        depth = n if top is None else min(n, max(4 * int(top), self.first_depth))
+        memo = {}
+        groups = [(1.0, query)]
+        seeds = int(self.params["feedback"])
+        if seeds:  # the best clips other than the query's own (which would repeat the query)
+            by_clip = {e.clip: e for e in entries}
+            first = self._rank(groups, views, seeds + bool(query.clip), joints, memo, complete)
+            for s in [s for s in first if s.clip != query.clip][:seeds]:
+                seed = self._seed_query(query, by_clip[s.clip])
+                if seed is not None:
+                    groups.append((float(self.params["feedback_weight"]), seed))
+        return self._rank(groups, views, top, joints, memo, complete)
+
+    def _seed_query(self, query, entry):
+        """The middle ``feedback_seconds`` of a top clip (all of it when shorter) as a query that
+        leaves out the same clip as ``query``; None when the clip's file cannot be read."""
+        rows = len(entry.frame_map)
+        fps = getattr(query.data, "fps", None) or INDEX_FPS
+        n = min(rows, max(1, int(round(float(self.params["feedback_seconds"]) * fps))))
+        start, end = frame_range(entry, (rows - n) // 2, (rows - n) // 2 + n - 1)
+        try:
+            data = self.seed_data(entry, start, end, fps)
+        except (OSError, ValueError):
+            return None
+        return Query(data, clip=query.clip, start=start, end=end, label=f"{entry.clip}:{start}-{end}")
+
+    @staticmethod
+    def seed_data(entry, start, end, fps):
+        """:class:`MotionData` of frames start..end of a library clip, read from its file."""
+        return motion_data(load_clip(entry.path), fps, start, end)
+
+    def _rank(self, groups, views, top, joints, memo, complete=False):
+        """Fused matches of weighted queries, best first; the depth grows until they are certain
+        (``complete``: every member ranks every clip, the reference)."""
+        n = len(views[0])
+        depth = n if top is None or complete else min(n, max(4 * int(top), self.first_depth))
         while True:
-            lists = [m.search(query, v, top=depth, joints=joints) for m, v in zip(self.members, views)]
-            result = self._fuse(lists, n, depth, top)
+            lists = []
+            for _, q in groups:
+                key = (id(q), depth)
+                if key not in memo:
+                    memo[key] = [m.search(q, v, top=depth, joints=joints) for m, v in zip(self.members, views)]
+                lists.append(memo[key])
+            result = self._fuse(lists, [w for w, _ in groups], n, depth, top)
             if result is not None:
                 return result
             depth = min(n, 4 * depth)
 
-    def _fuse(self, lists, n, depth, top):
-        """Fused matches best first, or None when the lists are too short to be certain."""
+    def _fuse(self, lists, weights, n, depth, top):
+        """Fused matches best first, or None when the lists are too short to be certain.
+        ``lists[g][m]`` is member m's ranking for query g, whose ranks count ``weights[g]``; the
+        decisions and frame ranges come from query 0 (the user's)."""
         k = float(self.params["k"])
         m = len(self.members)
-        known = {}          # clip -> {member: (rank, match)}
-        best, worst = [], []  # per member: the best and worst rank a clip it did not list can have
-        for mi, (member, ms) in enumerate(zip(self.members, lists)):
+        slots = [(g, mi) for g in range(len(lists)) for mi in range(m)]
+        known = {}          # clip -> {(query, member): (rank, match)}
+        best, worst = {}, {}  # per slot: the best and worst rank a clip it did not list can have
+        for g, mi in slots:
+            member, ms = self.members[mi], lists[g][mi]
             ranks = competition_ranks([x.score for x in ms], member.higher_is_better)
             if depth >= n or len(ms) >= n:
-                best.append(None)  # complete: an unlisted clip is not ranked at all (adds 0)
-                worst.append(None)
+                best[g, mi] = worst[g, mi] = None  # complete: an unlisted clip is not ranked (adds 0)
             else:  # after every listed clip that is strictly better than the last one
-                best.append(int(ranks[-1]) if len(ms) else 1)
-                worst.append(n)
+                best[g, mi], worst[g, mi] = (int(ranks[-1]) if len(ms) else 1), n
             for x, r in zip(ms, ranks):
-                known.setdefault(x.clip, {})[mi] = (int(r), x)
+                known.setdefault(x.clip, {})[g, mi] = (int(r), x)
 
         def fused(clip, unlisted):
             got = known.get(clip, {})
-            ranks = [got[i][0] if i in got else unlisted[i] for i in range(m)]
-            return sum(1.0 / (k + r) for r in ranks if r is not None)
+            ranks = [(weights[s[0]], got[s][0] if s in got else unlisted[s]) for s in slots]
+            return sum(w / (k + r) for w, r in ranks if r is not None)
 
         low = {c: fused(c, worst) for c in known}
         order = sorted(known, key=lambda c: (-low[c], c))
         cut = order if top is None else order[:top]
-        if any(w is not None for w in worst):
+        if any(w is not None for w in worst.values()):
             # certain when the top clips have all their ranks (so their scores are exact) and no
             # other clip, listed somewhere or nowhere, could reach the last of them
-            if not all(len(known[c]) == m for c in cut):
+            if not all(len(known[c]) == len(slots) for c in cut):
                 return None
             rivals = [fused(c, best) for c in order[len(cut):]]
             if len(known) < n:
@@ -150,12 +209,13 @@ class Fusion(Technique):
                 return None
         out = []
         for c in cut:
-            got = known[c]
-            votes = sum(1 for _, x in got.values() if x.match)
-            local = sorted((r, i) for i, (r, x) in got.items() if self.members[i].localises and x.start is not None)
-            where = got[local[0][1]][1] if local else None
+            own = {mi: v for (g, mi), v in known[c].items() if g == 0}
+            votes = sum(1 for _, x in own.values() if x.match)
+            local = sorted((r, i) for i, (r, x) in own.items() if self.members[i].localises and x.start is not None)
+            where = own[local[0][1]][1] if local else None
+            any_match = next(iter(known[c].values()))[1]
             out.append(Match(c, low[c], bool(2 * votes > m), where.start if where else None,
-                             where.end if where else None, next(iter(got.values()))[1].path))
+                             where.end if where else None, any_match.path))
         return out
 
 

@@ -8,6 +8,7 @@ from motion_index.indexers.base import Match, Query, Technique, register
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.fusion import competition_ranks
 from motion_index.indexers.library import LibraryIndex
+from motion_index.io_amc.clip import load_clip
 
 
 class TableScores(Technique):
@@ -15,16 +16,18 @@ class TableScores(Technique):
 
     defaults = {}
     table = {}
+    seed_tables = {}  # {seed clip: table} for feedback queries (labelled "clip:start-end")
     threshold = 0.5
 
     def features(self, data):
         return {"x": np.zeros(1)}
 
     def search(self, query, entries, top=10, joints=None):
-        order = sorted(entries, key=lambda e: (self.table[e.clip] * (-1 if self.higher_is_better else 1), e.clip))
-        ms = [Match(e.clip, self.table[e.clip],
-                    (self.table[e.clip] >= self.threshold) if self.higher_is_better else
-                    (self.table[e.clip] <= self.threshold), 1, 2, e.path) for e in order]
+        table = self.seed_tables[query.label.split(":")[0]] if ":" in query.label else self.table
+        order = sorted(entries, key=lambda e: (table[e.clip] * (-1 if self.higher_is_better else 1), e.clip))
+        ms = [Match(e.clip, table[e.clip],
+                    (table[e.clip] >= self.threshold) if self.higher_is_better else
+                    (table[e.clip] <= self.threshold), 1, 2, e.path) for e in order]
         return ms if top is None else ms[:top]
 
 
@@ -63,10 +66,21 @@ def test_competition_ranks_by_hand():
     assert competition_ranks([9, 7, 7, 7, 1], higher_is_better=True).tolist() == [1, 2, 2, 2, 5]
 
 
+def brute_force_feedback(tables, seed_tables, directions, k, seeds, weight, own=""):
+    """The query's fusion plus ``weight`` x the fusion of each of its top ``seeds`` clips' own
+    tables (ties by clip id; the query's own clip is no seed)."""
+    first = brute_force(tables, directions, k)
+    fused = dict(first)
+    for s in [c for c in sorted(first, key=lambda c: (-first[c], c)) if c != own][:seeds]:
+        extra = brute_force([t[s] for t in seed_tables], directions, k)
+        fused = {c: fused[c] + weight * extra[c] for c in fused}
+    return fused
+
+
 @pytest.mark.parametrize("seed", range(40))
 def test_top_k_equals_brute_force_fusion(seed):
-    """Random tables with ties, every top and a small first depth: the certain-top loop must give
-    the brute-force fused scores and order."""
+    """Random tables with ties, every top and a small first depth, with and without feedback: the
+    certain-top loop must give the brute-force fused scores and order."""
     rng = np.random.default_rng(seed)
     n = int(rng.integers(3, 60))
     clips = [f"{i:02d}_{j:02d}" for i, j in zip(rng.permutation(99)[:n], rng.integers(1, 20, n))]
@@ -76,14 +90,22 @@ def test_top_k_equals_brute_force_fusion(seed):
     TableA.table = {c: float(rng.integers(levels)) / levels for c in clips}
     TableB.table = {c: float(rng.integers(levels)) / levels for c in clips}
     TableC.table = {c: float(rng.random()) for c in clips}
+    for table in (TableA, TableB, TableC):
+        table.seed_tables = {s: {c: float(rng.integers(levels)) / levels for c in clips} for s in clips}
     k = float(rng.choice([0.0, 1.0, 10.0, 60.0]))
-    fusion = technique("fusion", members="test_table_a,test_table_b,test_table_c", k=k)
+    seeds, weight = int(rng.integers(0, 3)), float(rng.choice([0.5, 1.0, 2.0]))
+    fusion = technique("fusion", members="test_table_a,test_table_b,test_table_c", k=k,
+                       feedback=seeds, feedback_weight=weight)
     fusion.first_depth = int(rng.integers(1, 6))
+    fusion.seed_data = lambda entry, start, end, fps: None
     entries = [Entry(c, f"/{c}.amc", {m: {"x": np.zeros(1)} for m in ("test_table_a", "test_table_b", "test_table_c")},
                      np.arange(1, 3), 2) for c in clips]
-    expected = brute_force([TableA.table, TableB.table, TableC.table], [False, True, False], k)
+    tables = [TableA.table, TableB.table, TableC.table]
+    own = str(rng.choice(clips)) if seed % 2 else ""
+    expected = brute_force_feedback(tables, [TableA.seed_tables, TableB.seed_tables, TableC.seed_tables],
+                                    [False, True, False], k, seeds, weight, own)
     for top in [1, 2, 5, None]:
-        got = fusion.search(Query(None), entries, top=top)
+        got = fusion.search(Query(None, clip=own), entries, top=top)
         want = sorted(expected, key=lambda c: -expected[c])[:top]  # ties by clip id
         assert [m.clip for m in got] == want
         assert [m.score for m in got] == pytest.approx([expected[c] for c in want], abs=1e-12)
@@ -100,6 +122,9 @@ def test_unknown_and_repeated_members():
         technique("fusion", members="features,features")
     with pytest.raises(ValueError, match="cannot fuse fusion"):
         technique("fusion", members="features,fusion")
+    for bad in ({"feedback": -1}, {"feedback": 1.5}, {"feedback_weight": -1.0}, {"feedback_seconds": 0.0}):
+        with pytest.raises(ValueError, match="feedback"):
+            technique("fusion", **bad)
 
 
 def test_library_stores_only_the_members(cmu, tmp_path):
@@ -113,7 +138,7 @@ def test_library_stores_only_the_members(cmu, tmp_path):
         for n in names:
             (lib / subject / f"{n}.amc").symlink_to(cmu / "asfamc" / subject / f"{n}.amc")
     index = LibraryIndex(lib, cache=tmp_path / "cache")
-    fusion = technique("fusion")
+    fusion = technique("fusion", feedback=0)
     report = index.update([fusion], workers=1)
     assert report.reused == 0 and len(report.computed) == 7
     again = index.update([technique(n) for n in ("features", "dtw_quat", "dtw_3d")], workers=1)
@@ -135,12 +160,54 @@ def test_library_stores_only_the_members(cmu, tmp_path):
     assert [x.clip for x in top2] == [x.clip for x in got[:2]]
 
 
+def fused_by_hand(index, fusion, q):
+    """Brute-force fusion of the members' complete rankings of ``q``, from the library."""
+    tables = [{x.clip: x.score for x in index.search(q, m, top=None)} for m in fusion.members]
+    return brute_force(tables, [m.higher_is_better for m in fusion.members], fusion.params["k"])
+
+
+def test_feedback_adds_the_top_clips_middle(cmu, tmp_path):
+    """feedback=1: the middle 4 s (120 rows at 30 frames/s, all of a shorter clip) of the best
+    clip other than the query's own, read through the library, is searched as a second query that
+    leaves out the same clip; its fused ranks count feedback_weight times. Decisions and frame
+    ranges stay those of the user's query."""
+    lib = tmp_path / "lib"
+    for subject, names in {"07": ["07_09", "07_10"], "49": ["49_08"], "60": ["60_03"], "05": ["05_06", "05_03"],
+                           "131": ["131_03"]}.items():
+        (lib / subject).mkdir(parents=True)
+        (lib / subject / f"{subject}.asf").symlink_to(cmu / "asfamc" / subject / f"{subject}.asf")
+        for n in names:
+            (lib / subject / f"{n}.amc").symlink_to(cmu / "asfamc" / subject / f"{n}.amc")
+    index = LibraryIndex(lib, cache=tmp_path / "cache")
+    plain, fb = technique("fusion", feedback=0), technique("fusion", feedback=1, feedback_weight=0.5)
+    entries = index.entries(plain, workers=1)
+    long_seeds = 0
+    for spec in ("07_09:1-200", "05_06:1-400"):
+        q = index.query(spec)
+        got = index.search(q, plain, top=None)
+        seed = next(x for x in got if x.clip != q.clip)
+        fm = next(e.frame_map for e in entries if e.clip == seed.clip)
+        rows = min(len(fm), 120)
+        long_seeds += rows < len(fm)
+        a = (len(fm) - rows) // 2
+        end = fm[a + rows] - 1 if a + rows < len(fm) else load_clip(index.clip_path(seed.clip).path).frame_count
+        sq = Query(index.query(f"{seed.clip}:{fm[a]}-{end}").data, clip=q.clip)
+        first, extra = fused_by_hand(index, plain, q), fused_by_hand(index, plain, sq)
+        both = {c: first[c] + 0.5 * extra[c] for c in first}
+        got_fb = index.search(q, fb, top=None)
+        assert [x.score for x in got_fb] == pytest.approx(sorted(both.values(), reverse=True), abs=1e-12)
+        assert [x.clip for x in index.search(q, fb, top=3)] == [x.clip for x in got_fb[:3]]
+        own = {y.clip: (y.start, y.end, y.match) for y in got}
+        assert [(x.start, x.end, x.match) for x in got_fb] == [own[x.clip] for x in got_fb]
+    assert long_seeds  # one seed was cut to its middle
+
+
 def test_one_member_keeps_its_order():
     """One member: the fused order is the member's order."""
     rng = np.random.default_rng(3)
     clips = [f"{i:02d}_01" for i in range(12)]
     TableC.table = {c: float(rng.random()) for c in clips}
-    fusion = technique("fusion", members="test_table_c", k=10.0)
+    fusion = technique("fusion", members="test_table_c", k=10.0, feedback=0)
     entries = [Entry(c, "", {"test_table_c": {"x": np.zeros(1)}}, np.arange(1, 3), 2) for c in clips]
     got = [m.clip for m in fusion.search(Query(None), entries, top=None)]
     assert got == sorted(clips, key=lambda c: TableC.table[c])

@@ -14,6 +14,7 @@ expected AP is printed too.
     .venv/bin/python bench/fusion_map.py            # default members and k, without and with feedback
     .venv/bin/python bench/fusion_map.py --sweep    # k = 0, 1, 5, 10, 20, 60, member subsets and
                                                     # feedback seeds, weights and windows
+    .venv/bin/python bench/fusion_map.py --random-windows 3 6   # feedback on random windows
 
 The feedback lines run ``technique("fusion").search`` itself for every query (the seed's middle
 is cut from the clip in memory, as the library would read it from its file), hence their time.
@@ -44,6 +45,21 @@ def query_sets(datas, classes, qdata):
     tsv = [(q["query"], q["clip"], q["class"], d) for q, d in qdata]
     loo = [(f"{n}:{c}", n, c, seg) for n, c, seg in clip_queries(datas, classes, 4)]
     return tsv, loo
+
+
+def random_windows(datas, classes, seconds, seed):
+    """Like the clip queries, but each a window of ``seconds`` at a random place in its clip
+    (not the middle), to check that feedback does not only help middles find middles."""
+    rng = np.random.default_rng(seed)
+    out = []
+    for name, d in datas.items():
+        n = min(len(d.positions), int(round(seconds * d.fps)))
+        a = int(rng.integers(0, len(d.positions) - n + 1))
+        seg = d.segment(int(d.frame_map[a]), int(d.frame_map[a + n - 1]))
+        for c in sorted(classes[name]):
+            if any(c in k for o, k in classes.items() if o != name):
+                out.append((f"{name}:{c}", name, c, seg))
+    return out
 
 
 def rankings(members, datas, clips, queries):
@@ -96,10 +112,19 @@ def with_feedback(datas, clips, queries, **params):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--sweep", action="store_true", help="also other k values and member subsets")
+    ap.add_argument("--random-windows", type=float, nargs="*", metavar="SECONDS",
+                    help="only: fusion without and with feedback on one random window of each length per clip")
     args = ap.parse_args(argv)
     datas, classes, qdata, clips = load(DATA)
     classes = {c: tuple(v) for c, v in classes.items()}
     tsv, loo = query_sets(datas, classes, qdata)
+    if args.random_windows:
+        for i, seconds in enumerate(args.random_windows):
+            qs = random_windows(datas, classes, seconds, seed=7 + i)
+            for fb in (0, 1):
+                mean, per_class = summary(aps(with_feedback(datas, clips, qs, feedback=fb), qs, classes), by_class=True)
+                print(f"{len(qs)} random {seconds:g}-s windows, fusion feedback={fb}: mean AP {mean:.3f}, per class {per_class:.3f}")
+        return 0
     fusion = technique("fusion")
     members = list(fusion.members)
     n = len(datas)

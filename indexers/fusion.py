@@ -13,8 +13,8 @@ query's own is taken as relevant, and the middle ``feedback_seconds`` (4 s) of t
 searched as a second query; its fused ranks are added with weight ``feedback_weight``. The labels
 say what a clip is about, not where, and so does the middle of the seed clip: it brings in clips
 like the seed as a whole, not only like the frames that matched (searching those again adds almost
-nothing: bench/fusion_map.py). Clips start and end standing, so the middle is where the action
-most likely is. The seed stays first, since it ranks first for its own middle.
+nothing: README, Evaluation). Clips start and end standing, so the middle is where the action
+most likely is. The seed keeps its place at the top: the members rank it first for its own middle.
 
 Ranks are competition ranks (1 + the number of strictly better clips), so ties do not depend on
 list order. With ``top`` set the members are asked for their top ``depth`` clips only, and the

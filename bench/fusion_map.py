@@ -100,12 +100,18 @@ def fused(member_lists, names, k, n):
             for i in range(len(member_lists[names[0]]))]
 
 
-def with_feedback(datas, clips, queries, **params):
+def joined_entries(datas, clips):
+    """Every clip's entry for the default fusion members (the feedback parameters do not change
+    them), computed once for all the feedback lines."""
+    fusion = technique("fusion")
+    return [Entry(n, "", fusion.features(d), d.frame_map, clips[n].frame_count) for n, d in datas.items()]
+
+
+def with_feedback(entries, clips, queries, **params):
     """``technique("fusion", **params)`` searched in full for every query; its seed queries are
     cut from the clips already in memory (as the library would read them from their files)."""
     fusion = technique("fusion", **params)
     fusion.seed_data = lambda entry, start, end, fps: motion_data(clips[entry.clip], fps, start, end)
-    entries = [Entry(n, "", fusion.features(d), d.frame_map, clips[n].frame_count) for n, d in datas.items()]
     return [fusion.search(Query(d, qc, label=cls), entries, top=None) for _, qc, cls, d in queries]
 
 
@@ -118,11 +124,12 @@ def main(argv=None):
     datas, classes, qdata, clips = load(DATA)
     classes = {c: tuple(v) for c, v in classes.items()}
     tsv, loo = query_sets(datas, classes, qdata)
+    entries = joined_entries(datas, clips)
     if args.random_windows:
         for i, seconds in enumerate(args.random_windows):
             qs = random_windows(datas, classes, seconds, seed=7 + i)
             for fb in (0, 1):
-                mean, per_class = summary(aps(with_feedback(datas, clips, qs, feedback=fb), qs, classes), by_class=True)
+                mean, per_class = summary(aps(with_feedback(entries, clips, qs, feedback=fb), qs, classes), by_class=True)
                 print(f"{len(qs)} random {seconds:g}-s windows, fusion feedback={fb}: mean AP {mean:.3f}, per class {per_class:.3f}")
         return 0
     fusion = technique("fusion")
@@ -158,7 +165,7 @@ def main(argv=None):
     def feedback_line(seeds, weight, seconds):
         t0 = time.perf_counter()
         params = {"feedback": seeds, "feedback_weight": weight, "feedback_seconds": seconds}
-        got = [aps(with_feedback(datas, clips, qs, **params), qs, classes) for qs in (tsv, loo)]
+        got = [aps(with_feedback(entries, clips, qs, **params), qs, classes) for qs in (tsv, loo)]
         line(f"fusion, feedback {seeds} x {weight:g}, {seconds:g} s", *got)
         print(f"{'':40s} ({time.perf_counter() - t0:.0f} s for both query sets)")
 

@@ -11,9 +11,9 @@ import time
 
 from .io_amc.errors import AcclaimError
 from .indexers import base as _base
-from .indexers import MODULES, load_all
-from .indexers.labels import LabelsError, read_labels, read_queries
-from .indexers.library import LibraryError, LibraryIndex
+from .indexers import names
+from .indexers.library.labels import LabelsError, read_labels, read_queries
+from .indexers.library.index import LibraryError, LibraryIndex
 
 EXIT_USAGE = 2
 
@@ -24,9 +24,7 @@ class CliError(Exception):
 
 def _techniques(name, params=()):
     """Technique objects for a name or ``all`` (every technique module present)."""
-    load_all()
-    known = [n for n in MODULES if n in _base.TECHNIQUES]
-    known += sorted(n for n in _base.TECHNIQUES if n not in known)
+    known = names()
     kwargs = _params(params)
     if name == "all":
         if not known:
@@ -108,8 +106,8 @@ def cmd_search(args):
 
 
 def cmd_evaluate(args):
-    from .indexers.evaluate import run_evaluation
-    from .indexers.report import write_report
+    from .indexers.evaluation.measures import run_evaluation
+    from .indexers.evaluation.report import write_report
     techs = _techniques(args.technique, args.param)
     labels = read_labels(args.labels)
     queries = read_queries(args.queries)
@@ -137,7 +135,7 @@ def cmd_evaluate(args):
 
 
 def cmd_bench_pairs(args):
-    from .indexers.evaluate import BENCH_CLIPS, time_pairs
+    from .indexers.evaluation.measures import BENCH_CLIPS, time_pairs
     techs = _techniques(args.technique, args.param)
     index = _index(args)
     clips = args.clips.split(",") if args.clips else list(BENCH_CLIPS)

@@ -18,8 +18,8 @@ from motion_index.io_amc.clip import load_clip
 from motion_index.indexers import technique, Query
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.motion_data import motion_data
-from motion_index.indexers.evaluate import average_precision, random_average_precision
-from motion_index.indexers.labels import read_labels, read_queries
+from motion_index.indexers.evaluation.measures import average_precision, random_average_precision
+from motion_index.indexers.library.labels import read_labels, read_queries
 
 DATA = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", pathlib.Path(__file__).resolve().parents[2] / "shared" / "cmu"))
 

@@ -35,7 +35,7 @@ from features_map import clip_queries, load  # noqa: E402
 from motion_index.indexers import technique  # noqa: E402
 from motion_index.indexers.base import Query  # noqa: E402
 from motion_index.indexers.entries import Entry  # noqa: E402
-from motion_index.indexers.evaluate import score_ranking  # noqa: E402
+from motion_index.indexers.evaluation.measures import score_ranking  # noqa: E402
 from motion_index.indexers.motion_data import motion_data  # noqa: E402
 
 DATA = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", pathlib.Path(__file__).resolve().parents[2] / "shared" / "cmu"))

@@ -16,7 +16,7 @@ ROOT = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT.parent))
 
 from motion_index.indexers import technique  # noqa: E402
-from motion_index.indexers.library import LibraryIndex  # noqa: E402
+from motion_index.indexers.library.index import LibraryIndex  # noqa: E402
 
 
 def copy_library(src, dst, limit):

@@ -13,7 +13,7 @@ import tempfile
 import time
 
 from motion_index.indexers import TECHNIQUES, load_all, technique
-from motion_index.indexers.library import LibraryIndex
+from motion_index.indexers.library.index import LibraryIndex
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 

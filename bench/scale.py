@@ -32,7 +32,7 @@ from motion_index.io_amc.clip import load_clip
 from motion_index.indexers import technique, Query
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.motion_data import MotionData, motion_data
-from motion_index.indexers.dtw_quat import mirror_names
+from motion_index.indexers.dtw.dtw_quat import mirror_names
 
 DATA = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", pathlib.Path(__file__).resolve().parents[2] / "shared" / "cmu"))
 TECHNIQUES = ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d")
@@ -180,7 +180,7 @@ def run_technique(name, frames, nq, check, params=None):
 def euclid_features(md):
     """Per-frame features for the shared comparison: the dtw_3d joints relative to the root's
     ground position, float32 (heights kept)."""
-    from motion_index.indexers.dtw_3d import CLOUD_JOINTS
+    from motion_index.indexers.dtw.dtw_3d import CLOUD_JOINTS
     idx = [md.joint_names.index(j) for j in CLOUD_JOINTS]
     p = md.positions[:, idx].copy()
     p[:, :, :2] -= md.positions[:, :1, :2]

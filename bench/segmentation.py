@@ -22,9 +22,9 @@ import numpy as np
 from motion_index.indexers.base import Query, technique
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.motion_data import MotionData, motion_data
-from motion_index.indexers.pca_svd import pca_svd_boundaries
-from motion_index.indexers.ppca import ppca_boundaries, valley_peak
-from motion_index.indexers.segments import quaternion_frames, scale_frames
+from motion_index.indexers.segmentation.pca_svd import pca_svd_boundaries
+from motion_index.indexers.segmentation.ppca import ppca_boundaries, valley_peak
+from motion_index.indexers.segmentation.common import quaternion_frames, scale_frames
 from motion_index.io_amc.clip import load_clip
 
 HERE = pathlib.Path(__file__).resolve().parents[1]

@@ -15,8 +15,8 @@ import time
 import bpy
 from bpy.props import BoolProperty, IntProperty
 
-from ..indexers.cache import CATALOGUE
-from ..indexers.library import LibraryError, LibraryIndex, default_cache_dir, scan
+from ..indexers.library.cache import CATALOGUE
+from ..indexers.library.index import LibraryError, LibraryIndex, default_cache_dir, scan
 
 _INDEXES = {}  # (library, cache dir) -> LibraryIndex opened on the main thread
 _JOB = None  # the running BuildJob, if any
@@ -124,7 +124,7 @@ def index_state(settings):
     state = {"clips": 0, "frames": 0, "built": "", "changed": 0}
     if not os.path.isfile(os.path.join(folder, CATALOGUE)):
         return state
-    from ..indexers.cache import technique_key
+    from ..indexers.library.cache import technique_key
     index = open_index(settings)
     tech = make_technique(settings)
     store = index.store

@@ -12,8 +12,8 @@ import bpy
 import numpy as np
 
 from ..indexers.base import Query
-from ..indexers.cache import CATALOGUE
-from ..indexers.library import LibraryError
+from ..indexers.library.cache import CATALOGUE
+from ..indexers.library.index import LibraryError
 from ..indexers.motion_data import INDEX_FPS, motion_data
 from ..io_amc import AcclaimError, find_asf, read_asf
 from . import anim_compat as ac

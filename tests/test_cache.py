@@ -8,10 +8,10 @@ import sqlite3
 import numpy as np
 import pytest
 
-from motion_index.indexers.cache import (CATALOGUE, FORMAT_VERSION, CorruptEntry, FeatureStore, canonical_json,
+from motion_index.indexers.library.cache import (CATALOGUE, FORMAT_VERSION, CorruptEntry, FeatureStore, canonical_json,
                                          read_npz, technique_key)
 from motion_index.indexers.entries import entries_from_paths
-from motion_index.indexers.library import LibraryIndex
+from motion_index.indexers.library.index import LibraryIndex
 
 
 import motion_index_test_toy as toy  # noqa: E402  (loaded by conftest.py)

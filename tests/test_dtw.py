@@ -345,7 +345,7 @@ def test_weighted_search_is_row_weighted_dtw(real_entries):
 
 def test_geodesic_bound_constant():
     """GEODESIC_BOUND sin^2 theta <= 2 theta / pi on [0, pi/2], and the constant is the best one."""
-    from motion_index.indexers.dtw_quat import GEODESIC_BOUND
+    from motion_index.indexers.dtw.dtw_quat import GEODESIC_BOUND
     t = np.linspace(0.0, np.pi / 2, 200001)
     assert np.all(GEODESIC_BOUND * np.sin(t) ** 2 <= 2 * t / np.pi + 1e-15)
     assert np.any(1.001 * GEODESIC_BOUND * np.sin(t) ** 2 > 2 * t / np.pi)

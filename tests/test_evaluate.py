@@ -10,12 +10,12 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from motion_index.indexers.evaluate import (average_precision, decision_measures, random_average_precision,
+from motion_index.indexers.evaluation.measures import (average_precision, decision_measures, random_average_precision,
                                             run_evaluation, score_ranking, summarise,
                                             tie_aware_average_precision)
-from motion_index.indexers.labels import LabelsError, read_labels, read_queries
-from motion_index.indexers.library import LibraryIndex
-from motion_index.indexers.report import svg_bars, write_report
+from motion_index.indexers.library.labels import LabelsError, read_labels, read_queries
+from motion_index.indexers.library.index import LibraryIndex
+from motion_index.indexers.evaluation.report import svg_bars, write_report
 
 
 import motion_index_test_toy as toy  # noqa: E402  (loaded by conftest.py)

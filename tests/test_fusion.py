@@ -7,7 +7,7 @@ from motion_index.indexers import technique
 from motion_index.indexers.base import Match, Query, Technique, register
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.fusion import competition_ranks
-from motion_index.indexers.library import LibraryIndex
+from motion_index.indexers.library.index import LibraryIndex
 from motion_index.io_amc.clip import load_clip
 
 

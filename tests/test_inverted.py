@@ -6,7 +6,7 @@ import pytest
 from motion_index.indexers import technique
 from motion_index.indexers.base import Query
 from motion_index.indexers.entries import Entry
-from motion_index.indexers.inverted import SegmentIndex, hamming, popcount, segment
+from motion_index.indexers.relational.inverted import FSegmentIndex, hamming, popcount, segment
 from motion_index.indexers.motion_data import MotionData, motion_data
 from motion_index.io_amc.clip import load_clip
 
@@ -80,7 +80,7 @@ def test_popcount():
 
 def test_inverted_lists_hold_every_segment_once():
     clips = random_library(np.random.default_rng(1))
-    idx = SegmentIndex.from_arrays(clips)
+    idx = FSegmentIndex.from_arrays(clips)
     lists = [idx.inverted_list(v) for v in range(4)]
     allpos = np.sort(np.concatenate(lists))
     assert (allpos == np.arange(len(idx))).all()
@@ -92,7 +92,7 @@ def test_exact_hits_equal_naive_subsequence_search():
     rng = np.random.default_rng(2)
     for trial in range(60):
         clips = random_library(rng, n_clips=int(rng.integers(1, 8)), alphabet=int(rng.integers(2, 5)))
-        idx = SegmentIndex.from_arrays(clips)
+        idx = FSegmentIndex.from_arrays(clips)
         seqs = [naive_segments(c) for c in clips]
         queries = [list(rng.integers(0, 4, size=int(rng.integers(1, 4))))]
         nonempty = [s for s in seqs if s]
@@ -106,7 +106,7 @@ def test_exact_hits_equal_naive_subsequence_search():
 
 def test_no_hit_crosses_a_clip_boundary():
     clips = [np.array([1, 2], dtype=np.uint64), np.array([3, 4], dtype=np.uint64)]
-    idx = SegmentIndex.from_arrays(clips)
+    idx = FSegmentIndex.from_arrays(clips)
     assert len(idx.exact_hits([2, 3])) == 0
     assert located(idx, idx.exact_hits([3, 4])) == {(1, 0)}
 
@@ -127,7 +127,7 @@ def test_fuzzy_hits_equal_naive_greedy_grouping():
     total = 0
     for trial in range(80):
         clips = random_library(rng, n_clips=5, alphabet=16, max_len=60)
-        idx = SegmentIndex.from_arrays(clips)
+        idx = FSegmentIndex.from_arrays(clips)
         values, masks = admissible_query(rng, int(rng.integers(1, 4)), 4)
         first, last = idx.fuzzy_hits(values, masks)
         got = {(int(idx.clip[f]), int(f - idx.offsets[idx.clip[f]]), int(l - idx.offsets[idx.clip[f]]))
@@ -142,7 +142,7 @@ def test_fuzzy_with_full_masks_is_exact_and_constant_mask_is_exact_on_masked_ind
     rng = np.random.default_rng(4)
     for _ in range(30):
         clips = random_library(rng, n_clips=5, alphabet=8, max_len=50)
-        idx = SegmentIndex.from_arrays(clips)
+        idx = FSegmentIndex.from_arrays(clips)
         seq = naive_segments(clips[0]) or [1]
         q = np.array(seq[:3], dtype=np.uint64)
         first, _ = idx.fuzzy_hits(q, np.uint64(7))
@@ -158,7 +158,7 @@ def test_fuzzy_with_full_masks_is_exact_and_constant_mask_is_exact_on_masked_ind
 
 
 def test_inadmissible_fuzzy_query_is_refused():
-    idx = SegmentIndex.from_arrays([np.array([1, 2], dtype=np.uint64)])
+    idx = FSegmentIndex.from_arrays([np.array([1, 2], dtype=np.uint64)])
     with pytest.raises(ValueError, match="admissible"):
         idx.fuzzy_hits([1, 3], [1, 1])
 
@@ -182,7 +182,7 @@ def test_ranked_dtw_equals_textbook_subsequence_dtw_per_clip():
     rng = np.random.default_rng(5)
     for trial in range(25):
         clips = random_library(rng, n_clips=5, alphabet=16, max_len=25)
-        idx = SegmentIndex.from_arrays(clips)
+        idx = FSegmentIndex.from_arrays(clips)
         q = rng.integers(0, 16, size=int(rng.integers(1, 7))).astype(np.uint64)
         mask = np.uint64(15 if trial % 2 else 11)
         w = rng.uniform(0.5, 2.0, size=len(q)) if trial % 3 == 0 else None
@@ -207,7 +207,7 @@ def test_pruned_top_k_equals_the_full_ranking_and_bounds_hold():
     rng = np.random.default_rng(7)
     for trial in range(20):
         clips = random_library(rng, n_clips=40, alphabet=64, max_len=30)
-        idx = SegmentIndex.from_arrays(clips)
+        idx = FSegmentIndex.from_arrays(clips)
         q = rng.integers(0, 64, size=int(rng.integers(1, 9))).astype(np.uint64)
         mask = np.uint64(63)
         score, first, last = idx.dtw(q, mask)
@@ -244,7 +244,7 @@ def test_pruned_top_k_equals_the_full_computation_with_ties_and_weights(weights)
                 if k and len(c) and rng.random() < 0.5:
                     c[rng.integers(len(c))] ^= np.uint64(1 << int(rng.integers(5)))
                 clips.append(c)
-        idx = SegmentIndex.from_arrays(clips)
+        idx = FSegmentIndex.from_arrays(clips)
         src = clips[int(rng.integers(len(clips)))]
         seg = segment(src)[1]
         if len(seg) == 0:
@@ -285,7 +285,7 @@ def test_hamming_and_capped_bounds_against_brute_force():
     want = [[bin((int(a) ^ int(b)) & int(mask)).count("1") for b in codes] for a in q]
     assert (hamming(q, codes, mask) == np.array(want)).all()
     clips = random_library(rng, n_clips=30, alphabet=256, max_len=30)
-    idx = SegmentIndex.from_arrays(clips)
+    idx = FSegmentIndex.from_arrays(clips)
     q = rng.integers(0, 256, size=6).astype(np.uint64)
     for radius in (0, 1, 2, 3):
         lb = idx.capped_bounds(q, np.uint64(255), None, radius=radius)
@@ -304,7 +304,7 @@ def test_ranked_finds_a_planted_copy_first():
     clips = [rng.integers(0, 2 ** 19, size=300).astype(np.uint64) for _ in range(8)]
     query = rng.integers(0, 2 ** 19, size=40).astype(np.uint64)
     clips[5] = np.concatenate([clips[5][:100], np.repeat(query, 2), clips[5][100:]])
-    idx = SegmentIndex.from_arrays(clips)
+    idx = FSegmentIndex.from_arrays(clips)
     qseg = segment(query)[1]
     score, first, last = idx.dtw(qseg, np.uint64(2 ** 19 - 1))
     assert np.argmin(score) == 5 and score[5] == 0

@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 
 from motion_index.indexers.entries import entries_from_paths
-from motion_index.indexers.labels import read_labels
-from motion_index.indexers.library import LibraryError, LibraryIndex, default_cache_dir, scan
+from motion_index.indexers.library.labels import read_labels
+from motion_index.indexers.library.index import LibraryError, LibraryIndex, default_cache_dir, scan
 from motion_index.indexers.motion_data import motion_data
 from motion_index.io_amc.clip import load_clip
 
@@ -272,7 +272,8 @@ def test_spawned_workers_import_the_package_by_its_own_name(lib, tmp_path, monke
     """The spawn path (macOS, Windows): fresh interpreters bootstrap the package without its
     __init__ (which needs bpy inside Blender) and give the same arrays as a serial build."""
     import multiprocessing
-    from motion_index.indexers import TECHNIQUES, library, load_all
+    from motion_index.indexers import TECHNIQUES, load_all
+    from motion_index.indexers.library import index as library
     load_all()
     name = next((n for n in ("dtw_3d", "features", "dtw_quat") if n in TECHNIQUES), None)
     if name is None:
@@ -296,7 +297,7 @@ def run(ext_dir, lib, cache):
     # the package as Blender loads an extension: bl_ext.user_default.motion_index, no motion_index
     for name, path in (("bl_ext", []), ("bl_ext.user_default", [ext_dir])):
         m = types.ModuleType(name); m.__path__ = path; sys.modules[name] = m
-    library = importlib.import_module("bl_ext.user_default.motion_index.indexers.library")
+    library = importlib.import_module("bl_ext.user_default.motion_index.indexers.library.index")
     from bl_ext.user_default.motion_index.indexers import technique, TECHNIQUES, load_all
     load_all()
     assert "motion_index" not in sys.modules
@@ -327,7 +328,7 @@ def test_spawned_workers_under_a_blender_package_name(lib, tmp_path):
 
 
 def test_labels_found_beside_the_library(cmu, lib, tmp_path):
-    from motion_index.indexers.labels import LabelsError
+    from motion_index.indexers.library.labels import LabelsError
     (lib / "labels.tsv").write_text((cmu / "labels.tsv").read_text())
     index = LibraryIndex(lib, cache=tmp_path / "cache")
     assert index.labels["07_10"].classes == ("walk",)

@@ -4,9 +4,9 @@ least-squares shift, rotation matrices for the quaternion angle, and pair-by-pai
 import numpy as np
 import pytest
 
-from motion_index.indexers import local_costs as lc
-from motion_index.indexers.dtw_3d import cloud_distance_f64
-from motion_index.indexers.dtw_quat import relative_rotations, without_heading, mirror_world
+from motion_index.indexers.dtw import local_costs as lc
+from motion_index.indexers.dtw.dtw_3d import cloud_distance_f64
+from motion_index.indexers.dtw.dtw_quat import relative_rotations, without_heading, mirror_world
 from motion_index.io_amc.rotations import quat_to_matrix, matrix_to_quat
 
 

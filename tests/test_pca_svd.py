@@ -8,9 +8,9 @@ import pytest
 from motion_index.indexers.base import Query, technique
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.motion_data import motion_data
-from motion_index.indexers.pca_svd import (first_boundary, information_match, pca_svd_boundaries,
+from motion_index.indexers.segmentation.pca_svd import (first_boundary, information_match, pca_svd_boundaries,
                                            projection_errors)
-from motion_index.indexers.segments import (combined_information, live_columns, quaternion_frames,
+from motion_index.indexers.segmentation.common import (combined_information, live_columns, quaternion_frames,
                                             scale_frames, segment_models, summarise)
 from motion_index.io_amc.clip import load_clip
 

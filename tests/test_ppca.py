@@ -6,8 +6,8 @@ import pytest
 from motion_index.indexers.base import Query, technique
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.motion_data import motion_data
-from motion_index.indexers.ppca import mahalanobis_curve, ppca_boundaries, valley_peak
-from motion_index.indexers.segments import live_columns, ppca_mahalanobis, segment_models, summarise
+from motion_index.indexers.segmentation.ppca import mahalanobis_curve, ppca_boundaries, valley_peak
+from motion_index.indexers.segmentation.common import live_columns, ppca_mahalanobis, segment_models, summarise
 from motion_index.io_amc.clip import load_clip
 
 

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from motion_index.indexers import relational as R
+from motion_index.indexers.relational import feature_sets as R
 from motion_index.indexers.motion_data import MotionData, motion_data
 from motion_index.io_amc.clip import load_clip
 

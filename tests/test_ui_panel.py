@@ -345,7 +345,7 @@ def test_cli_command(registered, small_library, tmp_path):
 def test_cache_folder_choice(registered, monkeypatch, tmp_path):
     """Installed as an extension the cache goes to the extension's user folder; the panel's Cache
     setting and $MOTION_INDEX_CACHE come first; otherwise the library index's default."""
-    from motion_index.indexers.library import default_cache_dir
+    from motion_index.indexers.library.index import default_cache_dir
     from motion_index.operators import build_index
     settings = fresh(tmp_path, "")
     calls = []

@@ -18,8 +18,8 @@ With ``weighting="motion"`` (default) the query frames are weighted by how much 
 
 import numpy as np
 
-from .base import register
-from .dtw import DTWTechnique
+from ..base import register
+from .technique import DTWTechnique
 from . import local_costs as lc
 
 # CMU hierarchy (joint -> parent), the skeleton of every CMU ASF file.

@@ -14,8 +14,8 @@ in the library: k = T = 38, Delta = 3).
 
 import numpy as np
 
-from .base import register
-from .segments import SegmentTechnique, combined_information, live_columns, ppca_mahalanobis, scale_frames
+from ..base import register
+from .common import SegmentTechnique, combined_information, live_columns, ppca_mahalanobis, scale_frames
 from .pca_svd import initial_rank, information_match
 
 BLOCK = 32  # model sizes diagonalised per vectorised block

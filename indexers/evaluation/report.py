@@ -6,7 +6,7 @@ import json
 import math
 import os
 
-from .atomic import atomic_write
+from ..atomic import atomic_write
 
 _FILE_MODE = 0o644  # mkstemp makes private files; a report is meant to be shared
 COLOURS = ("#4e79a7", "#e15759", "#59a14f", "#f28e2b", "#76b7b2", "#b07aa1", "#9c755f")

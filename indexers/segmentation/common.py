@@ -11,9 +11,9 @@ subset of dims is the principal sub-block of the scatter), so body-part queries 
 
 import numpy as np
 
-from .base import Technique, Match
-from .entries import frame_range
-from .body_parts import resolve_joints
+from ..base import Technique, Match
+from ..entries import frame_range
+from ..body_parts import resolve_joints
 
 THESIS_FPS = 120.0  # the thesis's frame parameters (k, l, i0, T, Delta) are counts at 120 frames/s
 
@@ -250,7 +250,7 @@ class SegmentTechnique(Technique):
         return self._dims(names, chosen)
 
     def search(self, query, entries, top=10, joints=None):
-        """Vectorised over the stacked segments of ``entries`` (see :class:`SegmentIndex`, kept for the
+        """Vectorised over the stacked segments of ``entries`` (see :class:`BehaviourSegments`, kept for the
         next search over the same list); the same scores and order as :meth:`_search_plain`."""
         if not entries or self.params["similarity"] == "information":
             return self._search_plain(query, entries, top, joints)
@@ -272,13 +272,13 @@ class SegmentTechnique(Technique):
 
     def prepare(self, entries, joints=None):
         """Stack ``entries`` for searches with ``joints`` (a body part as in :meth:`search`; None = the
-        whole body), so that the first search does not pay for it. Returns the :class:`SegmentIndex`."""
+        whole body), so that the first search does not pay for it. Returns the :class:`BehaviourSegments`."""
         names = [str(n) for n in entries[0].features["joint_names"]]
         chosen = names if joints is None else [names[j] for j in resolve_joints(names, joints)]
         return self._index(entries, chosen)
 
     def _index(self, entries, chosen):
-        """The :class:`SegmentIndex` of ``entries`` for the joints ``chosen`` (names), built once and kept
+        """The :class:`BehaviourSegments` of ``entries`` for the joints ``chosen`` (names), built once and kept
         while the same list (with the same feature dicts) is searched."""
         key = tuple(chosen)
         feats = [e.features for e in entries]
@@ -288,7 +288,7 @@ class SegmentTechnique(Technique):
             cache = self._indexes = (entries, feats, {})
         index = cache[2].get(key)
         if index is None:
-            index = SegmentIndex([e.features for e in entries], [self._entry_dims(e, chosen) for e in entries],
+            index = BehaviourSegments([e.features for e in entries], [self._entry_dims(e, chosen) for e in entries],
                                  self.params["tau"])
             self.own_terms(index)
             cache[2][key] = index
@@ -329,7 +329,7 @@ class SegmentTechnique(Technique):
 CHUNK = 512  # library segments converted to float64 at a time (bounds the temporary memory)
 
 
-class SegmentIndex:
+class BehaviourSegments:
     """Every segment of a list of clips' features, restricted to some dims, stacked into arrays.
 
     The same quantities as :func:`segment_models` (n, mean, total, the re-orthonormalised leading basis

@@ -11,7 +11,7 @@ turned into its own segment sequence and matched against the whole library at on
   local cost the fraction of cared feature bits that differ (optionally each query segment
   weighted by its share of the query's frames); score = accumulated cost / query segments (0 a
   perfect match, lower better), so every clip gets a graded score and a best location. With
-  ``top=k`` the pruned search (``SegmentIndex.dtw_top``) returns exactly the plain computation's
+  ``top=k`` the pruned search (``FSegmentIndex.dtw_top``) returns exactly the plain computation's
   top k (``_search_plain``) in a small fraction of its time.
 
 ``technique("features", feature_set="thesis19", mode="exact", hysteresis=False)`` is the thesis's
@@ -22,10 +22,10 @@ import operator
 
 import numpy as np
 
-from .base import Match, Technique, register
-from .entries import frame_range
-from .inverted import SegmentIndex, segment
-from . import relational
+from ..base import Match, Technique, register
+from ..entries import frame_range
+from .inverted import FSegmentIndex, segment
+from . import feature_sets as relational
 
 
 @register
@@ -110,7 +110,7 @@ class RelationalFeatures(Technique):
             if nf != len(n):
                 raise ValueError(f"features: entry {e.clip} has {nf} features, this technique "
                                  f"{len(n)} ({self.params['feature_set']}); re-index the library")
-        index = SegmentIndex([e.features["seg_codes"] for e in entries],
+        index = FSegmentIndex([e.features["seg_codes"] for e in entries],
                              [e.features["seg_starts"] for e in entries],
                              [len(e.features["codes"]) for e in entries])
         self._index = ([e.features["seg_codes"] for e in entries], [e.clip for e in entries], index)

@@ -2,7 +2,7 @@
 
 A clip's frames carry one feature code each (uint64, bit i = feature i). Its F-segments are the
 maximal runs of equal codes; the clip becomes the sequence of its segment codes. A library is
-the concatenation of its clips' segment sequences (``SegmentIndex``), with the clip of every
+the concatenation of its clips' segment sequences (``FSegmentIndex``), with the clip of every
 segment kept aside so that no match crosses from one clip into the next.
 
 * Exact hits (the thesis's eq. 3.1): positions k where the query's segment codes v_0..v_N occur
@@ -228,7 +228,7 @@ class _CodeTable:
         return self.low[inv]
 
 
-class SegmentIndex:
+class FSegmentIndex:
     """The segment sequences of many clips, concatenated, with their inverted lists.
 
     ``codes`` (M,) segment codes; ``clip`` (M,) clip number of each segment; ``offsets`` (C+1,)
@@ -296,7 +296,7 @@ class SegmentIndex:
             frames = np.zeros(self.n_clips, dtype=np.int64)
             has = self.offsets[1:] > self.offsets[:-1]
             frames[has] = self.ends[self.offsets[1:][has] - 1] + 1
-            self._masked[mask] = SegmentIndex(np.split(codes[pos], splits), np.split(self.rows[pos], splits), frames)
+            self._masked[mask] = FSegmentIndex(np.split(codes[pos], splits), np.split(self.rows[pos], splits), frames)
         return self._masked[mask]
 
     # --- exact and fuzzy hits -------------------------------------------------------------------

@@ -15,13 +15,13 @@ from concurrent.futures import ProcessPoolExecutor, FIRST_COMPLETED, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
-from ..io_amc.clip import find_asf, load_clip
-from ..io_amc.errors import AcclaimError
-from .base import Query
+from ...io_amc.clip import find_asf, load_clip
+from ...io_amc.errors import AcclaimError
+from ..base import Query
 from .cache import ClipRow, CorruptEntry, FeatureStore, content_hash, technique_key
-from .entries import Entry
+from ..entries import Entry
 from .labels import LabelsError, find_labels, read_labels
-from .motion_data import INDEX_FPS, MotionData, motion_data
+from ..motion_data import INDEX_FPS, MotionData, motion_data
 
 
 class LibraryError(ValueError):
@@ -160,9 +160,9 @@ def _pool_context():
 def _worker_bootstrap():
     """Source run by a spawned worker before it unpickles any task: registers this package under its
     own name (``__package__``, e.g. ``bl_ext.user_default.motion_index``) as a plain package path
-    without running its ``__init__`` (which may need bpy), so ``<pkg>.indexers.library`` imports."""
-    pkg = __package__.rsplit(".", 1)[0]
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    without running its ``__init__`` (which may need bpy), so ``<pkg>.indexers.library.index`` imports."""
+    pkg = __package__.rsplit(".", 2)[0]  # <pkg>.indexers.library -> <pkg>
+    root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
     return (
         "import sys, types\n"
         f"pkg, root = {pkg!r}, {root!r}\n"

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .atomic import atomic_write
+from ..atomic import atomic_write
 
 FORMAT_VERSION = 1
 CATALOGUE = "catalogue.sqlite"

@@ -22,8 +22,8 @@ mirror=False`` is the thesis's whole-clip DTW.
 
 import numpy as np
 
-from .base import register
-from .dtw import DTWTechnique
+from ..base import register
+from .technique import DTWTechnique
 from .dtw_quat import mirror_names
 from . import local_costs as lc
 

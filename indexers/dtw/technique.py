@@ -1,0 +1,204 @@
+"""The search shared by the two DTW techniques (``DTWTechnique``), over the kernels of ``_kernels``."""
+
+import numpy as np
+
+from ..base import Match, Technique
+from ..entries import frame_range
+from ._kernels import (WEIGHTINGS, Blocks, _row_weighted, accumulate, backtrack, backtrack_banded, bound_query,
+                       clip_lower_bounds, dtw, motion_weights, projection_basis, subsequence_search, whole_row)
+
+
+class DTWTechnique(Technique):
+    """Shared search of the two DTW techniques.
+
+    Subsequence mode (default) ranks clips by the cost of the query's best occurrence divided by
+    the query's frame count; with ``top`` set it runs the fast path: the library packed into
+    :class:`Blocks` (once per entries list), clips skipped by projection lower bounds, float32
+    local costs as matrix products, the row DP, then exact float64 rescoring of the few clips
+    that can be in the top. ``top=None``, a band, or whole mode use the plain float64 path.
+
+    With ``weighting="motion"`` (subsequence mode) each query frame's local costs are multiplied
+    by its motion weight (:func:`motion_weights`, mean 1), so a query that is mostly still is
+    matched on its movement; the bounds and the float32 slack are weighted the same way, so the
+    fast path stays exact.
+
+    Subclasses give: ``default_joints``, ``joint_weights(names)``, ``features(data)``,
+    ``frame_costs(qdata, idx, w, a, b)`` (local costs between the query's own frames),
+    ``library_operands(features, idx, w)`` (per-frame float32 operands), ``query_variants(...)``
+    (local cost closures, one per mirror variant, with ``.ops``), ``plain_cost(...)`` (float64
+    reference), ``cell_error`` (float32 error bound of one local cost), ``bound_rank``,
+    ``bound_rows``, ``bound_features`` and ``bound_to_cost`` (the projection lower bound)."""
+
+    localises = True
+    threshold = 1.0          # global match threshold on the normalised cost (set by subclasses)
+    whole_coefficients = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
+    whole_threshold = 50.0
+
+    def __init__(self, **params):
+        super().__init__(**params)
+        if self.params["mode"] not in ("subsequence", "whole"):
+            raise ValueError(f"{self.name}: mode must be 'subsequence' or 'whole', not {self.params['mode']!r}")
+        if self.params.get("weighting", "none") not in WEIGHTINGS:
+            raise ValueError(f"{self.name}: weighting must be one of {', '.join(WEIGHTINGS)}, "
+                             f"not {self.params['weighting']!r}")
+        self._prepared = {}
+
+    def row_weights(self, qdata, idx, w):
+        """Per query frame weights of the local costs (subsequence mode): None (all 1) or, with
+        ``weighting="motion"``, :func:`motion_weights` from the technique's own pose distance.
+        Whole mode is the thesis's unweighted DTW."""
+        if self.params["mode"] != "subsequence" or self.params.get("weighting", "none") == "none":
+            return None
+        n = qdata.frame_count
+        return motion_weights(lambda a, b: self.frame_costs(qdata, idx, w, a, b), n, qdata.fps)
+
+    def _joints(self, names, joints):
+        idx = self.joint_indices_for(names, joints)
+        self._selected = [names[i] for i in idx]
+        return np.asarray(idx), self.joint_weights(self._selected)
+
+    def query_indices(self, qdata, idx):
+        """Columns of the query's arrays for the selected library joints (matched by name)."""
+        names = getattr(self, "_selected", None)
+        if names is None or len(names) != len(idx):
+            return idx
+        missing = [n for n in names if n not in qdata.joint_names]
+        if missing:
+            raise ValueError(f"{self.name}: the query has no joint(s) {', '.join(missing)}")
+        return np.array([qdata.joint_names.index(n) for n in names])
+
+    def joint_indices_for(self, names, joints):
+        from ..body_parts import resolve_joints
+        return resolve_joints(names, joints if joints is not None else self.default_joints)
+
+    def prepare(self, entries, joints=None):
+        """Pack ``entries`` into :class:`Blocks` (kept for the next search over the same list)."""
+        key = (id(entries), len(entries), str(joints))
+        hit = self._prepared.get(key)
+        if hit is not None and hit[0] is entries:
+            return hit[1]
+        names = self._names(entries[0])
+        idx, w = self._joints(names, joints)
+        lengths = [self._length(e) for e in entries]
+        blocks = Blocks(lengths, lambda k: self.library_operands(entries[k].features, idx, w))
+        self._bound_weights = w
+        sample = np.concatenate([self.bound_rows(b[3])[:: max(1, sum(lengths) // 20000)] for b in blocks.blocks])
+        self._basis = projection_basis(sample, self.bound_rank)
+        blocks.attach_bounds(lambda ops: self.bound_features(ops, self._basis))
+        blocks.basis = self._basis
+        self._prepared = {key: (entries, blocks)}
+        return blocks
+
+    def _names(self, entry):
+        names = entry.features.get("joint_names")
+        return [str(s) for s in names] if names is not None else list(self.JOINT_NAMES)
+
+    def _length(self, entry):
+        return len(next(iter(v for k, v in entry.features.items() if k != "joint_names")))
+
+    def search(self, query, entries, top=10, joints=None):
+        if not entries:
+            return []
+        if self.params["mode"] == "whole":
+            return self._search_whole(query, entries, top, joints)
+        if self.params["band"] is not None or top is None:
+            return self._search_plain(query, entries, top, joints)
+        blocks = self.prepare(entries, joints)
+        names = self._names(entries[0])
+        idx, w = self._joints(names, joints)
+        variants = self.query_variants(query.data, names, idx, w)
+        n = variants[0][1]
+        rw = self.row_weights(query.data, idx, w)
+        found = {}
+        # float32 error of a path cost: n rows of at most max(r) times one cell's error (plus
+        # the rounding of the products by r)
+        scale = 1.0 if rw is None else float(rw.max()) * (1 + 4 * np.finfo(np.float32).eps)
+        slack = n * scale * self.cell_error(blocks, variants)
+        for local_cost, _, tag in variants:
+            lb = clip_lower_bounds(blocks, bound_query(self.bound_features(local_cost.ops, blocks.basis)),
+                                   self.bound_to_cost, n, rw)
+            lb = [np.maximum(b - slack, 0.0) for b in lb]
+            if rw is not None:
+                local_cost = _row_weighted(local_cost, rw.astype(np.float32))
+            res = subsequence_search(blocks, local_cost, n, top, slack=slack, clip_bounds=lb)
+            for k, (cost, end) in res.items():
+                if k not in found or cost < found[k][0]:
+                    found[k] = (cost, end, tag)
+        # exact float64 rescoring of the candidates, then the best `top`
+        scored = []
+        for k, (cost32, end, tag) in found.items():
+            scored.append(self._exact(query.data, entries[k], idx, w, tag, rw) + (k,))
+        scored.sort(key=lambda t: t[0])
+        if top is not None:
+            scored = scored[:top]
+        return [self._match(entries[k], cost, n, path) for cost, path, k in scored]
+
+    def cell_error(self, blocks, variants):
+        """Bound on the float32 error of one local cost (subclasses refine it)."""
+        return 1e-5
+
+    def _exact(self, qdata, entry, idx, w, mirror, rw=None):
+        C = self.plain_cost(qdata, entry.features, idx, w, mirror)
+        if rw is not None:
+            C = C * rw[:, None]
+        cost, path = dtw(C, subsequence=True, band=self.params["band"])
+        return cost, path
+
+    def _search_plain(self, query, entries, top, joints):
+        """Float64 local costs and DP clip by clip (the reference for the fast path; also the
+        path for a band and for ranking every clip)."""
+        names = self._names(entries[0])
+        idx, w = self._joints(names, joints)
+        mirrors = (False, True) if self.params["mirror"] else (False,)
+        band = self.params["band"]
+        n = query.data.frame_count
+        rw = self.row_weights(query.data, idx, w)
+        best = {}
+        for k, e in enumerate(entries):
+            for mi in mirrors:
+                C = self.plain_cost(query.data, e.features, idx, w, mi)
+                if rw is not None:
+                    C = C * rw[:, None]
+                if band is None:
+                    acc = accumulate(C, True)
+                    cost = float(acc[-1].min())
+                    path = backtrack(acc, True) if top is None else None
+                else:
+                    cost, path = backtrack_banded(C, int(band))
+                if k not in best or cost < best[k][0]:
+                    best[k] = (cost, mi, path)
+        order = sorted(best, key=lambda k: best[k][0])
+        if top is not None:
+            order = order[:top]
+        res = []
+        for k in order:
+            cost, mi, path = best[k]
+            if path is None:
+                cost, path = self._exact(query.data, entries[k], idx, w, mi, rw)
+            res.append(self._match(entries[k], cost, n, path))
+        return res
+
+    def _match(self, entry, cost, n, path):
+        score = cost / n
+        j0, j1 = path[0][1], path[-1][1]
+        return Match(entry.clip, score, bool(score <= self.threshold), *frame_range(entry, j0, j1), entry.path)
+
+    def _search_whole(self, query, entries, top, joints):
+        names = self._names(entries[0])
+        idx, w = self._joints(names, joints)
+        mirrors = (False, True) if self.params["mirror"] else (False,)
+        out = []
+        for e in entries:
+            best = None
+            for mi in mirrors:
+                C = self.plain_cost(query.data, e.features, idx, w, mi)
+                cost, path = dtw(C, subsequence=False, band=self.params["band"])
+                row = whole_row(cost, path)
+                score = float(self.whole_coefficients @ row)
+                if best is None or score < best[0]:
+                    best = (score, path)
+            score, path = best
+            out.append(Match(e.clip, score, bool(score <= self.whole_threshold),
+                             *frame_range(e, path[0][1], path[-1][1]), e.path))
+        out.sort(key=lambda m: m.score)
+        return out[:top] if top is not None else out

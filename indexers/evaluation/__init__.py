@@ -1,0 +1,1 @@
+"""Evaluation of the techniques against labelled clips, and the report (JSON and HTML)."""

@@ -1,0 +1,1 @@
+"""PCA behaviour segmentation: PCA-SVD and PPCA cut clips into behaviour segments and match them."""

@@ -3,6 +3,7 @@
 from dataclasses import dataclass, asdict
 
 
+from ..io_amc.errors import ParameterError
 from .body_parts import resolve_joints
 
 
@@ -50,7 +51,7 @@ class Technique:
     def __init__(self, **params):
         unknown = set(params) - set(self.defaults)
         if unknown:
-            raise ValueError(f"{self.name}: unknown parameter(s) {', '.join(sorted(unknown))}; "
+            raise ParameterError(f"{self.name}: unknown parameter(s) {', '.join(sorted(unknown))}; "
                              f"known: {', '.join(sorted(self.defaults))}")
         self.params = {**self.defaults, **params}
 
@@ -91,5 +92,5 @@ def technique(name, **params):
     try:
         cls = TECHNIQUES[name]
     except KeyError:
-        raise ValueError(f"unknown technique {name!r}; choose from {', '.join(sorted(TECHNIQUES))}") from None
+        raise ParameterError(f"unknown technique {name!r}; choose from {', '.join(sorted(TECHNIQUES))}") from None
     return cls(**params)

@@ -1,5 +1,7 @@
 """Body parts as CMU bone names, for queries on part of the body."""
 
+from ..io_amc.errors import ParameterError
+
 LEGS = ["lhipjoint", "lfemur", "ltibia", "lfoot", "ltoes", "rhipjoint", "rfemur", "rtibia", "rfoot", "rtoes"]
 TORSO = ["lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head"]
 ARMS = ["lclavicle", "lhumerus", "lradius", "lwrist", "lhand", "lfingers", "lthumb",
@@ -21,7 +23,7 @@ PARTS = {
 def resolve_joints(joint_names, joints):
     """Indices into ``joint_names`` for a part name, a comma list or a list of bone names.
 
-    None or "all" selects every joint. Unknown names raise ValueError naming them.
+    None or "all" selects every joint. Unknown names raise ParameterError naming them.
     """
     if joints is None:
         return list(range(len(joint_names)))
@@ -38,8 +40,8 @@ def resolve_joints(joint_names, joints):
     index = {n: i for i, n in enumerate(joint_names)}
     unknown = [n for n in names if n not in index and n not in sum((v or [] for v in PARTS.values()), [])]
     if unknown:
-        raise ValueError(f"unknown body part or bone(s): {', '.join(unknown)}; parts: {', '.join(PARTS)}")
+        raise ParameterError(f"unknown body part or bone(s): {', '.join(unknown)}; parts: {', '.join(PARTS)}")
     chosen = [index[n] for n in names if n in index]
     if not chosen:
-        raise ValueError(f"none of the bones {', '.join(names)} is in this skeleton")
+        raise ParameterError(f"none of the bones {', '.join(names)} is in this skeleton")
     return chosen

@@ -36,6 +36,7 @@ from ..io_amc.clip import load_clip
 from .base import Match, Query, Technique, register, TECHNIQUES
 from .entries import frame_range
 from .motion_data import INDEX_FPS, motion_data
+from ..io_amc.errors import ParameterError
 
 DEFAULT_MEMBERS = "features,dtw_quat,dtw_3d"
 
@@ -43,9 +44,9 @@ DEFAULT_MEMBERS = "features,dtw_quat,dtw_3d"
 def member_names(text):
     names = [n.strip() for n in str(text).split(",") if n.strip()]
     if not names:
-        raise ValueError("fusion: members must name at least one technique")
+        raise ParameterError("fusion: members must name at least one technique")
     if len(set(names)) != len(names):
-        raise ValueError(f"fusion: members repeat a technique: {text}")
+        raise ParameterError(f"fusion: members repeat a technique: {text}")
     return names
 
 
@@ -76,14 +77,14 @@ class Fusion(Technique):
         names = member_names(self.params["members"])
         unknown = [n for n in names if n not in TECHNIQUES or n == self.name]
         if unknown:
-            raise ValueError(f"fusion: cannot fuse {', '.join(unknown)}; choose from "
+            raise ParameterError(f"fusion: cannot fuse {', '.join(unknown)}; choose from "
                              f"{', '.join(n for n in sorted(TECHNIQUES) if n != self.name)}")
         if not float(self.params["k"]) >= 0:
-            raise ValueError(f"fusion: k must be >= 0, not {self.params['k']}")
+            raise ParameterError(f"fusion: k must be >= 0, not {self.params['k']}")
         if int(self.params["feedback"]) != self.params["feedback"] or int(self.params["feedback"]) < 0:
-            raise ValueError(f"fusion: feedback must be a whole number of seed clips >= 0, not {self.params['feedback']}")
+            raise ParameterError(f"fusion: feedback must be a whole number of seed clips >= 0, not {self.params['feedback']}")
         if not float(self.params["feedback_weight"]) >= 0 or not float(self.params["feedback_seconds"]) > 0:
-            raise ValueError("fusion: feedback_weight must be >= 0 and feedback_seconds > 0")
+            raise ParameterError("fusion: feedback_weight must be >= 0 and feedback_seconds > 0")
         self.members = [TECHNIQUES[n]() for n in names]
         self._views = None
 

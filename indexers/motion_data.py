@@ -6,6 +6,7 @@ import numpy as np
 
 from ..io_amc.kinematics import forward_kinematics
 from ..io_amc.rotations import make_continuous
+from ..io_amc.errors import ParameterError
 
 INDEX_FPS = 30.0
 
@@ -37,7 +38,7 @@ class MotionData:
         """Rows whose source frames lie in start..end (1-based inclusive)."""
         keep = (self.frame_map >= start) & (self.frame_map <= end)
         if not keep.any():
-            raise ValueError(f"frames {start}-{end} select nothing in {self.name}")
+            raise ParameterError(f"frames {start}-{end} select nothing in {self.name}")
         idx = np.nonzero(keep)[0]
         sl = slice(idx[0], idx[-1] + 1)
         return MotionData(self.joint_names, self.positions[sl], self.world[sl], self.local[sl], self.fps,

@@ -1,6 +1,6 @@
 """Acclaim ASF/AMC reading, skeleton, forward kinematics and resampling. No bpy here."""
 
-from .errors import AcclaimError
+from .errors import AcclaimError, MotionIndexError, ParameterError
 from .asf import Bone, Skeleton, read_asf, parse_asf
 from .amc import Motion, read_amc, parse_amc
 from .skeleton import Rest, Y_UP_TO_Z_UP

@@ -26,6 +26,7 @@ from ..base import register
 from .technique import DTWTechnique
 from .dtw_quat import mirror_names
 from . import local_costs as lc
+from ...io_amc.errors import ParameterError
 
 Z0 = 1.0          # meters subtracted from heights before the float32 products (see cloud_operands)
 
@@ -58,7 +59,7 @@ class DTW3D(DTWTechnique):
     def __init__(self, **params):
         super().__init__(**params)
         if int(self.params["window_step"]) < 1 or int(self.params["rho"]) < 0:
-            raise ValueError("dtw_3d: window_step must be at least 1 and rho at least 0")
+            raise ParameterError("dtw_3d: window_step must be at least 1 and rho at least 0")
         step = 1 if int(self.params["window_step"]) < 4 else 6
         self.threshold = self.THRESHOLDS[(self.params["weighting"], bool(self.params["mirror"]), step)]
 

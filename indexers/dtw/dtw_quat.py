@@ -21,6 +21,7 @@ import numpy as np
 from ..base import register
 from .technique import DTWTechnique
 from . import local_costs as lc
+from ...io_amc.errors import ParameterError
 
 # CMU hierarchy (joint -> parent), the skeleton of every CMU ASF file.
 CMU_PARENTS = {
@@ -113,7 +114,7 @@ class DTWQuat(DTWTechnique):
     def __init__(self, **params):
         super().__init__(**params)
         if self.params["distance"] not in DISTANCES:
-            raise ValueError(f"dtw_quat: distance must be one of {', '.join(DISTANCES)}, not {self.params['distance']!r}")
+            raise ParameterError(f"dtw_quat: distance must be one of {', '.join(DISTANCES)}, not {self.params['distance']!r}")
         self.threshold = self.THRESHOLDS[(self.params["distance"], self.params["weighting"])]
 
     def features(self, data):

@@ -15,6 +15,7 @@ weighted root mean square distance in meters.
 """
 
 import numpy as np
+from ...io_amc.errors import ParameterError
 
 HALF_PI_INV = 2.0 / np.pi
 
@@ -24,7 +25,7 @@ HALF_PI_INV = 2.0 / np.pi
 def normalise_weights(w):
     w = np.asarray(w, dtype=np.float64)
     if w.ndim != 1 or not len(w) or np.any(w < 0) or w.sum() <= 0:
-        raise ValueError("weights must be a non-empty 1-D array of non-negative numbers, not all 0")
+        raise ParameterError("weights must be a non-empty 1-D array of non-negative numbers, not all 0")
     return w / w.sum()
 
 

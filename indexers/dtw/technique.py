@@ -6,6 +6,7 @@ from ..base import Match, Technique
 from ..entries import frame_range
 from ._kernels import (WEIGHTINGS, Blocks, _row_weighted, accumulate, backtrack, backtrack_banded, bound_query,
                        clip_lower_bounds, dtw, motion_weights, projection_basis, subsequence_search, whole_row)
+from ...io_amc.errors import ParameterError
 
 
 class DTWTechnique(Technique):
@@ -37,9 +38,9 @@ class DTWTechnique(Technique):
     def __init__(self, **params):
         super().__init__(**params)
         if self.params["mode"] not in ("subsequence", "whole"):
-            raise ValueError(f"{self.name}: mode must be 'subsequence' or 'whole', not {self.params['mode']!r}")
+            raise ParameterError(f"{self.name}: mode must be 'subsequence' or 'whole', not {self.params['mode']!r}")
         if self.params.get("weighting", "none") not in WEIGHTINGS:
-            raise ValueError(f"{self.name}: weighting must be one of {', '.join(WEIGHTINGS)}, "
+            raise ParameterError(f"{self.name}: weighting must be one of {', '.join(WEIGHTINGS)}, "
                              f"not {self.params['weighting']!r}")
         self._prepared = {}
 
@@ -64,7 +65,7 @@ class DTWTechnique(Technique):
             return idx
         missing = [n for n in names if n not in qdata.joint_names]
         if missing:
-            raise ValueError(f"{self.name}: the query has no joint(s) {', '.join(missing)}")
+            raise ParameterError(f"{self.name}: the query has no joint(s) {', '.join(missing)}")
         return np.array([qdata.joint_names.index(n) for n in names])
 
     def joint_indices_for(self, names, joints):

@@ -16,6 +16,7 @@ import math
 import time
 
 import numpy as np
+from ...io_amc.errors import ParameterError
 
 
 def confusion(decisions, relevant):
@@ -180,7 +181,7 @@ def time_pairs(index, techniques, clips=BENCH_CLIPS, progress=None):
     seconds for all pairs (search only: features come from the cache, query data is prepared)."""
     missing = [c for c in clips if c not in index.clips()]
     if missing:
-        raise ValueError(f"bench clip(s) not in the library: {', '.join(missing)}")
+        raise ParameterError(f"bench clip(s) not in the library: {', '.join(missing)}")
     queries = {c: index.query(c) for c in clips}
     rows = []
     for tech in techniques:

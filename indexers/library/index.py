@@ -16,7 +16,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
 from ...io_amc.clip import find_asf, load_clip
-from ...io_amc.errors import AcclaimError
+from ...io_amc.errors import AcclaimError, MotionIndexError
 from ..base import Query
 from .cache import ClipRow, CorruptEntry, FeatureStore, content_hash, technique_key
 from ..entries import Entry
@@ -24,7 +24,7 @@ from .labels import LabelsError, find_labels, read_labels
 from ..motion_data import INDEX_FPS, MotionData, motion_data
 
 
-class LibraryError(ValueError):
+class LibraryError(MotionIndexError, ValueError):
     """A problem the user must fix (bad folder, unknown clip, bad frame range): one clear line."""
 
 

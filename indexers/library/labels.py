@@ -3,14 +3,14 @@
 import os
 from dataclasses import dataclass, field
 
+from ...io_amc.errors import MotionIndexError
 
-class LabelsError(ValueError):
+
+class LabelsError(MotionIndexError, ValueError):
     """A labels or queries file that cannot be read: names the file, line and reason."""
 
     def __init__(self, path, line, reason):
-        self.path, self.line, self.reason = str(path), line, reason
-        where = self.path if line is None else f"{self.path}:{line}"
-        super().__init__(f"{where}: {reason}")
+        super().__init__(reason, path, line)
 
 
 @dataclass

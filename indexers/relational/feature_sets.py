@@ -31,6 +31,7 @@ Positions are Blender Z-up, so "up" is +z.
 from dataclasses import dataclass
 
 import numpy as np
+from ...io_amc.errors import ParameterError
 
 UP = np.array([0.0, 0.0, 1.0])
 
@@ -78,7 +79,7 @@ class Pose:
         self.index = {n: i for i, n in enumerate(self.names)}
         missing = sorted({b for b in JOINTS.values() if b not in self.index})
         if missing:
-            raise ValueError(f"relational features need the CMU bones {', '.join(missing)}; "
+            raise ParameterError(f"relational features need the CMU bones {', '.join(missing)}; "
                              f"{data.name or 'this motion'} lacks them")
         self.positions = np.asarray(data.positions, dtype=np.float64)
         self.fps = float(data.fps)
@@ -116,7 +117,7 @@ def body_measures(data):
     legs = 0.5 * (length("lfemur") + length("ltibia") + length("rfemur") + length("rtibia"))
     spine = sum(length(b) for b in ("lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head"))
     if min(hl, sw, hw) <= 0:
-        raise ValueError(f"{data.name or 'skeleton'}: zero humerus, shoulder or hip width")
+        raise ParameterError(f"{data.name or 'skeleton'}: zero humerus, shoulder or hip width")
     return {"hl": hl, "sw": sw, "hw": hw, "body": legs + spine}
 
 
@@ -383,7 +384,7 @@ def feature_set(name):
     try:
         return FEATURE_SETS[name]
     except KeyError:
-        raise ValueError(f"unknown feature set {name!r}; choose from {', '.join(FEATURE_SETS)}") from None
+        raise ParameterError(f"unknown feature set {name!r}; choose from {', '.join(FEATURE_SETS)}") from None
 
 
 def threshold(q, op, on, off=None, hysteresis=False):
@@ -392,7 +393,7 @@ def threshold(q, op, on, off=None, hysteresis=False):
     q = np.asarray(q, dtype=np.float64)
     sign = 1.0 if op == ">" else -1.0
     if op not in (">", "<"):
-        raise ValueError(f"op must be '>' or '<', not {op!r}")
+        raise ParameterError(f"op must be '>' or '<', not {op!r}")
     strict = sign * q > sign * on
     if not hysteresis or off is None or off == on:
         return strict
@@ -424,7 +425,7 @@ def pack(bits):
     """Frame bits (F, f <= 64) -> one uint64 code per frame (feature i is bit i)."""
     bits = np.asarray(bits)
     if bits.shape[1] > 64:
-        raise ValueError("at most 64 features fit a uint64 code")
+        raise ParameterError("at most 64 features fit a uint64 code")
     weights = np.left_shift(np.uint64(1), np.arange(bits.shape[1], dtype=np.uint64))
     return (bits.astype(np.uint64) * weights).sum(axis=1, dtype=np.uint64)
 

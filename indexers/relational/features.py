@@ -26,6 +26,7 @@ from ..base import Match, Technique, register
 from ..entries import frame_range
 from .inverted import FSegmentIndex, segment
 from . import feature_sets as relational
+from ...io_amc.errors import ParameterError
 
 
 @register
@@ -53,9 +54,9 @@ class RelationalFeatures(Technique):
         p = self.params
         relational.feature_set(p["feature_set"])
         if p["mode"] not in ("exact", "fuzzy", "ranked"):
-            raise ValueError(f"features: mode must be exact, fuzzy or ranked, not {p['mode']!r}")
+            raise ParameterError(f"features: mode must be exact, fuzzy or ranked, not {p['mode']!r}")
         if p["weighting"] not in ("frames", "segments"):
-            raise ValueError(f"features: weighting must be frames or segments, not {p['weighting']!r}")
+            raise ParameterError(f"features: weighting must be frames or segments, not {p['weighting']!r}")
         self._index = None
 
     def cache_key(self):
@@ -90,10 +91,10 @@ class RelationalFeatures(Technique):
             names = self.feature_names
             unknown = [c for c in care if c not in names]
             if unknown:
-                raise ValueError(f"features: unknown feature(s) {', '.join(unknown)}; known: {', '.join(names)}")
+                raise ParameterError(f"features: unknown feature(s) {', '.join(unknown)}; known: {', '.join(names)}")
             m &= sum(1 << names.index(c) for c in care)
         if m == 0:
-            raise ValueError(f"features: no {set_name} feature describes the body part {joints!r}")
+            raise ParameterError(f"features: no {set_name} feature describes the body part {joints!r}")
         return np.uint64(m)
 
     def _library(self, entries):
@@ -108,7 +109,7 @@ class RelationalFeatures(Technique):
         for e in entries:
             nf = int(e.features.get("n_features", len(n)))
             if nf != len(n):
-                raise ValueError(f"features: entry {e.clip} has {nf} features, this technique "
+                raise ParameterError(f"features: entry {e.clip} has {nf} features, this technique "
                                  f"{len(n)} ({self.params['feature_set']}); re-index the library")
         index = FSegmentIndex([e.features["seg_codes"] for e in entries],
                              [e.features["seg_starts"] for e in entries],

@@ -22,6 +22,7 @@ segment kept aside so that no match crosses from one clip into the next.
 """
 
 import numpy as np
+from ...io_amc.errors import ParameterError
 
 _POPCOUNT8 = np.array([bin(i).count("1") for i in range(256)], dtype=np.uint8)
 
@@ -328,7 +329,7 @@ class FSegmentIndex:
         for n in range(len(values) - 1):
             both = masks[n] & masks[n + 1]
             if ((values[n] ^ values[n + 1]) & both) == 0:
-                raise ValueError(f"fuzzy query not admissible: elements {n} and {n + 1} can match "
+                raise ParameterError(f"fuzzy query not admissible: elements {n} and {n + 1} can match "
                                  "the same segment; merge them or make them disjoint")
         empty = np.zeros(0, dtype=np.int64)
         if len(values) == 0:

@@ -14,6 +14,7 @@ import numpy as np
 from ..base import Technique, Match
 from ..entries import frame_range
 from ..body_parts import resolve_joints
+from ...io_amc.errors import ParameterError
 
 THESIS_FPS = 120.0  # the thesis's frame parameters (k, l, i0, T, Delta) are counts at 120 frames/s
 
@@ -230,7 +231,7 @@ class SegmentTechnique(Technique):
         """(query segment models, chosen joint names) for a search; checks the query."""
         data = query.data
         if data.frame_count < self.min_query_rows:
-            raise ValueError(f"{self.name}: the query has {data.frame_count} frame(s) at {data.fps:g} frames/s; "
+            raise ParameterError(f"{self.name}: the query has {data.frame_count} frame(s) at {data.fps:g} frames/s; "
                              f"at least {self.min_query_rows} are needed to model it")
         qf = self.features(data)
         qnames = [str(n) for n in qf["joint_names"]]
@@ -239,14 +240,14 @@ class SegmentTechnique(Technique):
             picked = {data.joint_names[j] for j in self.joint_indices(data, joints)}
             chosen = [n for n in qnames if n in picked]
             if not chosen:
-                raise ValueError(f"{self.name}: {joints!r} selects only the root, whose rotation is not used")
+                raise ParameterError(f"{self.name}: {joints!r} selects only the root, whose rotation is not used")
         return segment_models(qf, self._dims(qnames, chosen), self.params["tau"]), chosen
 
     def _entry_dims(self, entry, chosen):
         names = [str(n) for n in entry.features["joint_names"]]
         missing = [n for n in chosen if n not in names]
         if missing:
-            raise ValueError(f"{self.name}: clip {entry.clip} lacks joint(s) {', '.join(missing)}")
+            raise ParameterError(f"{self.name}: clip {entry.clip} lacks joint(s) {', '.join(missing)}")
         return self._dims(names, chosen)
 
     def search(self, query, entries, top=10, joints=None):

@@ -21,6 +21,7 @@ import numpy as np
 from ..base import register
 from .common import (SegmentTechnique, combined_information, live_columns, own_residual, prefix_scatters,
                        projection_residual, reduced_dimension, scale_frames)
+from ...io_amc.errors import ParameterError
 
 BLOCK = 16  # frames diagonalised per vectorised block
 MIN_PREVIOUS = 2  # earlier derivatives needed before any boundary test (a standard deviation needs two)
@@ -155,7 +156,7 @@ class PcaSvd(SegmentTechnique):
     def __init__(self, **params):
         super().__init__(**params)
         if self.params["similarity"] not in ("subspace", "information"):
-            raise ValueError(f"pca_svd: similarity must be 'subspace' or 'information', "
+            raise ParameterError(f"pca_svd: similarity must be 'subspace' or 'information', "
                              f"not {self.params['similarity']!r}")
 
     def cache_key(self):

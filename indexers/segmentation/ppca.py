@@ -17,6 +17,7 @@ import numpy as np
 from ..base import register
 from .common import SegmentTechnique, combined_information, live_columns, ppca_mahalanobis, scale_frames
 from .pca_svd import initial_rank, information_match
+from ...io_amc.errors import ParameterError
 
 BLOCK = 32  # model sizes diagonalised per vectorised block
 
@@ -117,7 +118,7 @@ class Ppca(SegmentTechnique):
     def __init__(self, **params):
         super().__init__(**params)
         if self.params["similarity"] not in ("mahalanobis", "information"):
-            raise ValueError(f"ppca: similarity must be 'mahalanobis' or 'information', "
+            raise ParameterError(f"ppca: similarity must be 'mahalanobis' or 'information', "
                              f"not {self.params['similarity']!r}")
 
     def cache_key(self):

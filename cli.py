@@ -10,7 +10,7 @@ import sys
 import time
 
 from .io_amc.errors import AcclaimError
-from .indexers import base as _base
+from .indexers.registry import TECHNIQUES
 from .indexers import names
 from .indexers.library.labels import LabelsError, read_labels, read_queries
 from .indexers.library.index import LibraryError, LibraryIndex
@@ -31,11 +31,11 @@ def _techniques(name, params=()):
             raise CliError("no technique is available")
         if kwargs:
             raise CliError("--param needs a single --technique, not all")
-        return [_base.TECHNIQUES[n]() for n in known]
-    if name not in _base.TECHNIQUES:
+        return [TECHNIQUES[n]() for n in known]
+    if name not in TECHNIQUES:
         raise CliError(f"unknown technique {name!r}; choose from {', '.join(known + ['all'])}")
     try:
-        return [_base.TECHNIQUES[name](**kwargs)]
+        return [TECHNIQUES[name](**kwargs)]
     except (TypeError, ValueError) as e:
         raise CliError(str(e)) from None
 

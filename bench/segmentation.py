@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from motion_index.indexers.base import Query, technique
+from motion_index.indexers import Query, technique
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.motion_data import MotionData, motion_data
 from motion_index.indexers.segmentation.pca_svd import pca_svd_boundaries

@@ -1,4 +1,4 @@
-"""What every technique shares: parameters, the match record, queries and the registry."""
+"""What every technique shares: parameters, the match record and queries (the registry is registry.py)."""
 
 from dataclasses import dataclass, asdict
 
@@ -75,22 +75,3 @@ class Technique:
 
     def joint_indices(self, data, joints):
         return resolve_joints(data.joint_names, joints)
-
-
-TECHNIQUES = {}
-
-
-def register(cls):
-    TECHNIQUES[cls.name] = cls
-    return cls
-
-
-def technique(name, **params):
-    """Instantiate a technique by name."""
-    from . import load_all
-    load_all()
-    try:
-        cls = TECHNIQUES[name]
-    except KeyError:
-        raise ParameterError(f"unknown technique {name!r}; choose from {', '.join(sorted(TECHNIQUES))}") from None
-    return cls(**params)

@@ -33,7 +33,8 @@ The library index stores no features of its own for fusion: it builds and caches
 import numpy as np
 
 from ..io_amc.clip import load_clip
-from .base import Match, Query, Technique, register, TECHNIQUES
+from .base import Match, Query, Technique
+from .registry import TECHNIQUES, load_all, register
 from .entries import frame_range
 from .motion_data import INDEX_FPS, motion_data
 from ..io_amc.errors import ParameterError
@@ -72,7 +73,6 @@ class Fusion(Technique):
 
     def __init__(self, **params):
         super().__init__(**params)
-        from . import load_all
         load_all()
         names = member_names(self.params["members"])
         unknown = [n for n in names if n not in TECHNIQUES or n == self.name]

@@ -17,13 +17,10 @@ from bpy.props import BoolProperty, IntProperty
 
 from ..indexers.library.cache import CATALOGUE
 from ..indexers.library.index import LibraryError, LibraryIndex, default_cache_dir, scan
+from .state import SceneError, describe, report_error, settings_of, technique_params
 
 _INDEXES = {}  # (library, cache dir) -> LibraryIndex opened on the main thread
 _JOB = None  # the running BuildJob, if any
-
-
-class IndexProblem(Exception):
-    """Something the user must fix before indexing or searching (one clear sentence)."""
 
 
 # ---------------------------------------------------------------- where things are
@@ -56,13 +53,13 @@ def cache_dir(settings, library):
 
 
 def library_folder(settings):
-    """The library folder as an absolute path; IndexProblem when unset or missing."""
+    """The library folder as an absolute path; SceneError when unset or missing."""
     raw = settings.library_path.strip()
     if not raw:
-        raise IndexProblem("Set the library folder first (a folder of ASF/AMC clips)")
+        raise SceneError("Set the library folder first (a folder of ASF/AMC clips)")
     path = os.path.abspath(bpy.path.abspath(raw))
     if not os.path.isdir(path):
-        raise IndexProblem(f"Library folder not found: {path}")
+        raise SceneError(f"Library folder not found: {path}")
     return path
 
 
@@ -80,13 +77,8 @@ def mode_params(name, mode):
 def make_technique(settings, name=None):
     """The technique as the panel sets it: its parameters plus the whole/subsequence mode."""
     from ..indexers import technique
-    from ..ui.properties import technique_params
     name = name or settings.technique
-    params = {**technique_params(settings, name), **mode_params(name, settings.mode)}
-    try:
-        return technique(name, **params)
-    except ValueError as e:
-        raise IndexProblem(str(e)) from None
+    return technique(name, **{**technique_params(settings, name), **mode_params(name, settings.mode)})
 
 
 def open_index(settings):
@@ -95,10 +87,7 @@ def open_index(settings):
     key = (library, cache_dir(settings, library))
     index = _INDEXES.get(key)
     if index is None:
-        try:
-            index = LibraryIndex(library, cache=key[1])
-        except (LibraryError, ValueError) as e:  # labels.tsv problems are ValueErrors too
-            raise IndexProblem(str(e)) from None
+        index = LibraryIndex(library, cache=key[1])
         _INDEXES[key] = index
     return index
 
@@ -181,18 +170,6 @@ def refresh_state(scene, settings):
 
 # ---------------------------------------------------------------- building
 
-def report_lines(report):
-    """(summary, [one line per skipped clip])."""
-    head = (f"Indexed {report.clips} clip(s) with {', '.join(report.techniques)}: "
-            f"{len(report.computed)} computed, {report.reused} reused, "
-            f"{len(report.skipped)} skipped, {report.seconds:.1f} s")
-    if report.cancelled:
-        head += " (cancelled: the clips done so far are kept)"
-    if report.reset_reason:
-        head += f"; cache rebuilt: {report.reset_reason}"
-    return head, [f"Skipped {s}" for s in report.skipped]
-
-
 def nothing_indexed(report):
     """True when a finished (not cancelled) build left no clip in the index."""
     return not report.cancelled and not report.computed and not report.reused
@@ -200,15 +177,12 @@ def nothing_indexed(report):
 
 def _precheck(library):
     """Scan before opening the cache so an empty or broken folder leaves no cache behind."""
-    try:
-        files, skipped = scan(library)
-    except LibraryError as e:
-        raise IndexProblem(str(e)) from None
+    files, skipped = scan(library)
     if not files and not skipped:
-        raise IndexProblem(f"No .amc files found under {library}")
+        raise SceneError(f"No .amc files found under {library}")
     if not files:
         reasons = "; ".join(str(s) for s in skipped[:3])
-        raise IndexProblem(f"No clip in {library} can be read ({len(skipped)} file(s)): {reasons}")
+        raise SceneError(f"No clip in {library} can be read ({len(skipped)} file(s)): {reasons}")
     return files, skipped
 
 
@@ -231,7 +205,7 @@ class BuildJob:
                                   progress=lambda done, total, clip: self.queue.put(("progress", done, total, clip)))
             self.queue.put(("done", report))
         except Exception as e:
-            self.queue.put(("error", f"{type(e).__name__}: {e}" if not isinstance(e, LibraryError) else str(e)))
+            self.queue.put(("error", describe(e)))
         finally:
             if index is not None:
                 index.close()
@@ -289,7 +263,7 @@ def _poll_job():
         wm.progress_end()
     _JOB = None
     if finished[0] == "done":
-        head, skipped = report_lines(finished[1])
+        head, skipped = finished[1].headline(), finished[1].skipped_lines()
         if nothing_indexed(finished[1]):
             head = "No clip could be indexed: " + head
         print("Motion Index: " + head + "".join("\n  " + s for s in skipped))
@@ -320,7 +294,7 @@ class MOTIONINDEX_OT_build_index(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        settings = getattr(context.scene, "motion_index", None)
+        settings = settings_of(context)
         if settings is None:
             return False
         if is_building():
@@ -342,9 +316,8 @@ class MOTIONINDEX_OT_build_index(bpy.types.Operator):
             _precheck(library)
             techniques = [make_technique(settings)]
             cache = cache_dir(settings, library)
-        except IndexProblem as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        except Exception as e:
+            return report_error(self, e)
         workers = self.workers or None
         if self.synchronous or (bpy.app.background and not self.threaded):
             return self._run_now(context, settings, library, cache, techniques, workers)
@@ -368,14 +341,13 @@ class MOTIONINDEX_OT_build_index(bpy.types.Operator):
             index = LibraryIndex(library, cache=cache)
             report = index.update(techniques, workers=workers,
                                   progress=lambda d, t, c: wm.progress_update(int(1000 * d / max(t, 1))))
-        except (LibraryError, ValueError, OSError) as e:
-            self.report({"ERROR"}, f"Build failed: {e}")
-            return {"CANCELLED"}
+        except Exception as e:
+            return report_error(self, e, "Build failed: ")
         finally:
             wm.progress_end()
             if index is not None:
                 index.close()
-        head, skipped = report_lines(report)
+        head, skipped = report.headline(), report.skipped_lines()
         _finish(settings, context.scene, head, len(report.skipped))
         if nothing_indexed(report):
             self.report({"ERROR"}, "No clip could be indexed: " + "; ".join(skipped) if skipped else
@@ -416,16 +388,15 @@ class MOTIONINDEX_OT_refresh_index(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        return getattr(context.scene, "motion_index", None) is not None
+        return settings_of(context) is not None
 
     def execute(self, context):
         settings = context.scene.motion_index
         forget_indexes()
         try:
             state = index_state(settings)
-        except IndexProblem as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        except Exception as e:
+            return report_error(self, e)
         refresh_state(context.scene, settings)
         self.report({"INFO"}, f"{state['clips']} clip(s) indexed, {state['frames']} frames, "
                               f"{state['changed']} changed since")

@@ -12,6 +12,8 @@ import numpy as np
 from mathutils import Matrix
 
 from ..io_amc import AcclaimError, Rest
+from ..io_amc.errors import ParameterError
+from .state import SceneError
 from ..io_amc.bone_convention import ROOT, BlenderRest, convention_k, parse, prepare_clip  # noqa: F401
 from ..io_amc.clip import CMU_FPS, Clip
 from ..io_amc.rotations import euler_matrix, make_continuous, matrix_to_quat, quat_conjugate, quat_multiply
@@ -178,10 +180,10 @@ def build_import(context, skeleton, parsed, *, scale=None, frame_start=1, fps=No
     """Build from :func:`parse` output; rolls back on failure (its own ``created`` unless given)."""
     rest = parsed[0][0].rest if parsed else Rest(skeleton)
     if rotation_mode not in ('QUATERNION', 'EULER'):
-        raise ValueError(f"rotation mode must be QUATERNION or EULER, not {rotation_mode!r}")
+        raise ParameterError(f"rotation mode must be QUATERNION or EULER, not {rotation_mode!r}")
     if armature is not None:
         if not _layout_matches(armature, rest):
-            raise ValueError(f"armature {armature.name!r} does not have the bones of skeleton "
+            raise SceneError(f"armature {armature.name!r} does not have the bones of skeleton "
                              f"{skeleton.subject!r}")
         scale = armature.data.get("motion_index_scale", scale)
         root_mode = armature.pose.bones[ROOT].rotation_mode
@@ -276,7 +278,7 @@ def clip_from_action(action, armature_obj, skeleton, frame_start=None, frame_end
             cols = ["XYZ".index(a) for a in mode]
             r_mat = euler_matrix(e[:, cols], mode)
         else:
-            raise ValueError(f"bone {name!r}: rotation mode {mode} is not supported")
+            raise SceneError(f"bone {name!r}: rotation mode {mode} is not supported")
         if r_mat is None:
             qk = matrix_to_quat(k)[None]
             rotations[:, j] = quat_multiply(quat_multiply(quat_conjugate(qk), r), qk)

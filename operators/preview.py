@@ -13,19 +13,12 @@ import bpy
 import numpy as np
 
 from . import root_motion
-from .results_nla import ResultOperator, ResultsError, result_track
-
-
-class PreviewError(Exception):
-    """Why a preview cannot start (one clear sentence)."""
+from .results_shared import ResultOperator, result_track
+from .state import report_error, settings_of
 
 
 def _can_play(context):
     return not bpy.app.background and getattr(context, "screen", None) is not None
-
-
-def is_previewing(settings):
-    return bool(settings.preview_state)
 
 
 def save_state(context, settings, obj):
@@ -102,10 +95,7 @@ def align_to_query(settings, obj, strip):
 
 def start_preview(context, settings, index, play=True):
     """Solo result ``index``'s track, set the preview range to its strip and (with a window) play."""
-    try:
-        obj, track, strip = result_track(settings, index)
-    except ResultsError as e:
-        raise PreviewError(str(e)) from None
+    obj, track, strip = result_track(settings, index)
     if not settings.preview_state:
         save_state(context, settings, obj)
     adt = obj.animation_data
@@ -154,9 +144,8 @@ class MOTIONINDEX_OT_preview(ResultOperator, bpy.types.Operator):
             return {"CANCELLED"}
         try:
             _, _, strip, playing = start_preview(context, settings, index)
-        except PreviewError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        except Exception as e:
+            return report_error(self, e)
         item = settings.results[index]
         if settings.results_index != index:
             settings.lock_updates = True
@@ -177,7 +166,7 @@ class MOTIONINDEX_OT_stop_preview(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        settings = getattr(context.scene, "motion_index", None)
+        settings = settings_of(context)
         if settings is None or not settings.preview_state:
             cls.poll_message_set("No preview is running")
             return False

@@ -11,50 +11,19 @@ import os
 
 import bpy
 
-from ..io_amc import AcclaimError, find_asf
+from ..io_amc import find_asf
 from . import anim_compat as ac
+from . import preview
+from .results_shared import ResultOperator, action_frame
+from .state import USER_ERRORS, SceneError, report_error, settings_of
 
 RESULTS_NAME = "Motion Index Results"
 RESULT_MARK = "motion_index_result"  # custom property on actions imported for results
 RESULTS_MARK = "motion_index_results"  # custom property on the results armature
 
 
-class ResultsError(Exception):
-    """A result that cannot be shown (one clear sentence)."""
-
-
 def _real(path):
     return os.path.normcase(os.path.realpath(path)) if path else ""
-
-
-# ---------------------------------------------------------------- frames
-
-def first_key(action):
-    """The action's first keyed frame (the frame of the clip's first source frame)."""
-    starts = []
-    for fc in ac.fcurves(action):
-        if len(fc.keyframe_points):
-            starts.append(fc.keyframe_points[0].co[0])
-    if starts:
-        return float(min(starts))
-    return float(action.frame_range[0])
-
-
-def frames_per_source(action):
-    """Action frames per source (AMC) frame: frame_rate / source_frame_rate (1 when not resampled)."""
-    rate = float(action.get("frame_rate", 0) or 0)
-    src = float(action.get("source_frame_rate", 0) or 0)
-    return rate / src if rate > 0 and src > 0 else 1.0
-
-
-def action_frame(action, source_frame):
-    """Action frame of a 1-based source file frame."""
-    return first_key(action) + (float(source_frame) - 1.0) * frames_per_source(action)
-
-
-def source_frame(action, frame):
-    """1-based source file frame of an action frame (rounded)."""
-    return int(round(1.0 + (float(frame) - first_key(action)) / frames_per_source(action)))
 
 
 # ---------------------------------------------------------------- importing results
@@ -119,8 +88,8 @@ def import_result_action(context, obj, path):
     before = adt.action if adt else None
     try:
         _, actions = import_clips(context, find_asf(path), [path], armature=obj, fps=fps)
-    except (AcclaimError, ValueError, OSError) as e:
-        raise ResultsError(str(e)) from None
+    except USER_ERRORS as e:
+        raise SceneError(str(e)) from None
     finally:
         _restore_selection(context, active, selected)
     action = actions[0]
@@ -176,7 +145,6 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
     Tracks are stacked so rank 1 is the top track in the NLA editor. Returns (results armature,
     [warning lines]); results whose clip cannot be imported stay in the list without a track
     (their warning says why)."""
-    from . import preview
     preview.stop_preview(context, settings)
     warnings = []
     if not matches:
@@ -184,8 +152,8 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
     else:
         try:
             obj, _ = results_armature(context, settings, matches[0].path)
-        except (AcclaimError, ValueError, OSError) as e:
-            raise ResultsError(f"Cannot import the best result {matches[0].clip}: {e}") from None
+        except USER_ERRORS as e:
+            raise SceneError(f"Cannot import the best result {matches[0].clip}: {e}") from None
     settings.lock_updates = True
     try:
         settings.results.clear()
@@ -210,7 +178,7 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
                 item.classes = ", ".join(labels[m.clip].classes)
             try:
                 placed.append((rank - 1, import_result_action(context, obj, m.path)))
-            except ResultsError as e:
+            except SceneError as e:
                 warnings.append(f"{m.clip}: not placed on the NLA: {e}")
         # rows are looked up again by index: adding to a collection moves its items in memory
         for i, action in reversed(placed):  # each new track goes on top: rank 1 ends up highest
@@ -224,23 +192,8 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
     return obj, warnings
 
 
-def result_track(settings, index):
-    """(results armature, track, strip) of result ``index``; ResultsError when it has none."""
-    if not (0 <= index < len(settings.results)):
-        raise ResultsError(f"No result number {index + 1} (there are {len(settings.results)})")
-    item = settings.results[index]
-    obj = settings.results_object
-    if obj is None or obj.animation_data is None:
-        raise ResultsError("The results armature is gone: search again")
-    track = obj.animation_data.nla_tracks.get(item.track_name) if item.track_name else None
-    if track is None or not len(track.strips):
-        raise ResultsError(f"Result {item.clip} has no NLA track (it could not be imported)")
-    return obj, track, track.strips[0]
-
-
 def forget_results(context, settings, delete_armature=True):
     """Empty the list and remove the results tracks (and the results armature, when ours)."""
-    from . import preview
     preview.stop_preview(context, settings)
     settings.lock_updates = True
     try:
@@ -269,7 +222,7 @@ class MOTIONINDEX_OT_clear_results(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        settings = getattr(context.scene, "motion_index", None)
+        settings = settings_of(context)
         if settings is None or (not len(settings.results) and settings.results_object is None):
             cls.poll_message_set("There are no results")
             return False
@@ -281,34 +234,6 @@ class MOTIONINDEX_OT_clear_results(bpy.types.Operator):
         forget_results(context, settings)
         self.report({"INFO"}, f"Cleared {n} result(s)")
         return {"FINISHED"}
-
-
-class ResultOperator:
-    """What every operator on one result shares: the ``index`` option (-1: the list's active
-    row), a poll that needs results, and the chosen row."""
-
-    index: bpy.props.IntProperty(name="Result", default=-1, description="Result number (-1: the active one)")
-
-    @classmethod
-    def poll(cls, context):
-        settings = getattr(context.scene, "motion_index", None)
-        if settings is None or not len(settings.results):
-            cls.poll_message_set("Search first: there are no results")
-            return False
-        return True
-
-    def chosen(self, settings, default_first=False):
-        """The result row to act on, or None (reported) when there is none."""
-        index = self.index if self.index >= 0 else settings.results_index
-        if index < 0 and default_first and len(settings.results):
-            index = 0
-        if index >= len(settings.results):
-            self.report({"ERROR"}, f"No result number {index + 1} (there are {len(settings.results)})")
-            return None
-        if index < 0:
-            self.report({"ERROR"}, "Choose a result in the list first")
-            return None
-        return index
 
 
 class MOTIONINDEX_OT_import_result(ResultOperator, bpy.types.Operator):
@@ -327,9 +252,8 @@ class MOTIONINDEX_OT_import_result(ResultOperator, bpy.types.Operator):
         item = settings.results[index]
         try:
             obj, actions = import_clips(context, find_asf(item.path), [item.path], name=item.clip)
-        except (AcclaimError, ValueError, OSError) as e:
-            self.report({"ERROR"}, f"Cannot import {item.clip}: {e}")
-            return {"CANCELLED"}
+        except Exception as e:
+            return report_error(self, e, f"Cannot import {item.clip}: ")
         self.report({"INFO"}, f"Imported {item.clip} as {obj.name} with action {actions[0].name}")
         return {"FINISHED"}
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from ..io_amc.rotations import euler_matrix, matrix_to_quat, quat_multiply, quat_to_matrix
 from . import anim_compat as ac
+from .state import SceneError
 
 FORWARD = np.array([0.0, -1.0, 0.0])
 _BONE_PATH = re.compile(r'^pose\.bones\["((?:[^"\\]|\\.)*)"\]')
@@ -89,7 +90,7 @@ def root_pose(obj, action, frames, slot=None):
     frames = np.atleast_1d(np.asarray(frames, dtype=np.float64))
     bone = root_bone(obj)
     if bone is None:
-        raise ValueError(f"armature {obj.name!r} has no bones")
+        raise SceneError(f"armature {obj.name!r} has no bones")
     r_rest, head = _rest(obj, bone)
     loc, quat, euler = _curves(action, bone, slot)
     positions = head + _sample(loc, frames, (0.0, 0.0, 0.0)) @ r_rest.T

@@ -13,17 +13,14 @@ import numpy as np
 
 from ..indexers.base import Query
 from ..indexers.library.cache import CATALOGUE
-from ..indexers.library.index import LibraryError
 from ..indexers.motion_data import INDEX_FPS, motion_data
 from ..io_amc import AcclaimError, find_asf, read_asf
 from . import anim_compat as ac
 from . import build_index, results_nla, root_motion
+from .results_shared import source_frame
+from .state import SceneError, report_error, settings_of
 
 _SKELETONS = {}  # asf path -> (mtime_ns, Skeleton)
-
-
-class QueryError(Exception):
-    """Why a query cannot be made (one clear sentence)."""
 
 
 def skeleton_for(obj, action):
@@ -36,18 +33,15 @@ def skeleton_for(obj, action):
         except AcclaimError:
             path = None
     if not path:
-        raise QueryError(f"Armature {obj.name!r} was not imported from an ASF skeleton "
+        raise SceneError(f"Armature {obj.name!r} was not imported from an ASF skeleton "
                          "(File > Import > Acclaim): its bones cannot be read as CMU joints")
     try:
         mtime = os.stat(path).st_mtime_ns
     except OSError:
-        raise QueryError(f"The skeleton file of {obj.name!r} is missing: {path}") from None
+        raise SceneError(f"The skeleton file of {obj.name!r} is missing: {path}") from None
     cached = _SKELETONS.get(path)
     if cached is None or cached[0] != mtime:
-        try:
-            cached = (mtime, read_asf(path))
-        except AcclaimError as e:
-            raise QueryError(str(e)) from None
+        cached = (mtime, read_asf(path))
         _SKELETONS[path] = cached
     return cached[1]
 
@@ -55,7 +49,7 @@ def skeleton_for(obj, action):
 def active_armature(context):
     obj = context.active_object
     if obj is None or obj.type != "ARMATURE":
-        raise QueryError("Make an imported armature active (the query is taken from it)")
+        raise SceneError("Make an imported armature active (the query is taken from it)")
     return obj
 
 
@@ -96,40 +90,37 @@ def armature_query(context, settings, index):
     if settings.query_source == "STRIP":
         found = selected_strip(obj)
         if found is None:
-            raise QueryError(f"Select an NLA strip of {obj.name!r} (or choose Query: Active action)")
+            raise SceneError(f"Select an NLA strip of {obj.name!r} (or choose Query: Active action)")
         track, strip = found
         action, slot = strip.action, strip.action_slot
         if action is None:
-            raise QueryError(f"Strip {strip.name!r} has no action")
+            raise SceneError(f"Strip {strip.name!r} has no action")
         a0, a1, frame = strip.action_frame_start, strip.action_frame_end, strip.frame_start
         where = f"strip {strip.name!r}"
     else:
         adt = obj.animation_data
         action = adt.action if adt else None
         if action is None:
-            raise QueryError(f"{obj.name!r} has no active action (or choose Query: Selected strip)")
+            raise SceneError(f"{obj.name!r} has no active action (or choose Query: Selected strip)")
         slot = adt.action_slot
         a0, a1 = action.frame_range
         frame = a0
         where = f"action {action.name!r}"
     skeleton = skeleton_for(obj, action)
     if not animated_cmu_bones(action, skeleton, slot):
-        raise QueryError(f"Action {action.name!r} animates none of the CMU bones of {obj.name!r} "
+        raise SceneError(f"Action {action.name!r} animates none of the CMU bones of {obj.name!r} "
                          "(nothing to compare)")
     a0, a1 = int(round(a0)), int(round(a1))
     if a1 - a0 < 2:
-        raise QueryError(f"The {where} is too short to search ({a1 - a0 + 1} frames)")
+        raise SceneError(f"The {where} is too short to search ({a1 - a0 + 1} frames)")
     from .importer import clip_from_action
-    try:
-        # an action keyed by hand has no frame_rate property: it plays at the scene's rate
-        render = context.scene.render
-        fps = float(action.get("frame_rate") or render.fps / render.fps_base)
-        clip = clip_from_action(action, obj, skeleton, a0, a1, fps=fps)
-    except ValueError as e:
-        raise QueryError(f"Cannot read {where}: {e}") from None
+    # an action keyed by hand has no frame_rate property: it plays at the scene's rate
+    render = context.scene.render
+    fps = float(action.get("frame_rate") or render.fps / render.fps_base)
+    clip = clip_from_action(action, obj, skeleton, a0, a1, fps=fps)
     data = motion_data(clip, INDEX_FPS)
     own = library_clip_of(index, action)
-    s0, s1 = results_nla.source_frame(action, a0), results_nla.source_frame(action, a1)
+    s0, s1 = source_frame(action, a0), source_frame(action, a1)
     query = Query(data, clip=own, start=s0, end=s1, label=f"{obj.name}: {where} frames {a0}-{a1}")
     pos, yaw = root_motion.root_pose(obj, action, [a0], slot)
     mw = np.array(obj.matrix_world, dtype=np.float64)
@@ -142,12 +133,9 @@ def armature_query(context, settings, index):
 def clip_query(settings, index):
     clip = settings.query_clip.strip()
     if not clip:
-        raise QueryError("Type a library clip id (e.g. 35_01) for Query: Library clip")
-    try:
-        end = settings.query_end or _frames(index, clip)
-        query = index.query(f"{clip}:{settings.query_start}-{end}")
-    except (LibraryError, AcclaimError, ValueError) as e:
-        raise QueryError(str(e)) from None
+        raise SceneError("Type a library clip id (e.g. 35_01) for Query: Library clip")
+    end = settings.query_end or _frames(index, clip)
+    query = index.query(f"{clip}:{settings.query_start}-{end}")
     return query, {"frame": bpy.context.scene.frame_start, "root": None, "heading": 0.0, "object": None}
 
 
@@ -161,19 +149,13 @@ def _frames(index, clip):
 
 
 def run_search(context, settings):
-    """Search and place the results; returns (matches, info, warnings). Raises QueryError."""
+    """Search and place the results; returns (matches, info, warnings). Raises the error family."""
     if build_index.is_building():
-        raise QueryError("The index is being built: wait for it or cancel it")
-    try:
-        index = build_index.open_index(settings)
-    except build_index.IndexProblem as e:
-        raise QueryError(str(e)) from None
+        raise SceneError("The index is being built: wait for it or cancel it")
+    index = build_index.open_index(settings)
     name = settings.technique
-    try:
-        tech = build_index.make_technique(settings)
-    except build_index.IndexProblem as e:
-        raise QueryError(str(e)) from None
-    no_index = QueryError(f"No {name} index of {index.library} yet: press Build Index first")
+    tech = build_index.make_technique(settings)
+    no_index = SceneError(f"No {name} index of {index.library} yet: press Build Index first")
     if not os.path.isfile(os.path.join(index.cache_dir, CATALOGUE)):
         raise no_index  # checked first so a search never creates an empty cache
     entries = index.entries(tech, update=False)
@@ -186,12 +168,7 @@ def run_search(context, settings):
     joints = None if settings.body_part == "all" else settings.body_part
     exclude = query.clip if (query.clip and not settings.include_self) else ""
     top = settings.top_k + (1 if exclude else 0)
-    try:
-        matches = index.search(query, tech, top=top, joints=joints, entries=entries)
-    except (LibraryError, ValueError) as e:
-        raise QueryError(f"Search failed: {e}") from None
-    except Exception as e:  # a technique's own failure: say which, change nothing
-        raise QueryError(f"Search failed in technique {name}: {type(e).__name__}: {e}") from None
+    matches = index.search(query, tech, top=top, joints=joints, entries=entries)
     matches = [m for m in matches if m.clip != exclude][:settings.top_k]
     # a technique without a whole-clip mode still localises: show whole clips when asked
     whole = settings.mode == "WHOLE" and not build_index.mode_params(name, settings.mode)
@@ -200,11 +177,8 @@ def run_search(context, settings):
         settings.query_root = [float(v) for v in info["root"]]
         settings.query_heading = info["heading"]
     settings.query_frame = info["frame"]
-    try:
-        obj, warnings = results_nla.populate(context, settings, matches, info["frame"], whole=whole,
-                                             labels=index.labels)
-    except results_nla.ResultsError as e:
-        raise QueryError(str(e)) from None
+    obj, warnings = results_nla.populate(context, settings, matches, info["frame"], whole=whole,
+                                         labels=index.labels)
     settings.results_query = query.label
     settings.results_technique = name
     settings.results_higher_is_better = bool(getattr(tech, "higher_is_better", False))
@@ -222,7 +196,7 @@ class MOTIONINDEX_OT_search(bpy.types.Operator):
 
     @classmethod
     def poll(cls, context):
-        settings = getattr(context.scene, "motion_index", None)
+        settings = settings_of(context)
         if settings is None:
             return False
         if build_index.is_building():
@@ -240,9 +214,8 @@ class MOTIONINDEX_OT_search(bpy.types.Operator):
         t0 = time.perf_counter()
         try:
             matches, info, warnings = run_search(context, settings)
-        except QueryError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        except Exception as e:
+            return report_error(self, e, "Search failed: ")
         for w in warnings:
             self.report({"WARNING"}, w)
         seconds = time.perf_counter() - t0

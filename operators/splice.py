@@ -15,21 +15,20 @@ import bpy
 from ..indexers.body_parts import PARTS
 from . import anim_compat as ac
 from . import root_motion
-from .results_nla import RESULT_MARK, ResultOperator, ResultsError, place_strip, result_track
+from . import preview
+from .results_nla import RESULT_MARK, place_strip
+from .results_shared import ResultOperator, result_track
+from .state import SceneError, report_error
 
 SPLICE_MARK = "motion_index_splice"
-
-
-class SpliceError(Exception):
-    """Why a splice cannot be made (one clear sentence)."""
 
 
 def target_armature(context, settings):
     obj = settings.splice_target or context.active_object
     if obj is None or obj.type != "ARMATURE":
-        raise SpliceError("Choose the armature to splice onto (Target, or make it active)")
+        raise SceneError("Choose the armature to splice onto (Target, or make it active)")
     if obj == settings.results_object:
-        raise SpliceError("The target is the results armature: choose the armature you animate")
+        raise SceneError("The target is the results armature: choose the armature you animate")
     return obj
 
 
@@ -37,7 +36,7 @@ def part_bones(part):
     if part in (None, "", "all"):
         return None
     if part not in PARTS:
-        raise SpliceError(f"Unknown body part {part!r}; parts: {', '.join(PARTS)}")
+        raise SceneError(f"Unknown body part {part!r}; parts: {', '.join(PARTS)}")
     return set(PARTS[part])
 
 
@@ -61,7 +60,7 @@ def derived_action(source, part, name):
                 kept += 1
     if not kept:
         bpy.data.actions.remove(action)
-        raise SpliceError(f"{source.name!r} has no channels for the {part} bones")
+        raise SceneError(f"{source.name!r} has no channels for the {part} bones")
     return action
 
 
@@ -131,18 +130,15 @@ def push_down(obj):
 
 
 def splice(context, settings, index, frame=None):
-    """Do the splice; returns (track, strip, sentence). Raises SpliceError before changing anything."""
-    try:
-        _, _, source_strip = result_track(settings, index)
-    except ResultsError as e:
-        raise SpliceError(str(e)) from None
+    """Do the splice; returns (track, strip, sentence). Raises SceneError before changing anything."""
+    _, _, source_strip = result_track(settings, index)
     item = settings.results[index]
     target = target_armature(context, settings)
     source = source_strip.action
     bones = {root_motion.bone_of(fc.data_path) for fc in ac.fcurves(source)}
     bones.discard(None)
     if not bones & set(target.data.bones.keys()):
-        raise SpliceError(f"{target.name!r} has none of the bones {source.name!r} animates")
+        raise SceneError(f"{target.name!r} has none of the bones {source.name!r} animates")
     part = settings.splice_part
     part_bones(part)  # validate before changing anything
     frame = context.scene.frame_current if frame is None else frame
@@ -197,7 +193,6 @@ class MOTIONINDEX_OT_splice(ResultOperator, bpy.types.Operator):
         return True
 
     def execute(self, context):
-        from . import preview
         settings = context.scene.motion_index
         index = self.chosen(settings)
         if index is None:
@@ -205,9 +200,8 @@ class MOTIONINDEX_OT_splice(ResultOperator, bpy.types.Operator):
         preview.stop_preview(context, settings)
         try:
             _, _, sentence = splice(context, settings, index)
-        except SpliceError as e:
-            self.report({"ERROR"}, str(e))
-            return {"CANCELLED"}
+        except Exception as e:
+            return report_error(self, e)
         self.report({"INFO"}, sentence)
         return {"FINISHED"}
 

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from motion_index.indexers import technique
-from motion_index.indexers.base import Match, Query, Technique, register
+from motion_index.indexers.base import Match, Query, Technique
+from motion_index.indexers.registry import register
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.fusion import competition_ranks
 from motion_index.indexers.library.index import LibraryIndex

@@ -8,7 +8,7 @@ import pytest
 
 bpy = pytest.importorskip("bpy")
 
-from motion_index.io_amc import load_clip, read_asf  # noqa: E402
+from motion_index.io_amc import MotionIndexError, load_clip, read_asf  # noqa: E402
 from motion_index.io_amc.rotations import matrix_to_quat, quat_angle  # noqa: E402
 from motion_index.io_amc.skeleton import Y_UP_TO_Z_UP as G  # noqa: E402
 from motion_index.operators import anim_compat as ac  # noqa: E402
@@ -238,7 +238,7 @@ def test_existing_armature_gets_only_actions(amc_path, empty):
     assert np.abs(got - reference_heads(clip, clip.positions())[29]).max() < 0.1 * MM
     other, _ = importer.import_clips(bpy.context, amc_path("16_15").parent / "16.asf", [])
     other.data.bones  # a 16 armature has the same layout: accepted
-    with pytest.raises(ValueError):
+    with pytest.raises(MotionIndexError, match="does not have the bones"):
         bad = bpy.data.objects.new("not an armature", None)
         importer.import_clips(bpy.context, asf, [amc_path("35_01")], armature=bad)
 

@@ -5,7 +5,7 @@ import io
 import numpy as np
 import pytest
 
-from motion_index.indexers.base import Query, technique
+from motion_index.indexers import Query, technique
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.motion_data import motion_data
 from motion_index.indexers.segmentation.pca_svd import (first_boundary, information_match, pca_svd_boundaries,

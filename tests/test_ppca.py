@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from motion_index.indexers.base import Query, technique
+from motion_index.indexers import Query, technique
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.motion_data import motion_data
 from motion_index.indexers.segmentation.ppca import mahalanobis_curve, ppca_boundaries, valley_peak

@@ -7,7 +7,8 @@ import os
 
 import numpy as np
 
-from motion_index.indexers.base import Match, Technique, register
+from motion_index.indexers.base import Match, Technique
+from motion_index.indexers.registry import register
 
 MODULE = "motion_index_test_toy"
 

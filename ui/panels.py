@@ -7,13 +7,10 @@ The same draw functions serve both editors.
 
 import bpy
 
-from . import properties
+from ..operators import state
+from ..operators.state import settings_of as _settings
 
 CATEGORY = "Motion Index"
-
-
-def _settings(context):
-    return getattr(context.scene, "motion_index", None)
 
 
 def draw_progress(layout, factor, text):
@@ -34,7 +31,7 @@ def draw_library(layout, context):
     layout.use_property_decorate = False
     layout.prop(settings, "library_path")
     layout.prop(settings, "technique")
-    keys = properties.param_keys(settings.technique)
+    keys = state.param_keys(settings.technique)
     group = getattr(settings, "params_" + settings.technique, None)
     if keys and group is not None:
         box = layout.box()

@@ -11,6 +11,9 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 from bpy.types import PropertyGroup
 
+from ..operators import state
+from ..operators.state import PARAM_GROUPS, settings_of
+
 TECHNIQUE_ITEMS = [
     ("features", "Relational features", "Mueller-style boolean features with subsequence matching (fast)"),
     ("dtw_3d", "DTW 3-D points", "Dynamic time warping on joint point clouds (aligned, localises)"),
@@ -62,7 +65,7 @@ def _result_selected(self, context):
     from ..operators import preview
     try:
         preview.start_preview(context, self, self.results_index)
-    except preview.PreviewError as e:
+    except state.USER_ERRORS as e:
         print(f"Motion Index: preview: {e}")
 
 
@@ -82,12 +85,9 @@ class MotionIndexResult(PropertyGroup):
     track_name: StringProperty(name="Track", description="Its NLA track on the results armature")
 
 
-_PARAM_GROUPS = {}  # technique name -> generated PropertyGroup class
-
-
 def _param_changed(self, context):
     """A technique parameter changed: the index state is that of the new parameters."""
-    settings = getattr(context.scene, "motion_index", None)
+    settings = settings_of(context)
     if settings is not None:
         _technique_changed(settings, context)
 
@@ -133,21 +133,6 @@ def make_param_groups():
                                                                       "technique": name})
         groups[name] = cls
     return groups
-
-
-def technique_params(settings, name=None):
-    """The parameter values set in the panel for a technique, as keyword arguments."""
-    name = name or settings.technique
-    group = getattr(settings, "params_" + name, None)
-    cls = _PARAM_GROUPS.get(name)
-    if group is None or cls is None:
-        return {}
-    return {key: getattr(group, key) for key in cls.__annotations__}
-
-
-def param_keys(name):
-    cls = _PARAM_GROUPS.get(name)
-    return list(cls.__annotations__) if cls else []
 
 
 def _technique_changed(self, context):
@@ -230,13 +215,13 @@ class MotionIndexSettings(PropertyGroup):
 
 
 def classes():
-    return [MotionIndexResult] + list(_PARAM_GROUPS.values()) + [MotionIndexSettings]
+    return [MotionIndexResult] + list(PARAM_GROUPS.values()) + [MotionIndexSettings]
 
 
 def register():
-    _PARAM_GROUPS.clear()
-    _PARAM_GROUPS.update(make_param_groups())
-    for name, cls in _PARAM_GROUPS.items():
+    PARAM_GROUPS.clear()
+    PARAM_GROUPS.update(make_param_groups())
+    for name, cls in PARAM_GROUPS.items():
         MotionIndexSettings.__annotations__["params_" + name] = PointerProperty(type=cls)
     for cls in classes():
         bpy.utils.register_class(cls)
@@ -251,4 +236,4 @@ def unregister():
             bpy.utils.unregister_class(cls)
     for key in [k for k in MotionIndexSettings.__annotations__ if k.startswith("params_")]:
         del MotionIndexSettings.__annotations__[key]
-    _PARAM_GROUPS.clear()
+    PARAM_GROUPS.clear()

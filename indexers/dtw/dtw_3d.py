@@ -22,7 +22,7 @@ mirror=False`` is the thesis's whole-clip DTW.
 
 import numpy as np
 
-from ..base import register
+from ..registry import register
 from .technique import DTWTechnique
 from .dtw_quat import mirror_names
 from . import local_costs as lc

@@ -18,7 +18,7 @@ With ``weighting="motion"`` (default) the query frames are weighted by how much 
 
 import numpy as np
 
-from ..base import register
+from ..registry import register
 from .technique import DTWTechnique
 from . import local_costs as lc
 from ...io_amc.errors import ParameterError

@@ -59,15 +59,22 @@ class BuildReport:
     reset_reason: str | None = None
     seconds: float = 0.0
 
-    def summary(self):
-        lines = [f"{self.clips} clips, techniques: {', '.join(self.techniques)}",
-                 f"indexed {len(self.computed)} clip(s), reused {self.reused} cached (clip, technique) "
-                 f"pair(s), removed {len(self.removed)}, skipped {len(self.skipped)}, "
-                 f"{self.seconds:.2f} s" + (" (cancelled)" if self.cancelled else "")]
+    def headline(self):
+        """One line: what the build did (the panel's message, the first line of the summary)."""
+        head = (f"{self.clips} clips, techniques: {', '.join(self.techniques)}: indexed {len(self.computed)} "
+                f"clip(s), reused {self.reused} cached (clip, technique) pair(s), removed {len(self.removed)}, "
+                f"skipped {len(self.skipped)}, {self.seconds:.2f} s")
+        if self.cancelled:
+            head += " (cancelled: the clips done so far are kept)"
         if self.reset_reason:
-            lines.append(f"cache rebuilt: {self.reset_reason}")
-        lines += [f"  skipped {s}" for s in self.skipped]
-        return "\n".join(lines)
+            head += f"; cache rebuilt: {self.reset_reason}"
+        return head
+
+    def skipped_lines(self):
+        return [f"skipped {s}" for s in self.skipped]
+
+    def summary(self):
+        return "\n".join([self.headline()] + ["  " + line for line in self.skipped_lines()])
 
 
 def default_cache_dir(library):

@@ -22,7 +22,8 @@ import operator
 
 import numpy as np
 
-from ..base import Match, Technique, register
+from ..base import Match, Technique
+from ..registry import register
 from ..entries import frame_range
 from .inverted import FSegmentIndex, segment
 from . import feature_sets as relational

@@ -18,7 +18,7 @@ seconds (k = 2 s, l = 0.5 s, i0 = 2.5 s).
 
 import numpy as np
 
-from ..base import register
+from ..registry import register
 from .common import (SegmentTechnique, combined_information, live_columns, own_residual, prefix_scatters,
                        projection_residual, reduced_dimension, scale_frames)
 from ...io_amc.errors import ParameterError

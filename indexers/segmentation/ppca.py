@@ -14,7 +14,7 @@ in the library: k = T = 38, Delta = 3).
 
 import numpy as np
 
-from ..base import register
+from ..registry import register
 from .common import SegmentTechnique, combined_information, live_columns, ppca_mahalanobis, scale_frames
 from .pca_svd import initial_rank, information_match
 from ...io_amc.errors import ParameterError

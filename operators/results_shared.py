@@ -1,0 +1,80 @@
+"""What the results list, preview and splice share: frames between an action and its source
+file, the NLA track of a result row, and the base of every operator on one result."""
+
+import bpy
+
+from . import anim_compat as ac
+from .state import SceneError, settings_of
+
+
+def first_key(action):
+    """The action's first keyed frame (the frame of the clip's first source frame)."""
+    starts = []
+    for fc in ac.fcurves(action):
+        if len(fc.keyframe_points):
+            starts.append(fc.keyframe_points[0].co[0])
+    if starts:
+        return float(min(starts))
+    return float(action.frame_range[0])
+
+
+def frames_per_source(action):
+    """Action frames per source (AMC) frame: frame_rate / source_frame_rate (1 when not resampled)."""
+    rate = float(action.get("frame_rate", 0) or 0)
+    src = float(action.get("source_frame_rate", 0) or 0)
+    return rate / src if rate > 0 and src > 0 else 1.0
+
+
+def action_frame(action, source_frame):
+    """Action frame of a 1-based source file frame."""
+    return first_key(action) + (float(source_frame) - 1.0) * frames_per_source(action)
+
+
+def source_frame(action, frame):
+    """1-based source file frame of an action frame (rounded)."""
+    return int(round(1.0 + (float(frame) - first_key(action)) / frames_per_source(action)))
+
+
+
+# ---------------------------------------------------------------- result rows
+
+def result_track(settings, index):
+    """(results armature, track, strip) of result ``index``; SceneError when it has none."""
+    if not (0 <= index < len(settings.results)):
+        raise SceneError(f"No result number {index + 1} (there are {len(settings.results)})")
+    item = settings.results[index]
+    obj = settings.results_object
+    if obj is None or obj.animation_data is None:
+        raise SceneError("The results armature is gone: search again")
+    track = obj.animation_data.nla_tracks.get(item.track_name) if item.track_name else None
+    if track is None or not len(track.strips):
+        raise SceneError(f"Result {item.clip} has no NLA track (it could not be imported)")
+    return obj, track, track.strips[0]
+
+
+class ResultOperator:
+    """What every operator on one result shares: the ``index`` option (-1: the list's active
+    row), a poll that needs results, and the chosen row."""
+
+    index: bpy.props.IntProperty(name="Result", default=-1, description="Result number (-1: the active one)")
+
+    @classmethod
+    def poll(cls, context):
+        settings = settings_of(context)
+        if settings is None or not len(settings.results):
+            cls.poll_message_set("Search first: there are no results")
+            return False
+        return True
+
+    def chosen(self, settings, default_first=False):
+        """The result row to act on, or None (reported) when there is none."""
+        index = self.index if self.index >= 0 else settings.results_index
+        if index < 0 and default_first and len(settings.results):
+            index = 0
+        if index >= len(settings.results):
+            self.report({"ERROR"}, f"No result number {index + 1} (there are {len(settings.results)})")
+            return None
+        if index < 0:
+            self.report({"ERROR"}, "Choose a result in the list first")
+            return None
+        return index

@@ -92,9 +92,9 @@ def main(argv=None):
         for mode in ("exact", "fuzzy", "ranked"):
             t = technique("features", feature_set=set_name, mode=mode)
             t0 = time.perf_counter()
-            t.prepare(entries)
+            prepared = t.prepare(entries)
             build = time.perf_counter() - t0
-            times[mode], res = best_time(lambda: t.search(walk, entries, top=10), args.repeat)
+            times[mode], res = best_time(lambda: t.search(walk, prepared, top=10), args.repeat)
             extra = ""
             if mode == "ranked":
                 plain, ref = best_time(lambda: t._search_plain(walk, entries, 10), 1)
@@ -105,10 +105,10 @@ def main(argv=None):
               f"{times['fuzzy'] / times['exact']:.1f}x")
         for weighting in ("segments", "frames"):
             t = technique("features", feature_set=set_name, weighting=weighting)
-            t.prepare(entries)
+            prepared = t.prepare(entries)
             fast, slow, ok = [], [], 0
             for query in randoms:
-                f, res = best_time(lambda: t.search(query, entries, top=10), args.repeat)
+                f, res = best_time(lambda: t.search(query, prepared, top=10), args.repeat)
                 p, ref = best_time(lambda: t._search_plain(query, entries, 10), 1)
                 fast.append(f)
                 slow.append(p)

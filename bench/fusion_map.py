@@ -111,8 +111,8 @@ def with_feedback(entries, clips, queries, **params):
     """``technique("fusion", **params)`` searched in full for every query; its seed queries are
     cut from the clips already in memory (as the library would read them from their files)."""
     fusion = technique("fusion", **params)
-    fusion.seed_data = lambda entry, start, end, fps: motion_data(clips[entry.clip], fps, start, end)
-    return [fusion.search(Query(d, qc, label=cls), entries, top=None) for _, qc, cls, d in queries]
+    prepared = fusion.prepare(entries, motion=lambda entry, start, end, fps: motion_data(clips[entry.clip], fps, start, end))
+    return [fusion.search(Query(d, qc, label=cls), prepared, top=None) for _, qc, cls, d in queries]
 
 
 def main(argv=None):

@@ -152,17 +152,15 @@ def run_technique(name, frames, nq, check, params=None):
         build += time.perf_counter() - t0
         entries.append(Entry(md.name, "", feats, md.frame_map, len(md.frame_map)))
         nframes += len(md.frame_map)
-    if hasattr(tech, "seed_data"):  # fusion's feedback query: the copy made again, not read from a file
-        tech.seed_data = lambda entry, start, end, fps: remake(recipes[entry.clip]).segment(start, end)
     t1 = time.perf_counter()
-    if hasattr(tech, "prepare"):
-        tech.prepare(entries)
+    # the motion source (fusion's feedback query): the copy made again, not read from a file
+    prepared = tech.prepare(entries, motion=lambda entry, start, end, fps: remake(recipes[entry.clip]).segment(start, end))
     prep = time.perf_counter() - t1
     qs = queries(sources, nq)
     times, exact, tops = [], None, []
     for k, q in enumerate(qs):
         t = time.perf_counter()
-        res = tech.search(Query(q, q.name), entries, top=10)
+        res = tech.search(Query(q, q.name), prepared, top=10)
         times.append(time.perf_counter() - t)
         tops.append([(m.clip, round(float(m.score), 6)) for m in res])
         if check and k == 0 and hasattr(tech, "_search_plain"):

@@ -226,7 +226,7 @@ def scale_run(name, frames, queries, noise, seed=0):
                 break
         copy += 1
     t0 = time.perf_counter()
-    t.prepare(entries)
+    prepared = t.prepare(entries)
     prep = time.perf_counter() - t0
     long = [m for m in sources if m.frame_count > QUERY_ROWS + 10]
     times, first = [], None
@@ -235,7 +235,7 @@ def scale_run(name, frames, queries, noise, seed=0):
         s = int(rng.integers(0, md.frame_count - QUERY_ROWS))
         q = Query(md.segment(int(md.frame_map[s]), int(md.frame_map[s + QUERY_ROWS - 1])), md.name)
         t0 = time.perf_counter()
-        res = t.search(q, entries, top=10)
+        res = t.search(q, prepared, top=10)
         times.append(time.perf_counter() - t0)
         first = first or (q, res)
     q, res = first

@@ -37,10 +37,38 @@ class Query:
     label: str = ""
 
 
+@dataclass(eq=False)
+class Prepared:
+    """A technique's view of a library, made once by :meth:`Technique.prepare` and given to every
+    search while the entries stay the same.
+
+    ``entries`` (the clips), ``joints`` (the body part it was made for), ``state`` (the technique's
+    own query-independent structure: DTW blocks, F-segment lists, stacked PCA segments, the members'
+    views), ``motion`` (``motion(entry, start, end, fps)`` -> :class:`MotionData` of frames of a
+    library clip, given by the library; None where there is none) and ``key`` (technique, parameters
+    and joints it fits)."""
+
+    key: tuple
+    entries: list
+    joints: object = None
+    state: object = None
+    motion: object = None
+
+
+def entries_of(source):
+    """The entries of a :class:`Prepared` or of a plain list (None: none)."""
+    return source.entries if isinstance(source, Prepared) else list(source or [])
+
+
 class Technique:
     """Base class. Subclasses set ``name``, ``defaults`` (the thesis's values), ``threshold``
     (the one global match threshold), ``localises``; and implement ``features`` (per clip,
-    arrays only, cached by the library index) and ``search``."""
+    arrays only, cached by the library index) and ``search``.
+
+    The contract: ``features(data)`` per clip; ``prepare(entries, joints, motion)`` once per
+    library (it calls ``build_state``); ``search(query, prepared, top, joints)`` per query, where
+    ``prepared`` is what ``prepare`` returned (a plain list of entries is prepared on the spot).
+    A technique keeps no per-library or per-search state on itself."""
 
     name = "base"
     title = ""
@@ -68,9 +96,36 @@ class Technique:
         """Per-clip arrays to store: ``{name: ndarray}`` from :class:`MotionData`."""
         raise NotImplementedError
 
-    def search(self, query, entries, top=10, joints=None):
-        """Ranked :class:`Match` list for ``query`` over ``entries`` (each has ``.clip``,
-        ``.path``, ``.features`` dict and ``.frame_map``), best first."""
+    state_depends_on_joints = False  # whether build_state's result differs between body parts
+
+    def prepare_key(self, joints=None):
+        """What a :class:`Prepared` must match to serve a search: technique, parameters, joints."""
+        part = repr(joints) if self.state_depends_on_joints else None
+        return (self.name, repr(sorted(self.params.items(), key=lambda kv: kv[0])), part)
+
+    def prepare(self, entries, joints=None, motion=None):
+        """A :class:`Prepared` for searching ``entries`` (each has ``.clip``, ``.path``,
+        ``.features`` and ``.frame_map``) with ``joints``."""
+        entries = list(entries)
+        state = self.build_state(entries, joints) if entries else None
+        return Prepared(self.prepare_key(joints), entries, joints, state, motion)
+
+    def build_state(self, entries, joints):
+        """The query-independent structure searches over ``entries`` share (None: nothing)."""
+        return None
+
+    def prepared(self, source, joints=None):
+        """``source`` as a :class:`Prepared` that fits this technique and ``joints``: itself when it
+        does, else prepared now (from a plain list of entries, or one made for other joints)."""
+        if isinstance(source, Prepared):
+            if source.key == self.prepare_key(joints):
+                return source
+            return self.prepare(source.entries, joints, source.motion)
+        return self.prepare(entries_of(source), joints)
+
+    def search(self, query, prepared, top=10, joints=None):
+        """Ranked :class:`Match` list for ``query`` over ``prepared`` (see :meth:`prepare`; a
+        list of entries also works), best first; ``top=None`` ranks every clip."""
         raise NotImplementedError
 
     def joint_indices(self, data, joints):

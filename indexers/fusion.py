@@ -32,12 +32,11 @@ The library index stores no features of its own for fusion: it builds and caches
 
 import numpy as np
 
-from ..io_amc.clip import load_clip
-from .base import Match, Query, Technique
-from .registry import TECHNIQUES, load_all, register
+from ..io_amc.errors import MotionIndexError, ParameterError
+from .base import Match, Prepared, Query, Technique
 from .entries import frame_range
-from .motion_data import INDEX_FPS, motion_data
-from ..io_amc.errors import ParameterError
+from .motion_data import INDEX_FPS
+from .registry import TECHNIQUES, load_all, register
 
 DEFAULT_MEMBERS = "features,dtw_quat,dtw_3d"
 
@@ -86,7 +85,6 @@ class Fusion(Technique):
         if not float(self.params["feedback_weight"]) >= 0 or not float(self.params["feedback_seconds"]) > 0:
             raise ParameterError("fusion: feedback_weight must be >= 0 and feedback_seconds > 0")
         self.members = [TECHNIQUES[n]() for n in names]
-        self._views = None
 
     def stored_techniques(self):
         return list(self.members)
@@ -98,66 +96,60 @@ class Fusion(Technique):
         """``{member name: member features}`` (kept in memory; the cache stores the members')."""
         return {m.name: m.features(data) for m in self.members}
 
-    def member_entries(self, entries):
-        """One entry list per member, views of the joined entries (kept while ``entries`` is the
-        same list, so the members' own per-list preparation is reused)."""
-        if self._views is not None and self._views[0] is entries:
-            return self._views[1]
-        views = [[_view(e, m.name) for e in entries] for m in self.members]
-        self._views = (entries, views)
-        return views
+    state_depends_on_joints = True
 
-    def prepare(self, entries):
-        """Let the members prepare their views of ``entries`` (DTW packs its blocks)."""
-        for m, v in zip(self.members, self.member_entries(entries)):
-            if hasattr(m, "prepare"):
-                m.prepare(v)
+    def prepare(self, entries, joints=None, motion=None):
+        """The members' own :class:`Prepared` views of the joined ``entries`` (the state); the
+        library's ``motion`` source gives the feedback seeds' frames."""
+        entries = list(entries)
+        members = [m.prepare([_view(e, m.name) for e in entries], joints, motion) for m in self.members]
+        return Prepared(self.prepare_key(joints), entries, joints, members if entries else None, motion)
 
-    def _search_plain(self, query, entries, top, joints):
+    def _search_plain(self, query, prepared, top, joints):
         """The reference: the same fusion of the members' complete rankings, cut to ``top``."""
-        return self._search(query, entries, top, joints, complete=True)
+        return self._search(query, prepared, top, joints, complete=True)
 
-    def search(self, query, entries, top=10, joints=None):
-        return self._search(query, entries, top, joints, complete=False)
+    def search(self, query, prepared, top=10, joints=None):
+        """Fused ranking; feedback seeds need the library's motion source (``prepared.motion``,
+        given by :class:`LibraryIndex`): without one the search is plain rank fusion."""
+        return self._search(query, prepared, top, joints, complete=False)
 
-    def _search(self, query, entries, top, joints, complete):
+    def _search(self, query, prepared, top, joints, complete):
+        p = self.prepared(prepared, joints)
+        entries = p.entries
         if not entries:
             return []
-        views = self.member_entries(entries)
+        views = p.state
         memo = {}
         groups = [(1.0, query)]
-        seeds = int(self.params["feedback"])
+        seeds = int(self.params["feedback"]) if p.motion is not None else 0
         if seeds:  # the best clips other than the query's own (which would repeat the query)
             by_clip = {e.clip: e for e in entries}
             first = self._rank(groups, views, seeds + bool(query.clip), joints, memo, complete)
             for s in [s for s in first if s.clip != query.clip][:seeds]:
-                seed = self._seed_query(query, by_clip[s.clip])
+                seed = self._seed_query(query, by_clip[s.clip], p.motion)
                 if seed is not None:
                     groups.append((float(self.params["feedback_weight"]), seed))
         return self._rank(groups, views, top, joints, memo, complete)
 
-    def _seed_query(self, query, entry):
-        """The middle ``feedback_seconds`` of a top clip (all of it when shorter) as a query that
-        leaves out the same clip as ``query``; None when the clip's file cannot be read."""
+    def _seed_query(self, query, entry, motion):
+        """The middle ``feedback_seconds`` of a top clip (all of it when shorter), from the library's
+        ``motion`` source, as a query that leaves out the same clip as ``query``; None when its
+        motion cannot be had (a file gone or changed since it was indexed)."""
         rows = len(entry.frame_map)
         fps = getattr(query.data, "fps", None) or INDEX_FPS
         n = min(rows, max(1, int(round(float(self.params["feedback_seconds"]) * fps))))
         start, end = frame_range(entry, (rows - n) // 2, (rows - n) // 2 + n - 1)
         try:
-            data = self.seed_data(entry, start, end, fps)
-        except (OSError, ValueError):
+            data = motion(entry, start, end, fps)
+        except (OSError, MotionIndexError):
             return None
         return Query(data, clip=query.clip, start=start, end=end, label=f"{entry.clip}:{start}-{end}")
-
-    @staticmethod
-    def seed_data(entry, start, end, fps):
-        """:class:`MotionData` of frames start..end of a library clip, read from its file."""
-        return motion_data(load_clip(entry.path), fps, start, end)
 
     def _rank(self, groups, views, top, joints, memo, complete=False):
         """Fused matches of weighted queries, best first; the depth grows until they are certain
         (``complete``: every member ranks every clip, the reference)."""
-        n = len(views[0])
+        n = len(views[0].entries)
         depth = n if top is None or complete else min(n, max(4 * int(top), self.first_depth))
         while True:
             lists = []

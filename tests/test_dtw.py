@@ -214,7 +214,7 @@ def test_fast_search_equals_plain_on_real_clips(real_entries, tname, params, amc
     idx, w = tech._joints(names, None)
     variants = tech.query_variants(qd, names, idx, w)
     cost, n, _ = variants[0]
-    blocks = tech.prepare(entries)
+    blocks = tech.prepare(entries).state
     slack = n * tech.cell_error(blocks, variants)
     res = D.subsequence_search(blocks, cost, n, top=None)
     for k, e in enumerate(entries):
@@ -250,11 +250,11 @@ def test_clip_lower_bounds_never_exceed_the_cost(real_entries, tname, params):
     entries = techs[tname][1]
     tech = technique(tname, **params)
     qd = motion_data(clips["05_04"], 30, 101, 340)
-    blocks = tech.prepare(entries)
+    blocks = tech.prepare(entries).state
     names = tech._names(entries[0])
     idx, w = tech._joints(names, None)
     cost, n, _ = tech.query_variants(qd, names, idx, w)[0]
-    lb = D.clip_lower_bounds(blocks, D.bound_query(tech.bound_features(cost.ops, blocks.basis)),
+    lb = D.clip_lower_bounds(blocks, D.bound_query(tech.bound_features(cost.ops, blocks.basis, blocks.weights)),
                              tech.bound_to_cost, n)
     slack = n * tech.cell_error(blocks, tech.query_variants(qd, names, idx, w))
     for b, (bidx, *_rest) in zip(lb, blocks.blocks):
@@ -333,9 +333,9 @@ def test_weighted_search_is_row_weighted_dtw(real_entries):
     for m in got:
         assert m.score == pytest.approx(ref[m.clip], rel=1e-9)
     assert technique("dtw_quat", mode="whole").row_weights(qd, idx, w) is None
-    blocks = tech.prepare(entries)
+    blocks = tech.prepare(entries).state
     cost, n, _ = tech.query_variants(qd, names, idx, w)[0]
-    lb = D.clip_lower_bounds(blocks, D.bound_query(tech.bound_features(cost.ops, blocks.basis)),
+    lb = D.clip_lower_bounds(blocks, D.bound_query(tech.bound_features(cost.ops, blocks.basis, blocks.weights)),
                              tech.bound_to_cost, n, rw)
     slack = n * rw.max() * tech.cell_error(blocks, [(cost, n, False)])
     for b, (bidx, *_rest) in zip(lb, blocks.blocks):

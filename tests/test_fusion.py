@@ -23,7 +23,8 @@ class TableScores(Technique):
     def features(self, data):
         return {"x": np.zeros(1)}
 
-    def search(self, query, entries, top=10, joints=None):
+    def search(self, query, prepared, top=10, joints=None):
+        entries = self.prepared(prepared, joints).entries
         table = self.seed_tables[query.label.split(":")[0]] if ":" in query.label else self.table
         order = sorted(entries, key=lambda e: (table[e.clip] * (-1 if self.higher_is_better else 1), e.clip))
         ms = [Match(e.clip, table[e.clip],
@@ -98,15 +99,15 @@ def test_top_k_equals_brute_force_fusion(seed):
     fusion = technique("fusion", members="test_table_a,test_table_b,test_table_c", k=k,
                        feedback=seeds, feedback_weight=weight)
     fusion.first_depth = int(rng.integers(1, 6))
-    fusion.seed_data = lambda entry, start, end, fps: None
     entries = [Entry(c, f"/{c}.amc", {m: {"x": np.zeros(1)} for m in ("test_table_a", "test_table_b", "test_table_c")},
                      np.arange(1, 3), 2) for c in clips]
+    prepared = fusion.prepare(entries, motion=lambda entry, start, end, fps: None)
     tables = [TableA.table, TableB.table, TableC.table]
     own = str(rng.choice(clips)) if seed % 2 else ""
     expected = brute_force_feedback(tables, [TableA.seed_tables, TableB.seed_tables, TableC.seed_tables],
                                     [False, True, False], k, seeds, weight, own)
     for top in [1, 2, 5, None]:
-        got = fusion.search(Query(None, clip=own), entries, top=top)
+        got = fusion.search(Query(None, clip=own), prepared, top=top)
         want = sorted(expected, key=lambda c: -expected[c])[:top]  # ties by clip id
         assert [m.clip for m in got] == want
         assert [m.score for m in got] == pytest.approx([expected[c] for c in want], abs=1e-12)

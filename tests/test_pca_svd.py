@@ -205,8 +205,8 @@ def test_vectorised_search_equals_plain_loop(library, amc_path):
             for top in (None, 2):
                 assert_same_results(t.search(q, entries, top=top, joints=joints),
                                     t._search_plain(q, entries, top, joints))
-    index = t.prepare(entries)
-    assert t.prepare(entries) is index  # kept for the same list
-    legs = t.prepare(entries, "legs")
-    assert legs is not index and legs.dim == 4 * 10 and t.prepare(entries, "legs") is legs  # 10 leg bones
-    assert t.prepare(entries[:3]) is not index
+    prepared = t.prepare(entries)
+    assert t.prepared(prepared) is prepared  # fits: reused as it is
+    legs = t.prepared(prepared, "legs")  # another body part: prepared again
+    assert legs is not prepared and legs.state.dim == 4 * 10 and t.prepared(legs, "legs") is legs  # 10 leg bones
+    assert technique(t.name, tau=t.params["tau"] / 2).prepared(prepared) is not prepared  # other parameters

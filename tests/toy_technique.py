@@ -25,7 +25,8 @@ class ToyMean(Technique):
         rel = data.positions - data.positions[:, :1]
         return {"mean": rel.mean(axis=0) * self.params["scale"], "height": data.positions[:, 0, 2].copy()}
 
-    def search(self, query, entries, top=10, joints=None):
+    def search(self, query, prepared, top=10, joints=None):
+        entries = self.prepared(prepared, joints).entries
         j = self.joint_indices(query.data, joints)
         q = self.features(query.data)["mean"][j]
         out = []

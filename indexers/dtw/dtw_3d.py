@@ -104,11 +104,12 @@ class DTW3D(DTWTechnique):
 
     bound_rank = 12
 
-    def bound_rows(self, ops):
+    def bound_rows(self, ops, weights=None):
+        """The heights part of the operands (already weighted; ``weights`` is not needed)."""
         k = ops[0].shape[1] // 2
         return ops[1][:, :k]
 
-    def bound_features(self, ops, basis):
+    def bound_features(self, ops, basis, weights=None):
         """[|h|, P z]: the squared distance is |h|^2 + |h'|^2 - 2 |sum w conj(u) u'| + |z - z'|^2
         >= (|h| - |h'|)^2 + |P (z - z')|^2 (h the centred ground-plane part, z = sqrt(w) heights)."""
         hor, ver = ops

@@ -155,18 +155,18 @@ class DTWQuat(DTWTechnique):
 
     bound_rank = 16
 
-    def bound_rows(self, ops, weights=None):
-        """The weighted embeddings e of the operands (geodesic operands hold raw quaternions)."""
+    def bound_rows(self, ops, weights):
+        """The weighted embeddings e of the operands (geodesic operands hold raw quaternions,
+        embedded here with the library's joint ``weights``)."""
         if self.params["distance"] != "geodesic":
             return ops[0]
         q = ops[0]
         n_j = q.shape[1] // 4
-        w = self._bound_weights if weights is None else weights
-        return lc.quat_embedding(q.reshape(len(q), n_j, 4), w)
+        return lc.quat_embedding(q.reshape(len(q), n_j, 4), weights)
 
-    def bound_features(self, ops, basis):
+    def bound_features(self, ops, basis, weights):
         """Projection of the weighted embedding e: |P (e - e')|^2 <= |e - e'|^2 = 2 chordal."""
-        return self.bound_rows(ops) @ basis
+        return self.bound_rows(ops, weights) @ basis
 
     def bound_to_cost(self, v):
         """Lower bound of the local cost from v <= |e - e'|^2 = 2 sum w sin^2 theta. For the

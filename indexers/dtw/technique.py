@@ -2,11 +2,19 @@
 
 import numpy as np
 
-from ..base import Match, Technique
+from ..base import Match, Technique, entries_of
 from ..entries import frame_range
 from ._kernels import (WEIGHTINGS, Blocks, _row_weighted, accumulate, backtrack, backtrack_banded, bound_query,
                        clip_lower_bounds, dtw, motion_weights, projection_basis, subsequence_search, whole_row)
 from ...io_amc.errors import ParameterError
+
+
+class Selection(np.ndarray):
+    """Indices of the selected joints in the library's joint list, with their names (``names``),
+    so that a query's own columns are found by name (:meth:`DTWTechnique.query_indices`)."""
+
+    def __array_finalize__(self, obj):
+        self.names = getattr(obj, "names", None)
 
 
 class DTWTechnique(Technique):
@@ -42,7 +50,6 @@ class DTWTechnique(Technique):
         if self.params.get("weighting", "none") not in WEIGHTINGS:
             raise ParameterError(f"{self.name}: weighting must be one of {', '.join(WEIGHTINGS)}, "
                              f"not {self.params['weighting']!r}")
-        self._prepared = {}
 
     def row_weights(self, qdata, idx, w):
         """Per query frame weights of the local costs (subsequence mode): None (all 1) or, with
@@ -54,15 +61,16 @@ class DTWTechnique(Technique):
         return motion_weights(lambda a, b: self.frame_costs(qdata, idx, w, a, b), n, qdata.fps)
 
     def _joints(self, names, joints):
-        idx = self.joint_indices_for(names, joints)
-        self._selected = [names[i] for i in idx]
-        return np.asarray(idx), self.joint_weights(self._selected)
+        """(selected library joint indices, their weights); the indices carry the joints' names."""
+        idx = np.asarray(self.joint_indices_for(names, joints)).view(Selection)
+        idx.names = [names[i] for i in idx]
+        return idx, self.joint_weights(idx.names)
 
     def query_indices(self, qdata, idx):
         """Columns of the query's arrays for the selected library joints (matched by name)."""
-        names = getattr(self, "_selected", None)
+        names = getattr(idx, "names", None)
         if names is None or len(names) != len(idx):
-            return idx
+            return np.asarray(idx)
         missing = [n for n in names if n not in qdata.joint_names]
         if missing:
             raise ParameterError(f"{self.name}: the query has no joint(s) {', '.join(missing)}")
@@ -72,22 +80,19 @@ class DTWTechnique(Technique):
         from ..body_parts import resolve_joints
         return resolve_joints(names, joints if joints is not None else self.default_joints)
 
-    def prepare(self, entries, joints=None):
-        """Pack ``entries`` into :class:`Blocks` (kept for the next search over the same list)."""
-        key = (id(entries), len(entries), str(joints))
-        hit = self._prepared.get(key)
-        if hit is not None and hit[0] is entries:
-            return hit[1]
+    state_depends_on_joints = True
+
+    def build_state(self, entries, joints):
+        """``entries`` packed into :class:`Blocks` with their projection bounds (``.basis``, and
+        ``.weights``, the joint weights the bounds use)."""
         names = self._names(entries[0])
         idx, w = self._joints(names, joints)
         lengths = [self._length(e) for e in entries]
         blocks = Blocks(lengths, lambda k: self.library_operands(entries[k].features, idx, w))
-        self._bound_weights = w
-        sample = np.concatenate([self.bound_rows(b[3])[:: max(1, sum(lengths) // 20000)] for b in blocks.blocks])
-        self._basis = projection_basis(sample, self.bound_rank)
-        blocks.attach_bounds(lambda ops: self.bound_features(ops, self._basis))
-        blocks.basis = self._basis
-        self._prepared = {key: (entries, blocks)}
+        sample = np.concatenate([self.bound_rows(b[3], w)[:: max(1, sum(lengths) // 20000)] for b in blocks.blocks])
+        basis = projection_basis(sample, self.bound_rank)
+        blocks.attach_bounds(lambda ops: self.bound_features(ops, basis, w))
+        blocks.basis, blocks.weights = basis, w
         return blocks
 
     def _names(self, entry):
@@ -97,14 +102,18 @@ class DTWTechnique(Technique):
     def _length(self, entry):
         return len(next(iter(v for k, v in entry.features.items() if k != "joint_names")))
 
-    def search(self, query, entries, top=10, joints=None):
+    def search(self, query, prepared, top=10, joints=None):
+        if self.params["mode"] == "whole" or self.params["band"] is not None or top is None:
+            entries = entries_of(prepared)
+            if not entries:
+                return []
+            if self.params["mode"] == "whole":
+                return self._search_whole(query, entries, top, joints)
+            return self._search_plain(query, entries, top, joints)
+        p = self.prepared(prepared, joints)
+        entries, blocks = p.entries, p.state
         if not entries:
             return []
-        if self.params["mode"] == "whole":
-            return self._search_whole(query, entries, top, joints)
-        if self.params["band"] is not None or top is None:
-            return self._search_plain(query, entries, top, joints)
-        blocks = self.prepare(entries, joints)
         names = self._names(entries[0])
         idx, w = self._joints(names, joints)
         variants = self.query_variants(query.data, names, idx, w)
@@ -116,7 +125,7 @@ class DTWTechnique(Technique):
         scale = 1.0 if rw is None else float(rw.max()) * (1 + 4 * np.finfo(np.float32).eps)
         slack = n * scale * self.cell_error(blocks, variants)
         for local_cost, _, tag in variants:
-            lb = clip_lower_bounds(blocks, bound_query(self.bound_features(local_cost.ops, blocks.basis)),
+            lb = clip_lower_bounds(blocks, bound_query(self.bound_features(local_cost.ops, blocks.basis, blocks.weights)),
                                    self.bound_to_cost, n, rw)
             lb = [np.maximum(b - slack, 0.0) for b in lb]
             if rw is not None:
@@ -148,6 +157,9 @@ class DTWTechnique(Technique):
     def _search_plain(self, query, entries, top, joints):
         """Float64 local costs and DP clip by clip (the reference for the fast path; also the
         path for a band and for ranking every clip)."""
+        entries = entries_of(entries)
+        if not entries:
+            return []
         names = self._names(entries[0])
         idx, w = self._joints(names, joints)
         mirrors = (False, True) if self.params["mirror"] else (False,)

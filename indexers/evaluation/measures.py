@@ -190,10 +190,11 @@ def time_pairs(index, techniques, clips=BENCH_CLIPS, progress=None):
             tech.features(queries[c].data)
         feature_s = time.perf_counter() - t0
         entries = {e.clip: e for e in index.entries(tech) if e.clip in queries}
+        pairs = {ec: tech.prepare([entries[ec]], motion=index.motion) for ec in clips}
         t0 = time.perf_counter()
         for qc in clips:
             for ec in clips:
-                tech.search(queries[qc], [entries[ec]], top=None)
+                tech.search(queries[qc], pairs[ec], top=None)
         pair_s = time.perf_counter() - t0
         n = len(clips) ** 2
         rows.append({"technique": tech.name, "features_seconds": feature_s, "pairs": n,

@@ -238,6 +238,7 @@ class LibraryIndex:
                     self.labels_path, self.labels_warning = None, f"labels ignored: {e}"
         self._store = None
         self._clips = None  # last scan: {clip: ClipFile}
+        self._prepared = {}  # technique's prepare key -> (entries list, Prepared)
         self.skipped = []
 
     @property
@@ -469,12 +470,31 @@ class LibraryIndex:
             raise LibraryError(f"frame range {start}-{end} is outside clip {clip_id} (1-{clip.frame_count})")
         return Query(motion_data(clip, self.fps, start, end), clip=clip_id, start=start, end=end, label=spec)
 
+    def motion(self, entry, start, end, fps=None):
+        """:class:`MotionData` of frames ``start``..``end`` (1-based, of the file) of a library
+        clip, read with the library's own skeleton for it: the motion source techniques get
+        through :meth:`prepare` (fusion's feedback seeds)."""
+        f = self.clip_path(entry.clip)
+        return motion_data(load_clip(f.path, f.asf), fps or self.fps, start, end)
+
+    def prepare(self, technique, entries, joints=None):
+        """``technique.prepare`` of ``entries`` with this library's motion source, kept while the
+        same entries list is searched with the same technique settings and joints."""
+        key = technique.prepare_key(joints)
+        hit = self._prepared.get(key)
+        if hit is not None and hit[0] is entries:
+            return hit[1]
+        prepared = technique.prepare(entries, joints, motion=self.motion)
+        self._prepared = {k: v for k, v in self._prepared.items() if v[0] is entries}
+        self._prepared[key] = (entries, prepared)
+        return prepared
+
     def search(self, query, technique, top=10, joints=None, update=True, workers=None, entries=None):
         """Ranked matches (best first) of ``query`` (see :meth:`query`) with ``technique``."""
         q = self.query(query)
         if entries is None:
             entries = self.entries(technique, update=update, workers=workers)
-        matches = technique.search(q, entries, top=top, joints=joints)
+        matches = technique.search(q, self.prepare(technique, entries, joints), top=top, joints=joints)
         paths = {e.clip: e.path for e in entries}
         for m in matches:
             if not m.path:

@@ -18,7 +18,6 @@ turned into its own segment sequence and matched against the whole library at on
 method; the defaults are the configuration that ranked best on the shared CMU labels.
 """
 
-import operator
 
 import numpy as np
 
@@ -58,7 +57,6 @@ class RelationalFeatures(Technique):
             raise ParameterError(f"features: mode must be exact, fuzzy or ranked, not {p['mode']!r}")
         if p["weighting"] not in ("frames", "segments"):
             raise ParameterError(f"features: weighting must be frames or segments, not {p['weighting']!r}")
-        self._index = None
 
     def cache_key(self):
         """Only what changes the stored arrays (thesis19 has no off thresholds: hysteresis moot)."""
@@ -98,14 +96,9 @@ class RelationalFeatures(Technique):
             raise ParameterError(f"features: no {set_name} feature describes the body part {joints!r}")
         return np.uint64(m)
 
-    def _library(self, entries):
-        """The concatenated index of ``entries``, rebuilt only when they change (same clips
-        holding the same arrays: checked by identity, cheap at a million frames)."""
-        cached = self._index
-        if cached is not None and len(cached[0]) == len(entries):
-            arrays = [e.features["seg_codes"] for e in entries]
-            if all(map(operator.is_, arrays, cached[0])) and [e.clip for e in entries] == cached[1]:
-                return cached[2]
+    def build_state(self, entries, joints):
+        """The concatenated F-segment index of ``entries`` with its clip-level inverted lists (the
+        same for every body part: a part is a mask over the codes)."""
         n = self.feature_names
         for e in entries:
             nf = int(e.features.get("n_features", len(n)))
@@ -113,28 +106,22 @@ class RelationalFeatures(Technique):
                 raise ParameterError(f"features: entry {e.clip} has {nf} features, this technique "
                                  f"{len(n)} ({self.params['feature_set']}); re-index the library")
         index = FSegmentIndex([e.features["seg_codes"] for e in entries],
-                             [e.features["seg_starts"] for e in entries],
-                             [len(e.features["codes"]) for e in entries])
-        self._index = ([e.features["seg_codes"] for e in entries], [e.clip for e in entries], index)
-        return index
-
-    def prepare(self, entries):
-        """Build the concatenated library index (and its clip-level inverted lists) ahead of the
-        first query; ``search`` reuses it while the entries stay the same."""
-        index = self._library(list(entries))
+                              [e.features["seg_starts"] for e in entries],
+                              [len(e.features["codes"]) for e in entries])
         index.codes_clips()
         return index
 
-    def search(self, query, entries, top=10, joints=None):
-        return self._search(query, entries, top, joints, pruned=True)
+    def search(self, query, prepared, top=10, joints=None):
+        return self._search(query, prepared, top, joints, pruned=True)
 
     def _search_plain(self, query, entries, top=10, joints=None):
         """The plain full computation (every clip's DTW, then sort): the reference the pruned
         top-k search must equal."""
         return self._search(query, entries, top, joints, pruned=False)
 
-    def _search(self, query, entries, top, joints, pruned):
-        entries = list(entries)
+    def _search(self, query, prepared, top, joints, pruned):
+        p = self.prepared(prepared, joints)
+        entries, index = p.entries, p.state
         if not entries:
             return []
         if top is not None and top <= 0:  # 0 means all, as on the command line
@@ -147,7 +134,6 @@ class RelationalFeatures(Technique):
             codes = codes[trim:len(codes) - trim]
         starts, qcodes = segment(codes)
         frames = np.diff(np.append(starts, len(codes)))
-        index = self._library(entries)
         full = relational.full_mask(self.params["feature_set"])
         lib = index if mask == full else index.masked(mask)
         mode = self.params["mode"]

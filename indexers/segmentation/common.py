@@ -11,7 +11,7 @@ subset of dims is the principal sub-block of the scatter), so body-part queries 
 
 import numpy as np
 
-from ..base import Technique, Match
+from ..base import Match, Technique, entries_of
 from ..entries import frame_range
 from ..body_parts import resolve_joints
 from ...io_amc.errors import ParameterError
@@ -250,13 +250,18 @@ class SegmentTechnique(Technique):
             raise ParameterError(f"{self.name}: clip {entry.clip} lacks joint(s) {', '.join(missing)}")
         return self._dims(names, chosen)
 
-    def search(self, query, entries, top=10, joints=None):
-        """Vectorised over the stacked segments of ``entries`` (see :class:`BehaviourSegments`, kept for the
-        next search over the same list); the same scores and order as :meth:`_search_plain`."""
-        if not entries or self.params["similarity"] == "information":
-            return self._search_plain(query, entries, top, joints)
+    def search(self, query, prepared, top=10, joints=None):
+        """Vectorised over the stacked segments of the library (:class:`BehaviourSegments`, made by
+        :meth:`prepare`); the same scores and order as :meth:`_search_plain`."""
+        if self.params["similarity"] == "information":
+            entries = entries_of(prepared)
+            return self._search_plain(query, entries, top, joints) if entries else []
+        p = self.prepared(prepared, joints)
+        entries = p.entries
+        if not entries:
+            return []
         qs, chosen = self._query_models(query, joints)
-        index = self._index(entries, chosen)
+        index = p.state if p.state.chosen == chosen else self._segments(entries, chosen)
         dist = np.stack([self.distances(a, index) for a in qs])  # (query segments, library segments)
         dist = np.where(np.isnan(dist), np.inf, dist)
         score, qa, lb = index.best_pairs(dist)
@@ -271,28 +276,20 @@ class SegmentTechnique(Technique):
                              *frame_range(entry, index.start[b], index.end[b] - 1), entry.path))
         return out
 
-    def prepare(self, entries, joints=None):
-        """Stack ``entries`` for searches with ``joints`` (a body part as in :meth:`search`; None = the
-        whole body), so that the first search does not pay for it. Returns the :class:`BehaviourSegments`."""
+    state_depends_on_joints = True
+
+    def build_state(self, entries, joints):
+        """The :class:`BehaviourSegments` of ``entries`` for ``joints`` (a body part as in
+        :meth:`search`; None = the whole body): every segment stacked, with its own terms."""
         names = [str(n) for n in entries[0].features["joint_names"]]
         chosen = names if joints is None else [names[j] for j in resolve_joints(names, joints)]
-        return self._index(entries, chosen)
+        return self._segments(entries, chosen)
 
-    def _index(self, entries, chosen):
-        """The :class:`BehaviourSegments` of ``entries`` for the joints ``chosen`` (names), built once and kept
-        while the same list (with the same feature dicts) is searched."""
-        key = tuple(chosen)
-        feats = [e.features for e in entries]
-        cache = getattr(self, "_indexes", None)
-        if cache is None or cache[0] is not entries or len(cache[1]) != len(feats) \
-                or any(a is not b for a, b in zip(cache[1], feats)):
-            cache = self._indexes = (entries, feats, {})
-        index = cache[2].get(key)
-        if index is None:
-            index = BehaviourSegments([e.features for e in entries], [self._entry_dims(e, chosen) for e in entries],
-                                 self.params["tau"])
-            self.own_terms(index)
-            cache[2][key] = index
+    def _segments(self, entries, chosen):
+        index = BehaviourSegments([e.features for e in entries], [self._entry_dims(e, chosen) for e in entries],
+                                  self.params["tau"])
+        index.chosen = list(chosen)
+        self.own_terms(index)
         return index
 
     def distances(self, a, index):
@@ -304,6 +301,7 @@ class SegmentTechnique(Technique):
 
     def _search_plain(self, query, entries, top=10, joints=None):
         """The reference search: every query segment against every library segment, one pair at a time."""
+        entries = entries_of(entries)
         tau = self.params["tau"]
         qs, chosen = self._query_models(query, joints)
         results = []

@@ -161,7 +161,7 @@ def _parser():
     def common(sp, technique_default=None):
         sp.add_argument("--library", required=True, help="folder of ASF/AMC clips (searched recursively)")
         sp.add_argument("--technique", required=technique_default is None, default=technique_default,
-                        help="pca_svd, ppca, features, dtw_quat, dtw_3d or all")
+                        help=f"{', '.join(names())} or all")
         sp.add_argument("--param", action="append", metavar="NAME=VALUE",
                         help="technique parameter (JSON value), repeatable")
         sp.add_argument("--cache", help="cache folder (default: $MOTION_INDEX_CACHE or ~/.cache/motion_index/...)")

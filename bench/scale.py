@@ -33,6 +33,7 @@ from motion_index.indexers import technique, Query
 from motion_index.indexers.entries import Entry
 from motion_index.indexers.motion_data import MotionData, motion_data
 from motion_index.indexers.dtw.dtw_quat import mirror_names
+from motion_index.io_amc.rotations import quat_multiply
 
 DATA = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", pathlib.Path(__file__).resolve().parents[2] / "shared" / "cmu"))
 TECHNIQUES = ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d")
@@ -58,13 +59,6 @@ def _zquat(angle):
     return np.array([np.cos(angle / 2), 0.0, 0.0, np.sin(angle / 2)])
 
 
-def _qmul(a, b):
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
-
-
 def variant(md, copy, rng):
     """One copy of a clip: time warp, mirror on odd rounds, turn, shift, noise."""
     factor = rng.uniform(0.8, 1.25)
@@ -83,14 +77,14 @@ def variant(md, copy, rng):
     c, s = np.cos(angle), np.sin(angle)
     R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
     pos = pos @ R.T + np.array([rng.uniform(-3, 3), rng.uniform(-3, 3), 0.0])
-    world = _qmul(_zquat(angle)[None, None], world)
+    world = quat_multiply(_zquat(angle)[None, None], world)
     pos = pos + rng.normal(scale=0.005, size=pos.shape)
     world = world + rng.normal(scale=0.005, size=world.shape)
     local = local + rng.normal(scale=0.005, size=local.shape)
     world /= np.linalg.norm(world, axis=-1, keepdims=True)
     local /= np.linalg.norm(local, axis=-1, keepdims=True)
     frame_map = np.arange(1, n + 1)
-    return MotionData(names, pos, world, local, 30.0, frame_map, md.rest_offsets, f"{md.name}~{copy}")
+    return MotionData(names, pos, world, local, 30.0, frame_map, md.rest_offsets, f"{md.name}~{copy}", md.parents)
 
 
 def library(sources, frames, seed=0, recipes=None):
@@ -128,7 +122,7 @@ def queries(sources, count, seed=1):
         start = int(rng.integers(0, len(md.positions) - QUERY_FRAMES))
         sl = slice(start, start + QUERY_FRAMES)
         out.append(MotionData(md.joint_names, md.positions[sl], md.world[sl], md.local[sl], 30.0,
-                              md.frame_map[sl], md.rest_offsets, md.name))
+                              md.frame_map[sl], md.rest_offsets, md.name, md.parents))
     return out
 
 

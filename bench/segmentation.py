@@ -205,7 +205,7 @@ def warped(md, factor, rng, noise):
     local /= np.linalg.norm(local, axis=-1, keepdims=True)
     world /= np.linalg.norm(world, axis=-1, keepdims=True)
     return MotionData(md.joint_names, _nlerp(md.positions, t), world, local, md.fps, np.arange(1, n + 1),
-                      md.rest_offsets, md.name)
+                      md.rest_offsets, md.name, md.parents)
 
 
 def scale_run(name, frames, queries, noise, seed=0):

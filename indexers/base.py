@@ -71,7 +71,8 @@ class Technique:
     A technique keeps no per-library or per-search state on itself."""
 
     name = "base"
-    title = ""
+    title = ""      # the name people read (panel, report)
+    summary = ""    # one line on what it compares (the panel's tooltip)
     defaults: dict = {}
     localises = False
     higher_is_better = False

@@ -60,6 +60,7 @@ def competition_ranks(scores, higher_is_better=False):
 class Fusion(Technique):
     name = "fusion"
     title = "Rank fusion (features + DTW-Quat + DTW-3D)"
+    summary = "Rank fusion of relational features, DTW quaternions and DTW 3-D points (best ranking)"
     localises = True
     higher_is_better = True
     # k: 60 is the usual reciprocal-rank constant; on the shared labels any k from 5 to 60 is within

@@ -6,6 +6,7 @@ import numpy as np
 
 from ..io_amc.kinematics import forward_kinematics
 from ..io_amc.rotations import make_continuous
+from ..io_amc.skeleton import Y_UP_TO_Z_UP
 from ..io_amc.errors import ParameterError
 
 INDEX_FPS = 30.0
@@ -15,7 +16,8 @@ INDEX_FPS = 30.0
 class MotionData:
     """``positions`` (F, J, 3) meters, Blender Z-up; ``world`` and ``local`` (F, J, 4) world and
     dof quaternions; ``frame_map`` (F,) the 1-based frame of the source file each row comes from;
-    ``rest_offsets`` (J, 3) bone vectors in meters (for body-size measures)."""
+    ``rest_offsets`` (J, 3) bone vectors in meters (for body-size measures); ``parents`` (J,) each
+    joint's parent joint (-1 for the root), from the skeleton's hierarchy."""
 
     joint_names: list
     positions: np.ndarray
@@ -25,6 +27,7 @@ class MotionData:
     frame_map: np.ndarray
     rest_offsets: np.ndarray
     name: str = ""
+    parents: tuple = None
 
     @property
     def frame_count(self):
@@ -42,7 +45,7 @@ class MotionData:
         idx = np.nonzero(keep)[0]
         sl = slice(idx[0], idx[-1] + 1)
         return MotionData(self.joint_names, self.positions[sl], self.world[sl], self.local[sl], self.fps,
-                          self.frame_map[sl], self.rest_offsets, self.name)
+                          self.frame_map[sl], self.rest_offsets, self.name, self.parents)
 
 
 def motion_data(clip, fps=INDEX_FPS, start=None, end=None):
@@ -56,6 +59,6 @@ def motion_data(clip, fps=INDEX_FPS, start=None, end=None):
     pos, world = forward_kinematics(res.rest, res.translation, res.rotations, scale, blender=True)
     n = len(pos)
     frame_map = offset + 1 + np.rint(np.arange(n) * (src_fps / res.fps)).astype(np.int64)
-    offsets = scale * (clip.rest.offsets @ np.array([[1.0, 0, 0], [0, 0, -1.0], [0, 1.0, 0]]).T)
+    offsets = scale * (clip.rest.offsets @ Y_UP_TO_Z_UP.T)
     return MotionData(list(res.rest.names), pos, make_continuous(world), make_continuous(res.rotations),
-                      res.fps, frame_map, offsets, clip.name)
+                      res.fps, frame_map, offsets, clip.name, tuple(int(p) for p in res.rest.parents))

@@ -61,11 +61,6 @@ class Skeleton:
         """CMU convention: ``length 0.45`` means one unit is 1/0.45 inch."""
         return INCH / self.length
 
-    def parent_indices(self):
-        """Index of each bone's parent in ``bones``, -1 for children of the root."""
-        index = {b.name: i for i, b in enumerate(self.bones)}
-        return np.array([index.get(b.parent, -1) for b in self.bones], dtype=np.int64)
-
     @property
     def subject(self):
         import os

@@ -126,11 +126,15 @@ def test_chordal_is_frobenius_distance_of_matrices():
 def test_quaternion_representation_invariances():
     rng = np.random.default_rng(5)
     names = ["root", "lowerback", "lfemur", "rfemur", "lhipjoint", "rhipjoint"]
+    parents = [-1, 0, 4, 5, 0, 0]  # the ASF hierarchy of these joints
     world = random_quats(rng, (8, len(names)))
     turn = matrix_to_quat(rot_z(1.3))
     turned = np.stack([[_mul(turn, world[f, j]) for j in range(len(names))] for f in range(8)])
-    a, b = relative_rotations(world, names), relative_rotations(turned, names)
+    a, b = relative_rotations(world, parents), relative_rotations(turned, parents)
     assert np.allclose(np.abs(np.sum(a * b, axis=-1)), 1.0)        # heading does not matter
+    for f in range(3):  # a child's rotation relative to its parent, as matrices: W_p^T W_b
+        want = quat_to_matrix(world[f, 4]).T @ quat_to_matrix(world[f, 2])
+        assert np.allclose(quat_to_matrix(a[f, 2]), want)
     tilt = without_heading(world[:, 0])
     assert np.allclose(tilt[:, 3], 0.0, atol=1e-12)                  # no turn about z is left
     # mirror: reflecting the world rotation matrices in x maps to the swapped, reflected quats

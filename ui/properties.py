@@ -14,14 +14,17 @@ from bpy.types import PropertyGroup
 from ..operators import state
 from ..operators.state import PARAM_GROUPS, settings_of
 
-TECHNIQUE_ITEMS = [
-    ("features", "Relational features", "Mueller-style boolean features with subsequence matching (fast)"),
-    ("dtw_3d", "DTW 3-D points", "Dynamic time warping on joint point clouds (aligned, localises)"),
-    ("dtw_quat", "DTW quaternions", "Dynamic time warping on joint rotations"),
-    ("pca_svd", "PCA-SVD", "Segment-wise PCA subspaces (Barbic et al.)"),
-    ("ppca", "PPCA", "Probabilistic PCA segments (Barbic et al.)"),
-    ("fusion", "Fusion", "Rank fusion of relational features, DTW quaternions and DTW 3-D points (best ranking)"),
-]
+def technique_items():
+    """The Technique menu: every registered technique (registry order) with its title and summary."""
+    try:
+        from ..indexers.registry import TECHNIQUES, names
+        return [(n, TECHNIQUES[n].title or n, TECHNIQUES[n].summary) for n in names()]
+    except Exception as e:  # a broken technique module must not stop the panel from registering
+        print(f"Motion Index: techniques not loaded: {e}")
+        return [("features", "Relational features", "")]
+
+
+TECHNIQUE_ITEMS = technique_items()
 
 BODY_PART_ITEMS = [
     ("all", "Whole body", "Every joint"),

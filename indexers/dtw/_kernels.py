@@ -9,7 +9,7 @@ D[i, j-1]).
   column of the last row, D[0, j] = C[0, j]; the answer is min_j D[n-1, j] and backtracking gives
   the columns where the query starts and ends inside the clip.
 
-Rows are computed without a loop over columns (NOTES.md "DTW at scale"): with a_j = min(D[i-1,
+Rows are computed without a loop over columns: with a_j = min(D[i-1,
 j-1], D[i-1, j]) and S_j = C[i, 0] + ... + C[i, j], D[i, j] = S_j + min_{k <= j}(a_k - S_{k-1}):
 one cumsum and one minimum.accumulate per row.
 

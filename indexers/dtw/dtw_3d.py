@@ -39,6 +39,7 @@ CLOUD_JOINTS = ["root", "lhipjoint", "lfemur", "ltibia", "lfoot", "rhipjoint", "
 class DTW3D(DTWTechnique):
     name = "dtw_3d"
     title = "DTW, 3-D point cloud distance"
+    summary = "Dynamic time warping on joint point clouds (aligned, localises)"
     defaults = {"mode": "subsequence", "band": None, "rho": 1, "window_step": 1, "mirror": True,
                 "normalise_size": True, "weighting": "motion"}
     default_joints = CLOUD_JOINTS

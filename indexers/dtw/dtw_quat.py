@@ -22,17 +22,7 @@ from ..registry import register
 from .technique import DTWTechnique
 from . import local_costs as lc
 from ...io_amc.errors import ParameterError
-
-# CMU hierarchy (joint -> parent), the skeleton of every CMU ASF file.
-CMU_PARENTS = {
-    "lhipjoint": "root", "lfemur": "lhipjoint", "ltibia": "lfemur", "lfoot": "ltibia", "ltoes": "lfoot",
-    "rhipjoint": "root", "rfemur": "rhipjoint", "rtibia": "rfemur", "rfoot": "rtibia", "rtoes": "rfoot",
-    "lowerback": "root", "upperback": "lowerback", "thorax": "upperback", "lowerneck": "thorax",
-    "upperneck": "lowerneck", "head": "upperneck", "lclavicle": "thorax", "lhumerus": "lclavicle",
-    "lradius": "lhumerus", "lwrist": "lradius", "lhand": "lwrist", "lfingers": "lhand", "lthumb": "lwrist",
-    "rclavicle": "thorax", "rhumerus": "rclavicle", "rradius": "rhumerus", "rwrist": "rradius",
-    "rhand": "rwrist", "rfingers": "rhand", "rthumb": "rwrist",
-}
+from ...io_amc.rotations import quat_conjugate, quat_multiply
 
 # Joints that carry the pose: every CMU joint with a dof except the small end effectors (hands,
 # fingers, thumbs, toes, wrists) and the fixed hip joints.
@@ -41,24 +31,13 @@ QUAT_JOINTS = ["root", "lowerback", "upperback", "thorax", "lowerneck", "upperne
                "lfemur", "ltibia", "lfoot", "rfemur", "rtibia", "rfoot"]
 
 
-def _qmul(a, b):
-    aw, ax, ay, az = np.moveaxis(a, -1, 0)
-    bw, bx, by, bz = np.moveaxis(b, -1, 0)
-    return np.stack([aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw], axis=-1)
-
-
-def _conj(q):
-    return q * np.array([1.0, -1.0, -1.0, -1.0])
-
-
 def without_heading(q):
     """Remove the turn about the world z axis: q = t s with t about z; returns s."""
     t = np.zeros_like(q)
     t[..., 0], t[..., 3] = q[..., 0], q[..., 3]
     norm = np.linalg.norm(t, axis=-1, keepdims=True)
     t = np.where(norm > 1e-9, t / np.maximum(norm, 1e-12), np.array([1.0, 0, 0, 0]))
-    return _qmul(_conj(t), q)
+    return quat_multiply(quat_conjugate(t), q)
 
 
 def mirror_names(names):
@@ -74,17 +53,17 @@ def mirror_world(world, names):
     return q
 
 
-def relative_rotations(world, names):
-    """(F, J, 4) L_b = W_parent^-1 W_b (root: its tilt), hemisphere made continuous."""
+def relative_rotations(world, parents):
+    """(F, J, 4) L_b = W_parent^-1 W_b (the root, parent -1: its tilt), hemisphere made
+    continuous; ``parents`` is the skeleton's hierarchy (:attr:`MotionData.parents`)."""
     world = np.asarray(world, np.float64)
-    index = {n: i for i, n in enumerate(names)}
+    if parents is None:
+        raise ParameterError("dtw_quat: the motion has no joint hierarchy (MotionData.parents)")
+    parents = np.asarray(parents, dtype=np.int64)
     out = np.empty_like(world)
-    for j, n in enumerate(names):
-        parent = CMU_PARENTS.get(n)
-        if n == "root" or parent not in index:
-            out[:, j] = without_heading(world[:, j])
-        else:
-            out[:, j] = _qmul(_conj(world[:, index[parent]]), world[:, j])
+    child = parents >= 0
+    out[:, child] = quat_multiply(quat_conjugate(world[:, parents[child]]), world[:, child])
+    out[:, ~child] = without_heading(world[:, ~child])
     sign = np.where(out[..., :1] < 0, -1.0, 1.0)
     return out * sign
 
@@ -97,6 +76,7 @@ GEODESIC_BOUND = 0.8785      # min over (0, pi/2] of (2 theta / pi) / sin^2 thet
 class DTWQuat(DTWTechnique):
     name = "dtw_quat"
     title = "DTW, quaternion distance"
+    summary = "Dynamic time warping on joint rotations"
     defaults = {"mode": "subsequence", "band": None, "distance": "rms_chordal", "mirror": False,
                 "weighting": "motion"}
     default_joints = QUAT_JOINTS
@@ -118,7 +98,7 @@ class DTWQuat(DTWTechnique):
         self.threshold = self.THRESHOLDS[(self.params["distance"], self.params["weighting"])]
 
     def features(self, data):
-        return {"quat": relative_rotations(data.world, data.joint_names).astype(np.float32),
+        return {"quat": relative_rotations(data.world, data.parents).astype(np.float32),
                 "joint_names": np.array(data.joint_names)}
 
     def joint_weights(self, names):
@@ -126,7 +106,7 @@ class DTWQuat(DTWTechnique):
 
     def _query_quats(self, qdata, idx, mirror):
         world = mirror_world(qdata.world, qdata.joint_names) if mirror else qdata.world
-        return relative_rotations(world, qdata.joint_names)[:, self.query_indices(qdata, idx)]
+        return relative_rotations(world, qdata.parents)[:, self.query_indices(qdata, idx)]
 
     def library_operands(self, features, idx, w):
         q = np.asarray(features["quat"])[:, idx]

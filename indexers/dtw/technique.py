@@ -97,7 +97,9 @@ class DTWTechnique(Technique):
 
     def _names(self, entry):
         names = entry.features.get("joint_names")
-        return [str(s) for s in names] if names is not None else list(self.JOINT_NAMES)
+        if names is None:
+            raise ParameterError(f"{self.name}: entry {entry.clip} has no joint names; re-index the library")
+        return [str(s) for s in names]
 
     def _length(self, entry):
         return len(next(iter(v for k, v in entry.features.items() if k != "joint_names")))

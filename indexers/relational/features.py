@@ -33,6 +33,7 @@ from ...io_amc.errors import ParameterError
 class RelationalFeatures(Technique):
     name = "features"
     title = "Relational features (inverted lists, fuzzy and ranked)"
+    summary = "Mueller-style boolean features with subsequence matching (fast)"
     localises = True
     higher_is_better = False
     defaults = {
@@ -57,6 +58,7 @@ class RelationalFeatures(Technique):
             raise ParameterError(f"features: mode must be exact, fuzzy or ranked, not {p['mode']!r}")
         if p["weighting"] not in ("frames", "segments"):
             raise ParameterError(f"features: weighting must be frames or segments, not {p['weighting']!r}")
+        self.threshold = self.THRESHOLDS[p["feature_set"]]  # the ranked-mode threshold of this feature set
 
     def cache_key(self):
         """Only what changes the stored arrays (thesis19 has no off thresholds: hysteresis moot)."""
@@ -152,7 +154,7 @@ class RelationalFeatures(Technique):
             else:
                 score, first, last = lib.dtw(qcodes, mask, w)
             score = score * scale
-            matched = score <= self.THRESHOLDS[self.params["feature_set"]]
+            matched = score <= self.threshold
         else:
             if mode == "fuzzy":  # Müller's fuzzy hits on the full library, masked per element
                 hits, ends = index.fuzzy_hits(qcodes, mask)

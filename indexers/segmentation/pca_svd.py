@@ -149,6 +149,7 @@ class PcaSvd(SegmentTechnique):
 
     name = "pca_svd"
     title = "PCA-SVD segments"
+    summary = "Segment-wise PCA subspaces (Barbic et al.)"
     defaults = {"k": 240, "tau": 0.9, "l": 60, "i0": 300, "k_sigma": 3.0, "warmup": 60,
                 "similarity": "subspace", "equal_tol": 0.02}
     threshold = 2.4  # global match threshold on the subspace distance, pooled-F1 optimum (bench/segmentation.py --ap)

@@ -111,6 +111,7 @@ class Ppca(SegmentTechnique):
 
     name = "ppca"
     title = "PPCA segments"
+    summary = "Probabilistic PCA segments (Barbic et al.)"
     defaults = {"k": 150, "T": 150, "tau": 0.95, "delta": 10, "r_divisor": 10.0,
                 "similarity": "mahalanobis", "equal_tol": 0.02}
     threshold = 2.9  # global match threshold on the Mahalanobis log ratio, pooled-F1 optimum (bench/segmentation.py --ap)

@@ -3,7 +3,7 @@
 * queries.tsv: the shared example queries (kick has no other relevant clip: not averaged);
 * clip queries: the middle 4 seconds of every labelled clip, once per class that another clip
   shares (relevant = the other clips of that class), a larger set that the members and k were
-  not tuned on (the feedback window was chosen on both sets: README); printed as the mean over
+  not tuned on (the feedback window was chosen on both sets: docs/evaluation.md); printed as the mean over
   queries and the mean over classes (walk is 44 of the 95 clips).
 
 Each member ranks every clip once per query (top=None); fusion without feedback fuses those very

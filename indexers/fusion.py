@@ -5,7 +5,7 @@ own; a clip's fused score is the reciprocal rank fusion sum_m 1 / (k + rank_m) (
 and Buettcher 2009), higher is better. The members look at different things (boolean relations
 between body parts, joint rotations, 3-D point clouds), so their mistakes differ and a clip that
 all of them place high is a safe bet: on the shared CMU labels fusion ranks better than any
-member, on the example queries and on the larger leave-one-out clip queries (README,
+member, on the example queries and on the larger leave-one-out clip queries (docs/evaluation.md,
 ``bench/fusion_map.py``).
 
 Pseudo-relevance feedback (``feedback`` = 1 seed, on by default): the best clip other than the
@@ -13,7 +13,7 @@ query's own is taken as relevant, and the middle ``feedback_seconds`` (4 s) of t
 searched as a second query; its fused ranks are added with weight ``feedback_weight``. The labels
 say what a clip is about, not where, and so does the middle of the seed clip: it brings in clips
 like the seed as a whole, not only like the frames that matched (searching those again adds almost
-nothing: README, Evaluation). Clips start and end standing, so the middle is where the action
+nothing: docs/evaluation.md). Clips start and end standing, so the middle is where the action
 most likely is. The seed keeps its place at the top: the members rank it first for its own middle.
 
 Ranks are competition ranks (1 + the number of strictly better clips), so ties do not depend on

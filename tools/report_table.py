@@ -1,4 +1,4 @@
-"""Markdown tables of an evaluation's report.json, for the README: AP per technique and query, and
+"""Markdown tables of an evaluation's report.json, for docs/evaluation.md: AP per technique and query, and
 the thesis's ratios with precision, recall and F1 per technique.
 
     .venv/bin/python tools/report_table.py report/report.json

@@ -1,4 +1,4 @@
-# Development tasks. `make demo` and `make test` set up .venv first (bpy, numpy, scipy, pytest).
+# Development tasks. `make demo` and `make test` set up .venv first (bpy, numpy, pytest; scipy for bench/scale.py).
 PYTHON ?= python3
 VENV ?= .venv
 BPY_VERSION ?= 5.0.1

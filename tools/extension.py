@@ -1,6 +1,8 @@
 """Validate or build the extension with Blender's own tool (bl_pkg, shipped in the bpy wheel).
 
-``build`` first downloads the scipy wheels the manifest lists (Blender bundles numpy, not scipy).
+``build`` first downloads the wheels the manifest lists (none today: Blender ships numpy, the only
+library the extension uses) and then writes one zip per platform when there are wheels
+(``--split-platforms``), else one zip for every platform.
 """
 
 import os
@@ -52,7 +54,11 @@ def main(argv):
         return subprocess.call(tool + ["validate", str(ROOT)])
     out = ROOT / "dist"
     out.mkdir(exist_ok=True)
-    return subprocess.call(tool + ["build", "--source-dir", str(ROOT), "--output-dir", str(out)])
+    split = ["--split-platforms"] if tomllib.loads((ROOT / "blender_manifest.toml").read_text()).get("wheels") else []
+    code = subprocess.call(tool + ["build", "--source-dir", str(ROOT), "--output-dir", str(out)] + split)
+    for z in sorted(out.glob("*.zip")):
+        print(f"{z.name}: {z.stat().st_size / 1e6:.2f} MB")
+    return code
 
 
 if __name__ == "__main__":

@@ -61,6 +61,23 @@ def walk_then_salsa(amc_path):
     return data, a.frame_count
 
 
+@pytest.fixture(scope="session")
+def linked_library(cmu):
+    """linked_library(lib, clips): a library folder at ``lib`` of symbolic links to the shared
+    ``clips`` and their ASFs."""
+    return lambda lib, clips: _linked_library(cmu, lib, clips)
+
+
+def _linked_library(cmu, lib, clips):
+    for clip in clips:
+        subject = clip.split("_")[0]
+        (lib / subject).mkdir(parents=True, exist_ok=True)
+        if not (lib / subject / f"{subject}.asf").exists():
+            (lib / subject / f"{subject}.asf").symlink_to(cmu / "asfamc" / subject / f"{subject}.asf")
+        (lib / subject / f"{clip}.amc").symlink_to(cmu / "asfamc" / subject / f"{clip}.amc")
+    return lib
+
+
 def _load_toy_technique():
     """tests/toy_technique.py as module ``motion_index_test_toy`` (tests import it by that name)."""
     name = "motion_index_test_toy"

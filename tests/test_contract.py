@@ -23,14 +23,8 @@ def built_in():
 
 
 @pytest.fixture(scope="module")
-def library(cmu, tmp_path_factory):
-    lib = tmp_path_factory.mktemp("contract") / "lib"
-    for clip in LIBRARY_CLIPS:
-        subject = clip.split("_")[0]
-        (lib / subject).mkdir(parents=True, exist_ok=True)
-        if not (lib / subject / f"{subject}.asf").exists():
-            (lib / subject / f"{subject}.asf").symlink_to(cmu / "asfamc" / subject / f"{subject}.asf")
-        (lib / subject / f"{clip}.amc").symlink_to(cmu / "asfamc" / subject / f"{clip}.amc")
+def library(cmu, tmp_path_factory, linked_library):
+    lib = linked_library(tmp_path_factory.mktemp("contract") / "lib", LIBRARY_CLIPS)
     index = LibraryIndex(lib, cache=lib.parent / "cache")
     queries = [index.query(str(cmu / "asfamc" / "35" / "35_02.amc")),  # not in the library
                index.query("07_01:60-240")]                                # a library clip's frames

@@ -129,27 +129,16 @@ def test_unknown_and_repeated_members():
             technique("fusion", **bad)
 
 
-def linked_library(cmu, lib, clips):
-    """A library folder at ``lib`` of symbolic links to the shared ``clips`` and their ASFs."""
-    for clip in clips:
-        subject = clip.split("_")[0]
-        (lib / subject).mkdir(parents=True, exist_ok=True)
-        if not (lib / subject / f"{subject}.asf").exists():
-            (lib / subject / f"{subject}.asf").symlink_to(cmu / "asfamc" / subject / f"{subject}.asf")
-        (lib / subject / f"{clip}.amc").symlink_to(cmu / "asfamc" / subject / f"{clip}.amc")
-    return lib
-
-
 def fused_by_hand(index, fusion, q):
     """Brute-force fusion of the members' complete rankings of ``q``, from the library."""
     tables = [{x.clip: x.score for x in index.search(q, m, top=None)} for m in fusion.members]
     return brute_force(tables, [m.higher_is_better for m in fusion.members], fusion.params["k"])
 
 
-def test_library_stores_only_the_members(cmu, tmp_path):
+def test_library_stores_only_the_members(cmu, tmp_path, linked_library):
     """fusion in a library: the cache holds the members' features once; the joined entries
     rank like the members fused by hand; a real walk query finds walks."""
-    lib = linked_library(cmu, tmp_path / "lib", ["07_09", "07_10", "07_11", "49_08", "60_03", "05_06", "131_03"])
+    lib = linked_library(tmp_path / "lib", ["07_09", "07_10", "07_11", "49_08", "60_03", "05_06", "131_03"])
     index = LibraryIndex(lib, cache=tmp_path / "cache")
     fusion = technique("fusion", feedback=0)
     report = index.update([fusion], workers=1)
@@ -168,12 +157,12 @@ def test_library_stores_only_the_members(cmu, tmp_path):
     assert [x.clip for x in top2] == [x.clip for x in got[:2]]
 
 
-def test_feedback_adds_the_top_clips_middle(cmu, tmp_path):
+def test_feedback_adds_the_top_clips_middle(cmu, tmp_path, linked_library):
     """feedback=1: the middle 4 s (120 rows at 30 frames/s, all of a shorter clip) of the best
     clip other than the query's own, read through the library, is searched as a second query that
     leaves out the same clip; its fused ranks count feedback_weight times. Decisions and frame
     ranges stay those of the user's query."""
-    lib = linked_library(cmu, tmp_path / "lib", ["07_09", "07_10", "49_08", "60_03", "05_06", "05_03", "131_03"])
+    lib = linked_library(tmp_path / "lib", ["07_09", "07_10", "49_08", "60_03", "05_06", "05_03", "131_03"])
     index = LibraryIndex(lib, cache=tmp_path / "cache")
     plain, fb = technique("fusion", feedback=0), technique("fusion", feedback=1, feedback_weight=0.5)
     entries = index.entries(plain, workers=1)

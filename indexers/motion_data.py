@@ -55,7 +55,7 @@ def motion_data(clip, fps=INDEX_FPS, start=None, end=None):
     offset = (start or 1) - 1
     src_fps = clip.fps
     res = clip.resampled(fps) if fps and fps != clip.fps else clip
-    scale = clip.skeleton.meters_per_unit
+    scale = clip.meters_per_unit  # Auto: comparable metres for files of any lab or tool
     pos, world = forward_kinematics(res.rest, res.translation, res.rotations, scale, blender=True)
     n = len(pos)
     frame_map = offset + 1 + np.rint(np.arange(n) * (src_fps / res.fps)).astype(np.int64)

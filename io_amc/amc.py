@@ -23,13 +23,37 @@ class Motion:
         return int(len(self.frames))
 
 
-def _expected(skeleton):
-    """Bone name -> dof names expected on its AMC line (the root uses its order)."""
+FORCED_3DOF = ("rx", "ry", "rz")
+
+
+def _expected(skeleton, forced=False):
+    """Bone name -> the values on its AMC line, for the lines every frame must have: the root (its
+    order) and every bone with a dof (under ``:FORCE-ALL-JOINTS-BE-3DOF``: rx ry rz, whatever its dof)."""
     exp = {"root": tuple(skeleton.root_order)}
     for b in skeleton.bones:
         if b.dof:
-            exp[b.name] = tuple(b.dof)
+            exp[b.name] = FORCED_3DOF if forced else tuple(b.dof)
     return exp
+
+
+def _optional(skeleton, forced=False):
+    """Bone name -> values of lines a frame may have and that are read past: bones without a dof
+    (a bare name, or three values when forced) and bones the skeleton left out (``left_out``)."""
+    optional = {b.name: FORCED_3DOF if forced else () for b in skeleton.bones if not b.dof}
+    for name, dof in getattr(skeleton, "left_out", {}).items():
+        optional[name] = FORCED_3DOF if forced else tuple(dof)
+    return optional
+
+
+def _unforce(motion, skeleton):
+    """Forced rx ry rz values -> each bone's own dof columns (the rotations it has; a translation
+    or length dof, which the forced form does not carry, reads 0)."""
+    for b in skeleton.bones:
+        xyz = motion.channels.get(b.name)
+        if xyz is None:
+            continue
+        cols = [xyz[:, "xyz".index(d[1])] if d in FORCED_3DOF else np.zeros(len(xyz)) for d in b.dof]
+        motion.channels[b.name] = np.stack(cols, axis=1)
 
 
 def read_amc(path, skeleton, keep_complete=False, max_bytes=2_000_000_000):
@@ -57,9 +81,9 @@ def parse_amc(data, skeleton, path="<text>", keep_complete=False):
         raise AcclaimError(path, None, "binary data, not an AMC text file")
     text = data.decode("latin-1")
     lines = text.splitlines()
-    expected = _expected(skeleton)
     # header
     degrees = skeleton.angle == "deg"
+    forced = False
     first = None
     for i, raw in enumerate(lines):
         s = raw.strip()
@@ -73,6 +97,8 @@ def parse_amc(data, skeleton, path="<text>", keep_complete=False):
                 degrees = False
             elif word == ":FULLY-SPECIFIED":
                 pass
+            elif word == ":FORCE-ALL-JOINTS-BE-3DOF":  # USC/CMU mocapPlayer: rx ry rz on every bone
+                forced = True
             else:
                 raise AcclaimError(path, i + 1, f"unknown header keyword {s.split()[0]!r}")
             continue
@@ -80,14 +106,18 @@ def parse_amc(data, skeleton, path="<text>", keep_complete=False):
         break
     if first is None:
         raise AcclaimError(path, None, "no frames: the file is empty or has only a header")
+    expected, optional = _expected(skeleton, forced), _optional(skeleton, forced)
     rows, numbers = _content_lines(lines, first)
-    motion = _parse_fast(rows, expected)
+    motion = _parse_fast(rows, expected, optional)
     if motion is None:
-        motion = _parse_exact(rows, numbers, expected, path, keep_complete)
+        motion = _parse_exact(rows, numbers, expected, path, keep_complete, optional)
     motion.path = str(path)
+    if forced:
+        _unforce(motion, skeleton)
     if degrees:
         scale = np.pi / 180.0
-        for name, dofs in expected.items():
+        dof_of = {"root": tuple(skeleton.root_order), **{b.name: b.dof for b in skeleton.bones}}
+        for name, dofs in dof_of.items():
             if name in motion.channels:
                 arr = motion.channels[name]
                 rot = [j for j, d in enumerate(dofs) if d.startswith("r")]
@@ -111,12 +141,15 @@ def _content_lines(lines, first):
     return rows, numbers
 
 
-def _parse_fast(body, expected):
+def _parse_fast(body, expected, optional=None):
     """Regular layout: a frame number line then the same bone lines in the same order.
     Returns None whenever the file is not exactly that, so the exact pass can say why."""
-    n_bones = len(expected)
-    block = n_bones + 1
-    if len(body) % block or not body:
+    optional = optional or {}
+    widths = {**optional, **expected}
+    block = next((k for k in range(1, min(len(body), len(widths) + 2)) if body[k].strip().isdigit()),
+                 len(body))
+    n_bones = block - 1
+    if not body or len(body) % block:
         return None
     heads = body[::block]
     try:
@@ -124,12 +157,12 @@ def _parse_fast(body, expected):
     except (ValueError, OverflowError):
         return None
     order = [body[1 + k].split(None, 1)[0] if body[1 + k].split() else "" for k in range(n_bones)]
-    if sorted(order) != sorted(expected):
+    if len(set(order)) != len(order) or not set(expected) <= set(order) <= set(widths):
         return None
     n_frames = len(heads)
     columns = {}
     for k, name in enumerate(order):
-        ndof = len(expected[name])
+        ndof = len(widths[name])
         tokens = " ".join(body[1 + k::block]).split()
         if len(tokens) != n_frames * (ndof + 1) or tokens[::ndof + 1].count(name) != n_frames:
             return None
@@ -140,14 +173,17 @@ def _parse_fast(body, expected):
             return None
         if not np.all(np.isfinite(values)):
             return None
-        columns[name] = values.reshape(n_frames, ndof)
+        if name in expected:
+            columns[name] = values.reshape(n_frames, ndof)
     if np.any(np.diff(frames) <= 0):
         return None
     return Motion(channels=columns, frames=frames)
 
 
-def _parse_exact(body, numbers, expected, path, keep_complete):
+def _parse_exact(body, numbers, expected, path, keep_complete, optional=None):
     """Line by line: the reference for the fast pass and the source of precise errors."""
+    optional = optional or {}
+    widths = {**optional, **expected}
     frames = []
     values = {name: [] for name in expected}
     current = None  # (frame number, line, dict)
@@ -182,11 +218,11 @@ def _parse_exact(body, numbers, expected, path, keep_complete):
         if current is None:
             raise AcclaimError(path, number, f"expected a frame number, found {s[:40]!r}")
         name = tokens[0]
-        if name not in expected:
-            raise AcclaimError(path, number, f"unknown bone {name!r} (not in the skeleton, or it has no dof)")
+        if name not in widths:
+            raise AcclaimError(path, number, f"unknown bone {name!r} (not in the skeleton)")
         if name in current[2]:
             raise AcclaimError(path, number, f"bone {name!r} appears twice in frame {current[0]}")
-        want = len(expected[name])
+        want = len(widths[name])
         is_last_line = i == len(body) - 1
         if len(tokens) - 1 != want:
             if is_last_line and len(tokens) - 1 < want:
@@ -225,7 +261,7 @@ def _parse_exact(body, numbers, expected, path, keep_complete):
             if frame in keep:
                 frames.append(frame)
             continue
-        if frame in keep:
+        if frame in keep and tokens[0] in values:
             values[tokens[0]].append([float(t) for t in tokens[1:]])
     channels = {n: np.array(v, dtype=np.float64).reshape(len(frames), len(expected[n])) for n, v in values.items()}
     dropped = not (current is None or current[0] in keep)

@@ -8,6 +8,9 @@ from .errors import AcclaimError
 
 DOF_NAMES = ("tx", "ty", "tz", "rx", "ry", "rz", "l")
 INCH = 0.0254
+# ``:units length <word>``: meters per file unit
+LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": INCH}
+MASS_UNITS = ("kg", "g", "lb")
 
 
 @dataclass
@@ -37,14 +40,19 @@ class Skeleton:
     version: str = ""
     mass: float = 1.0
     length: float = 1.0
+    length_unit: str = ""  # a unit word (``m``, ``cm``, ``mm``, ``in``) when :units gives one
+    mass_unit: str = ""
     angle: str = "deg"
     documentation: str = ""
+    documentation_lines: list = field(default_factory=list)  # (line number, text)
     root_order: tuple = ("tx", "ty", "tz", "rx", "ry", "rz")
     root_axis: str = "XYZ"
     root_position: np.ndarray = field(default_factory=lambda: np.zeros(3))
     root_orientation: np.ndarray = field(default_factory=lambda: np.zeros(3))  # radians
     bones: list = field(default_factory=list)
     path: str = ""
+    warnings: list = field(default_factory=list)  # "path:line: reason" of things read past
+    left_out: dict = field(default_factory=dict)  # bone -> dof of bones the hierarchy leaves out
 
     @property
     def bone_names(self):
@@ -58,8 +66,16 @@ class Skeleton:
 
     @property
     def meters_per_unit(self):
-        """CMU convention: ``length 0.45`` means one unit is 1/0.45 inch."""
+        """Meters per file unit as the file declares it: a unit word (``length m``) as written,
+        a number by the CMU convention (``length 0.45``: one unit is 1/0.45 inch)."""
+        if self.length_unit:
+            return LENGTH_UNITS[self.length_unit]
         return INCH / self.length
+
+    @property
+    def units_text(self):
+        """The :units length as written, for messages."""
+        return f"length {self.length_unit or format(self.length, 'g')}"
 
     @property
     def subject(self):
@@ -139,25 +155,19 @@ def parse_asf(data, path="<text>"):
                 skel.name = " ".join(tokens[1:])
             elif section == "namespace":
                 skel.namespace = " ".join(tokens[1:])
+            elif section == "documentation" and len(tokens) > 1:  # ``:documentation fps:30``
+                docs.append((number, raw.strip().split(None, 1)[1]))
+            elif section == "units" and len(tokens) > 1:  # ``:units mass kg length m``
+                _units(skel, tokens[1:], path, number)
+                angle_scale = 1.0 if skel.angle == "rad" else np.pi / 180.0
             continue
         if section is None:
             raise AcclaimError(path, number, f"text before the first section: {line[:40]!r}")
         if section == "units":
-            if len(tokens) < 2:
-                raise AcclaimError(path, number, f"units entry {tokens[0]!r} has no value")
-            if key == "angle":
-                unit = tokens[1].lower()
-                if unit not in ("deg", "rad"):
-                    raise AcclaimError(path, number, f"angle unit must be deg or rad, found {tokens[1]!r}")
-                skel.angle = unit
-                angle_scale = np.pi / 180.0 if unit == "deg" else 1.0
-            elif key in ("mass", "length"):
-                value = _floats(tokens[1:], 1, path, number, key)[0]
-                if value <= 0:
-                    raise AcclaimError(path, number, f"{key} unit must be positive, found {value}")
-                setattr(skel, key, value)
+            _units(skel, tokens, path, number)
+            angle_scale = 1.0 if skel.angle == "rad" else np.pi / 180.0
         elif section == "documentation":
-            docs.append(raw.strip())
+            docs.append((number, raw.strip()))
         elif section == "root":
             if key == "order":
                 order = tuple(t.lower() for t in tokens[1:])
@@ -257,7 +267,8 @@ def parse_asf(data, path="<text>"):
         raise AcclaimError(path, None, "no :root or :bonedata section: not an ASF skeleton")
     if bone is not None:
         raise AcclaimError(path, bone.line, f"bone block {bone.name!r} has no 'end' (file cut short?)")
-    skel.documentation = "\n".join(docs)
+    skel.documentation = "\n".join(text for _, text in docs)
+    skel.documentation_lines = docs
     by_name = {}
     for b in bones:
         if b.name in by_name or b.name == "root":
@@ -274,9 +285,9 @@ def parse_asf(data, path="<text>"):
             if child in parents:
                 raise AcclaimError(path, number, f"bone {child!r} has two parents")
             parents[child] = parent
+    if hierarchy:
+        bones = _connected(bones, parents, skel, path)
     for b in bones:
-        if hierarchy and b.name not in parents:
-            raise AcclaimError(path, b.line, f"bone {b.name!r} is not in the hierarchy")
         b.parent = parents.get(b.name, "root")
     # order parents before children, keeping file order among siblings
     ordered, placed = [], {"root"}
@@ -292,6 +303,66 @@ def parse_asf(data, path="<text>"):
     # stable: re-sort into file order where that already satisfies parents-first
     skel.bones = _parents_first(bones, ordered)
     return skel
+
+
+def _units(skel, tokens, path, line):
+    """``mass``, ``length`` and ``angle`` entries (several may share a line): numbers, or unit
+    words (``mass kg``, ``length m``/``cm``/``mm``/``in``, ``angle deg``/``rad``)."""
+    if len(tokens) % 2:
+        raise AcclaimError(path, line, f"units entry {tokens[-1]!r} has no value")
+    for key, value in zip(tokens[::2], tokens[1::2]):
+        key, word = key.lower(), value.lower()
+        if key == "angle":
+            if word not in ("deg", "rad"):
+                raise AcclaimError(path, line, f"angle unit must be deg or rad, found {value!r}")
+            skel.angle = word
+        elif key == "length" and word in LENGTH_UNITS:
+            skel.length_unit, skel.length = word, 1.0
+        elif key == "mass" and word in MASS_UNITS:
+            skel.mass_unit, skel.mass = word, 1.0
+        elif key in ("mass", "length"):
+            if not _is_float(value):
+                words = ", ".join(LENGTH_UNITS if key == "length" else MASS_UNITS)
+                raise AcclaimError(path, line, f"{key} unit {value!r} is neither a number nor one of {words}")
+            number = _floats([value], 1, path, line, key)[0]
+            if number <= 0:
+                raise AcclaimError(path, line, f"{key} unit must be positive, found {number}")
+            setattr(skel, key, number)
+            if key == "length":
+                skel.length_unit = ""
+        # other unit entries (time, ...) carry nothing the skeleton needs
+
+
+def _connected(bones, parents, skel, path):
+    """The bones the hierarchy connects to the root; each one it leaves out (listed in
+    :bonedata only, or hanging from such a bone) is dropped with a warning naming it and its line.
+    A loop of parents is an error."""
+    by_name = {b.name: b for b in bones}
+    reach = {}
+
+    def connected(name):
+        seen = []
+        while name != "root" and name not in reach:
+            if name in seen:
+                b = by_name[name]
+                raise AcclaimError(path, b.line, f"bone {name!r} is part of a cycle in the hierarchy")
+            seen.append(name)
+            name = parents.get(name)
+            if name is None:
+                break
+        ok = name == "root" or (name is not None and reach[name])
+        for n in seen:
+            reach[n] = ok
+        return ok
+
+    kept = [b for b in bones if connected(b.name)]
+    for b in bones:
+        if not reach[b.name]:
+            where = "is not in :hierarchy" if b.name not in parents else "hangs from a bone not connected to the root"
+            skel.warnings.append(f"{path}:{b.line}: bone {b.name!r} is in :bonedata but {where}; "
+                                 "it is left out (the other bones are imported)")
+    skel.left_out = {b.name: b.dof for b in bones if not reach[b.name]}
+    return kept
 
 
 def _parents_first(file_order, fallback):

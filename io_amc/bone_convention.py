@@ -11,16 +11,15 @@ degrees of the ASF direction for clavicles, ~20 for feet and necks); heads sit e
 joints, so the motion is exact.
 """
 
-import os
-
 import numpy as np
 
 from .amc import read_amc
 from .asf import read_asf
-from .clip import CMU_FPS, Clip, dof_rotations, root_translation
+from .clip import clip_from_motion
 from .resample import sample_times
 from .rotations import make_continuous, matrix_to_quat, quat_conjugate, quat_multiply
 from .skeleton import Rest, Y_UP_TO_Z_UP as G
+from .units import auto_scale
 
 ROOT = "root"
 ROOT_LENGTH_M = 0.1  # the root bone is drawn 10 cm long, pointing up
@@ -57,7 +56,7 @@ class BlenderRest:
         self.k = np.empty((n, 3, 3))
         self.p = np.empty((n, 3, 3))
         self.lengths = np.empty(n)
-        mpu = rest.skeleton.meters_per_unit
+        mpu = auto_scale(rest.skeleton)[0]  # the root's 10 cm and the 1 mm minimum, in file units
         for j in range(n):
             if j == 0:
                 direction, length = np.array([0.0, 1.0, 0.0]), ROOT_LENGTH_M / mpu
@@ -151,14 +150,12 @@ def prepare_clip(clip, motion, brest, fps, rotation_mode):
 
 
 def parse(asf_path, amc_paths, keep_complete=False):
-    """Read the skeleton and every motion; raises AcclaimError before anything is built."""
+    """Read the skeleton and every motion (each at its own frame rate, ``frame_rate``); raises
+    AcclaimError before anything is built."""
     skeleton = read_asf(asf_path)
     rest = Rest(skeleton)
     results = []
     for path in amc_paths:
         motion = read_amc(path, skeleton, keep_complete=keep_complete)
-        clip = Clip(os.path.splitext(os.path.basename(path))[0], skeleton, rest,
-                    root_translation(skeleton, motion), dof_rotations(rest, motion), CMU_FPS,
-                    str(path), motion.complete)
-        results.append((clip, motion))
+        results.append((clip_from_motion(skeleton, motion, rest=rest), motion))
     return skeleton, results

@@ -2,25 +2,28 @@
 
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .amc import read_amc
 from .asf import read_asf
 from .errors import AcclaimError
+from .frame_rate import DEFAULT_FPS, clip_fps
 from .kinematics import forward_kinematics
 from .resample import resample
 from .rotations import euler_quat, make_continuous
 from .skeleton import Rest
+from .units import auto_scale
 
-CMU_FPS = 120.0
+CMU_FPS = DEFAULT_FPS
 
 
 @dataclass
 class Clip:
-    """``translation`` (F, 3): root position in CMU units, Y-up; ``rotations`` (F, J, 4): the dof
-    rotation M of every joint (root first, then the skeleton's bones) as quaternions."""
+    """``translation`` (F, 3): root position in file units, Y-up; ``rotations`` (F, J, 4): the dof
+    rotation M of every joint (root first, then the skeleton's bones) as quaternions; ``fps`` the
+    source rate and ``fps_source`` where it came from (see ``frame_rate``)."""
 
     name: str
     skeleton: object
@@ -30,6 +33,7 @@ class Clip:
     fps: float = CMU_FPS
     path: str = ""
     complete: bool = True
+    fps_source: str = ""
 
     @property
     def frame_count(self):
@@ -39,6 +43,12 @@ class Clip:
     def joint_names(self):
         return self.rest.names
 
+    @property
+    def meters_per_unit(self):
+        """The Auto scale of the skeleton (``units.auto_scale``): its declared units whenever they
+        give a person-sized figure, so positions of clips from different tools are comparable."""
+        return auto_scale(self.skeleton)[0]
+
     def positions(self, scale=None, blender=True):
         """Joint end points per frame (F, J, 3), meters in Blender's Z-up world by default."""
         return self.kinematics(scale, blender)[0]
@@ -46,7 +56,7 @@ class Clip:
     def kinematics(self, scale=None, blender=True):
         """(positions, world quaternions) as in :func:`forward_kinematics`."""
         if scale is None:
-            scale = self.skeleton.meters_per_unit
+            scale = self.meters_per_unit
         return forward_kinematics(self.rest, self.translation, self.rotations, scale, blender)
 
     def resampled(self, fps):
@@ -54,14 +64,13 @@ class Clip:
         if fps == self.fps:
             return self
         trans, rots = resample(self.translation, self.rotations, self.fps, fps)
-        return Clip(self.name, self.skeleton, self.rest, trans, rots, float(fps), self.path, self.complete)
+        return replace(self, translation=trans, rotations=rots, fps=float(fps))
 
     def sliced(self, start, end):
         """Frames start..end, 1-based inclusive, as a new clip."""
         if not (1 <= start <= end <= self.frame_count):
             raise ValueError(f"frame range {start}-{end} is outside clip {self.name} (1-{self.frame_count})")
-        return Clip(self.name, self.skeleton, self.rest, self.translation[start - 1:end],
-                    self.rotations[start - 1:end], self.fps, self.path, self.complete)
+        return replace(self, translation=self.translation[start - 1:end], rotations=self.rotations[start - 1:end])
 
 
 def dof_rotations(rest, motion):
@@ -93,36 +102,70 @@ def root_translation(skeleton, motion):
     return trans
 
 
-def clip_from_motion(skeleton, motion, name=None, fps=CMU_FPS):
-    rest = Rest(skeleton)
+def clip_from_motion(skeleton, motion, name=None, fps=None, rest=None):
+    """A :class:`Clip` of ``motion``; ``fps`` None takes the rate from the files (``frame_rate``)."""
+    rest = rest or Rest(skeleton)
     name = name or os.path.splitext(os.path.basename(motion.path))[0]
+    if fps is None:
+        fps, source = clip_fps(skeleton, motion.path)
+    else:
+        source = "given"
     return Clip(name, skeleton, rest, root_translation(skeleton, motion), dof_rotations(rest, motion),
-                float(fps), motion.path, motion.complete)
+                float(fps), motion.path, motion.complete, source)
+
+
+def _stem_prefix(asf_stem, amc_stem):
+    """True when the ASF's stem starts the AMC's stem and ends at a separator (``HDM_bd`` for
+    ``HDM_bd_01-01_01_120``, not for ``HDM_bdx_01``); case-insensitive."""
+    a, m = asf_stem.lower(), amc_stem.lower()
+    return m.startswith(a) and (len(m) == len(a) or m[len(a)] in "_- .")
 
 
 def find_asf(amc_path):
-    """The ASF beside an AMC, by CMU subject number (``35/35_01.amc`` -> ``35/35.asf``), else the
-    only ASF in the folder."""
-    folder = os.path.dirname(os.path.abspath(amc_path))
+    """The skeleton of an AMC: in the AMC's folder, then in its parent, the first of
+    1. the CMU subject number (``35/35_01.amc`` -> ``35.asf``),
+    2. the ASF whose stem is the longest prefix of the AMC's stem (``HDM_bd_01-01_01_120.amc`` ->
+       ``HDM_bd.asf``, beside ``HDM_dg.asf`` and others),
+    3. the only ASF of the folder.
+    Raises AcclaimError listing what was tried."""
+    amc_path = os.path.abspath(os.fspath(amc_path))
+    folder = os.path.dirname(amc_path)
     stem = os.path.splitext(os.path.basename(amc_path))[0]
     subject = re.split(r"[_\-\s]", stem, maxsplit=1)[0]
-    candidate = os.path.join(folder, subject + ".asf")
-    if os.path.isfile(candidate):
-        return candidate
-    try:
-        asfs = sorted(f for f in os.listdir(folder) if f.lower().endswith(".asf"))
-    except OSError:
-        asfs = []
-    if len(asfs) == 1:
-        return os.path.join(folder, asfs[0])
-    for f in asfs:  # case-insensitive subject match
-        if os.path.splitext(f)[0].lower() == subject.lower():
-            return os.path.join(folder, f)
-    raise AcclaimError(amc_path, None, f"no skeleton found: expected {candidate} beside the motion")
+    tried = []
+    for where in (folder, os.path.dirname(folder)):
+        try:
+            asfs = sorted(f for f in os.listdir(where) if f.lower().endswith(".asf")
+                          and os.path.isfile(os.path.join(where, f)))
+        except OSError:
+            asfs = []
+        stems = {os.path.splitext(f)[0]: f for f in asfs}
+        if subject.isdigit():
+            exact = [f for s, f in stems.items() if s == subject] or [f for s, f in stems.items()
+                                                                      if s.lower() == subject.lower()]
+            if exact:
+                return os.path.join(where, exact[0])
+        prefixes = sorted((s for s in stems if _stem_prefix(s, stem)), key=lambda s: (-len(s), s))
+        if prefixes:
+            return os.path.join(where, stems[prefixes[0]])
+        if len(asfs) == 1:
+            return os.path.join(where, asfs[0])
+        if not asfs:
+            tried.append(f"{where}: no .asf file")
+        else:
+            shown = ", ".join(asfs[:6]) + (f" and {len(asfs) - 6} more" if len(asfs) > 6 else "")
+            tried.append(f"{where}: {len(asfs)} ASFs ({shown}), none named after the motion")
+        if where == os.path.dirname(where):
+            break
+    rules = (f"{subject}.asf (subject number), an ASF whose name starts {stem!r}, or the only ASF"
+             if subject.isdigit() else f"an ASF whose name starts {stem!r}, or the only ASF")
+    raise AcclaimError(amc_path, None, f"no skeleton found: looked for {rules} in the motion's folder "
+                       f"and its parent; {'; '.join(tried)}")
 
 
-def load_clip(amc_path, asf_path=None, fps=CMU_FPS, keep_complete=False, skeleton=None):
-    """Read an AMC (and its ASF, found beside it unless given) into a :class:`Clip`."""
+def load_clip(amc_path, asf_path=None, fps=None, keep_complete=False, skeleton=None):
+    """Read an AMC (and its ASF, found by :func:`find_asf` unless given) into a :class:`Clip`;
+    ``fps`` None takes the rate from the files."""
     if skeleton is None:
         skeleton = read_asf(asf_path or find_asf(amc_path))
     motion = read_amc(amc_path, skeleton, keep_complete=keep_complete)

@@ -1,0 +1,40 @@
+"""A clip's frame rate: from the skeleton's ``:documentation`` (``fps:30``, ``fps 60``, ``60 fps``,
+``frame rate 60``), else from an ``_<fps>`` suffix of the motion's file name (HDM05:
+``HDM_bd_01-01_01_120.amc``), else the CMU rate, 120.
+
+The file-name rule needs at least three ``_``-separated parts and a common capture rate as the last
+one, so CMU trial numbers (``35_30.amc``: subject 35, trial 30) are never read as rates.
+"""
+
+import os
+import re
+
+DEFAULT_FPS = 120.0
+NAME_RATES = frozenset((24, 25, 30, 48, 50, 60, 100, 120, 200, 240, 250, 300, 480, 500, 960, 1000))
+_NUMBER = r"(\d+(?:\.\d+)?)"
+_DOC = re.compile(rf"(?<![a-z])(?:fps|frame[ _-]?rate)\s*[:=]?\s*{_NUMBER}|{_NUMBER}\s*fps(?![a-z])", re.I)
+
+
+def documented_fps(skeleton):
+    """(fps, where) from the first :documentation line that states a rate, or None."""
+    for number, text in getattr(skeleton, "documentation_lines", ()):
+        m = _DOC.search(text)
+        if m:
+            fps = float(m.group(1) or m.group(2))
+            if 0 < fps <= 10000:
+                return fps, f"{os.path.basename(skeleton.path)} line {number} ({m.group(0).strip()})"
+    return None
+
+
+def name_fps(amc_path):
+    """(fps, where) from an ``_<fps>`` suffix of the file name, or None."""
+    stem = os.path.splitext(os.path.basename(os.fspath(amc_path)))[0]
+    parts = stem.split("_")
+    if len(parts) >= 3 and parts[-1].isdigit() and int(parts[-1]) in NAME_RATES:
+        return float(parts[-1]), f"file name suffix _{parts[-1]}"
+    return None
+
+
+def clip_fps(skeleton, amc_path):
+    """(fps, where it came from) of a motion of ``skeleton`` read from ``amc_path``."""
+    return documented_fps(skeleton) or name_fps(amc_path) or (DEFAULT_FPS, "default (CMU 120)")

@@ -101,7 +101,8 @@ class Prepared:
     """One clip converted to key arrays, ready to write: ``channels`` is a list of
     (data_path, index, group, values)."""
 
-    def __init__(self, clip, name, channels, n_frames, fps, source_frames):
+    def __init__(self, clip, name, channels, n_frames, fps, source_frames, source_fps=120.0):
+        self.source_fps = float(source_fps)  # the file's rate; ``fps`` is the keys' rate
         self.clip = clip
         self.name = name
         self.channels = channels
@@ -146,7 +147,7 @@ def prepare_clip(clip, motion, brest, fps, rotation_mode):
             angles = _euler_values(motion, rest.skeleton, j, name, src_n, times)
             for col, axis, sign in layout:
                 channels.append((path + ".rotation_euler", axis, name, sign * angles[:, col]))
-    return Prepared(target, clip.name, channels, target.frame_count, float(fps), src_n)
+    return Prepared(target, clip.name, channels, target.frame_count, float(fps), src_n, clip.fps)
 
 
 def parse(asf_path, amc_paths, keep_complete=False):

@@ -13,7 +13,8 @@ from . import importer
 
 def group_files(paths):
     """{asf_path: [amc_paths]} for a selection: one ASF takes every AMC; otherwise each AMC
-    finds its ASF beside it by subject number. An ASF without motions gives a rest armature."""
+    finds its ASF with ``find_asf`` (subject number, longest name prefix, only ASF; its folder, then
+    the parent). An ASF without motions gives a rest armature."""
     asfs = [p for p in paths if p.lower().endswith(".asf")]
     amcs = [p for p in paths if p.lower().endswith(".amc")]
     other = [p for p in paths if p not in asfs and p not in amcs]
@@ -40,15 +41,20 @@ class IMPORT_ANIM_OT_asf_amc(bpy.types.Operator, ImportHelper):
     directory: StringProperty(subtype='DIR_PATH', options={'HIDDEN', 'SKIP_SAVE'})
 
     scale_mode: EnumProperty(
-        name="Scale", default='METERS',
-        items=(('METERS', "Meters", "Convert file units to meters (the ASF's length unit)"),
+        name="Scale", default='AUTO',
+        items=(('AUTO', "Auto", "Meters by the ASF's :units when that gives a figure 0.3-3 m tall "
+                                "(CMU: length 0.45 = 1/0.45 inch); otherwise the unit (m, cm, mm, in) "
+                                "that makes it person-sized, e.g. metres for endorphin's length 0.01"),
+               ('METERS', "File Units", "Meters by the ASF's :units as written, whatever size "
+                                        "that gives (CMU convention for a number: 1/length inch)"),
                ('CUSTOM', "Custom", "Blender units per file unit")))
     custom_scale: FloatProperty(name="Scale Factor", default=1.0, min=1e-6, max=1e6,
                                 description="Blender units per file unit")
     frame_start: IntProperty(name="Start Frame", default=1, description="Frame of the first key")
     fps_mode: EnumProperty(
         name="Frame Rate", default='CLIP',
-        items=(('CLIP', "Clip", "Keep the clip's rate (CMU: 120 frames/s)"),
+        items=(('CLIP', "Clip", "Keep the clip's rate: the ASF's :documentation (fps:30), else an "
+                                "_<fps> file-name suffix (HDM05 _120), else 120 (CMU)"),
                ('SCENE', "Scene", "Resample to the scene's frame rate"),
                ('CUSTOM', "Custom", "Resample to a custom frame rate")))
     fps: FloatProperty(name="FPS", default=30.0, min=1.0, max=1000.0)
@@ -93,7 +99,7 @@ class IMPORT_ANIM_OT_asf_amc(bpy.types.Operator, ImportHelper):
         return [self.filepath] if self.filepath else []
 
     def import_options(self, context):
-        scale = None if self.scale_mode == 'METERS' else self.custom_scale
+        scale = {'AUTO': importer.AUTO, 'METERS': importer.UNITS}.get(self.scale_mode, self.custom_scale)
         if self.fps_mode == 'CLIP':
             fps = None
         elif self.fps_mode == 'SCENE':
@@ -112,6 +118,7 @@ class IMPORT_ANIM_OT_asf_amc(bpy.types.Operator, ImportHelper):
             groups = group_files(paths)
             parsed = [importer.parse(asf, amcs, self.keep_complete) for asf, amcs in groups.items()]
             options = self.import_options(context)
+            notes = [importer.import_notes(skeleton, clips, options["scale"]) for skeleton, clips in parsed]
             created = importer.Created()
             try:
                 results = [importer.build_import(context, skeleton, clips, created=created, **options)
@@ -126,7 +133,12 @@ class IMPORT_ANIM_OT_asf_amc(bpy.types.Operator, ImportHelper):
             self.report({'ERROR'}, f"{type(e).__name__}: {e}")
             return {'CANCELLED'}
         n_actions = sum(len(actions) for _, actions in results)
-        self.report({'INFO'}, f"Imported {len(results)} armature(s), {n_actions} action(s)")
+        for warnings, _ in notes:
+            for text in warnings:
+                self.report({'WARNING'}, text)
+        rates = "; ".join(fact for _, facts in notes for fact in facts)
+        self.report({'INFO'}, f"Imported {len(results)} armature(s), {n_actions} action(s)"
+                    + (f"; {rates}" if rates else ""))
         return {'FINISHED'}
 
 

@@ -16,6 +16,7 @@ from ..io_amc.errors import ParameterError
 from .state import SceneError
 from ..io_amc.bone_convention import ROOT, BlenderRest, convention_k, parse, prepare_clip  # noqa: F401
 from ..io_amc.clip import CMU_FPS, Clip
+from ..io_amc.units import auto_scale, size_warning
 from ..io_amc.rotations import euler_matrix, make_continuous, matrix_to_quat, quat_conjugate, quat_multiply
 from ..io_amc.skeleton import Y_UP_TO_Z_UP as G
 from . import anim_compat as ac
@@ -140,7 +141,7 @@ def build_action(prepared, frame_start, created=None):
     action["frame_count"] = prepared.n_frames
     action["frame_rate"] = prepared.fps
     action["source_frames"] = prepared.source_frames
-    action["source_frame_rate"] = CMU_FPS
+    action["source_frame_rate"] = prepared.source_fps
     action["complete"] = bool(clip.complete)
     action.use_fake_user = False
     return action, slot
@@ -151,8 +152,35 @@ def _layout_matches(obj, rest):
     return bones is not None and all(name in bones for name in rest.names)
 
 
+AUTO, UNITS = "AUTO", "UNITS"
+
+
 def _scale_for(skeleton, scale):
-    return skeleton.meters_per_unit if scale is None else float(scale)
+    """Blender units per file unit: None or 'AUTO' the Auto scale (``io_amc.units``), 'UNITS' the
+    file's declared units, a number as given."""
+    if scale is None or scale == AUTO:
+        return auto_scale(skeleton)[0]
+    if scale == UNITS:
+        return skeleton.meters_per_unit
+    return float(scale)
+
+
+SCALE_OPTION = {AUTO: "Auto", UNITS: "File Units"}
+
+
+def import_notes(skeleton, parsed, scale=None, armature=None):
+    """(warnings, facts) for an import report: the skeleton's warnings, a size warning when the
+    chosen Scale makes the figure shorter than 0.3 m or taller than 3 m, and per clip its frame
+    rate and where it came from."""
+    warnings = list(skeleton.warnings)
+    if armature is not None:
+        scale = armature.data.get("motion_index_scale", scale)
+    option = SCALE_OPTION.get(AUTO if scale is None else scale, "Custom")
+    text = size_warning(skeleton, _scale_for(skeleton, scale), option)
+    if text:
+        warnings.append(text)
+    facts = [f"{clip.name}: {clip.fps:g} frames/s ({clip.fps_source})" for clip, _ in parsed]
+    return warnings, facts
 
 
 def import_clips(context, asf_path, amc_paths=(), *, scale=None, frame_start=1, fps=None,
@@ -160,8 +188,10 @@ def import_clips(context, asf_path, amc_paths=(), *, scale=None, frame_start=1, 
                  keep_complete=False, armature=None, name=None):
     """Import one skeleton and any number of its motions.
 
-    ``scale``: Blender units per file unit (default meters: ``skeleton.meters_per_unit``);
-    ``fps``: target frame rate (None keeps the clip's 120; others resample by slerp);
+    ``scale``: Blender units per file unit, or None/'AUTO' for the Auto scale (the file's units when
+    they give a person-sized figure, else metres or the unit that does; ``io_amc.units``), or
+    'UNITS' for the file's declared units;
+    ``fps``: target frame rate (None keeps the clip's own: ``io_amc.frame_rate``; others resample);
     ``rotation_mode``: 'QUATERNION' or 'EULER' (the AMC's own angles, exact);
     ``armature``: an existing armature of the same layout to receive the actions (no new bones).
     Returns (armature_object, [actions]); the first action is active, the rest are muted NLA
@@ -239,7 +269,7 @@ def clip_from_action(action, armature_obj, skeleton, frame_start=None, frame_end
     """
     rest = Rest(skeleton)
     bones = armature_obj.data.bones
-    scale = float(armature_obj.data.get("motion_index_scale", skeleton.meters_per_unit))
+    scale = float(armature_obj.data.get("motion_index_scale", auto_scale(skeleton)[0]))
     if frame_start is None or frame_end is None:
         lo, hi = action.frame_range
         frame_start = int(round(lo)) if frame_start is None else frame_start

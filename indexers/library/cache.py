@@ -27,7 +27,7 @@ import numpy as np
 
 from ..atomic import atomic_write
 
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: Auto scale and per-file frame rates (io_amc.units, io_amc.frame_rate)
 CATALOGUE = "catalogue.sqlite"
 ARRAYS = "arrays"
 FRAME_MAP = "frame_map"

@@ -15,8 +15,10 @@ from concurrent.futures import ProcessPoolExecutor, FIRST_COMPLETED, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
+from ...io_amc.asf import read_asf
 from ...io_amc.clip import find_asf, load_clip
 from ...io_amc.errors import AcclaimError, MotionIndexError
+from ...io_amc.units import auto_scale, size_warning
 from ..base import Query
 from .cache import ClipRow, CorruptEntry, FeatureStore, content_hash, technique_key
 from ..entries import Entry
@@ -55,6 +57,7 @@ class BuildReport:
     reused: int = 0  # (clip, technique) pairs taken from the cache
     removed: list = field(default_factory=list)
     skipped: list = field(default_factory=list)
+    warnings: list = field(default_factory=list)  # skeletons read past a problem (file:line: reason)
     cancelled: bool = False
     reset_reason: str | None = None
     seconds: float = 0.0
@@ -71,7 +74,8 @@ class BuildReport:
         return head
 
     def skipped_lines(self):
-        return [f"skipped {s}" for s in self.skipped]
+        """One line per skipped clip, then one per skeleton warning (read past, not skipped)."""
+        return [f"skipped {s}" for s in self.skipped] + [f"warning {w}" for w in self.warnings]
 
     def summary(self):
         return "\n".join([self.headline()] + ["  " + line for line in self.skipped_lines()])
@@ -240,6 +244,7 @@ class LibraryIndex:
         self._clips = None  # last scan: {clip: ClipFile}
         self._prepared = {}  # technique's prepare key -> (entries list, Prepared)
         self.skipped = []
+        self._skeletons = {}  # asf path -> (stat, warnings)
 
     @property
     def store(self):
@@ -295,6 +300,29 @@ class LibraryIndex:
         report.removed = gone
         return rows
 
+    def _skeleton_warnings(self, asfs):
+        """Warnings of the library's skeletons (bones left out, no person-sized unit), every build:
+        each ASF is read again only when its stat changed. An unreadable ASF is left to the clips'
+        skip reports."""
+        out = []
+        for asf in asfs:
+            try:
+                stat = _stat(asf)
+            except OSError:
+                continue
+            known = self._skeletons.get(asf)
+            if known is None or known[0] != stat:
+                try:
+                    skeleton = read_asf(asf)
+                except AcclaimError:
+                    known = (stat, [])
+                else:
+                    size = size_warning(skeleton, auto_scale(skeleton)[0], "Auto")
+                    known = (stat, [*skeleton.warnings, *([size] if size else [])])
+                self._skeletons[asf] = known
+            out += known[1]
+        return out
+
     # -- building ---------------------------------------------------------------------------
     def update(self, techniques, workers=None, progress=None, cancel=None):
         """Compute missing or stale features for ``techniques`` (Technique objects) and return a
@@ -308,6 +336,7 @@ class LibraryIndex:
         report.reset_reason, store.reset_reason = store.reset_reason, None
         rows = self._sync_catalogue(report)
         report.skipped = [*self.skipped, *report.skipped]
+        report.warnings = self._skeleton_warnings(sorted({r.asf for r in rows.values()}))
         report.clips = len(rows)
         keys = [(technique_key(t, self.fps), t) for t in techniques]
 

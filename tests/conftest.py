@@ -89,3 +89,16 @@ def _load_toy_technique():
 
 
 _load_toy_technique()
+
+
+def _load_variants():
+    """tests/acclaim_variants.py as module ``motion_index_test_variants`` (the format tests' rewriters)."""
+    name = "motion_index_test_variants"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, pathlib.Path(__file__).with_name("acclaim_variants.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+
+
+_load_variants()

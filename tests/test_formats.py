@@ -1,0 +1,209 @@
+"""ASF/AMC as other labs and tools write them (HDM05, mocapPlayer, pose-estimation tools,
+hand-made skeletons, NaturalMotion endorphin), each made here from a real CMU clip so that the
+variant must give the original's joint positions (to 1e-9 m), plus skeleton lookup and frame rates."""
+
+import os
+
+import numpy as np
+import pytest
+
+from motion_index.io_amc import AcclaimError, find_asf, load_clip, parse_amc, parse_asf, read_asf
+from motion_index.io_amc.frame_rate import clip_fps, name_fps
+from motion_index.io_amc.units import auto_scale, rest_height, size_warning
+from motion_index.indexers.motion_data import motion_data
+
+import motion_index_test_variants as var  # noqa: E402  (loaded by conftest.py)
+
+EXACT_M = 1e-9
+
+
+def write(folder, name, text):
+    path = folder / name
+    path.write_text(text, encoding="latin-1")
+    return path
+
+
+@pytest.fixture(scope="module")
+def original(cmu):
+    clip = load_clip(cmu / "asfamc" / "35" / "35_01.amc")
+    return clip, var.positions_by_name(clip)
+
+
+@pytest.mark.parametrize("word, factor", [("m", var.CMU_M), ("cm", 100 * var.CMU_M),
+                                          ("mm", 1000 * var.CMU_M), ("in", 1 / 0.45)])
+def test_unit_words_give_the_same_joint_positions(cmu, tmp_path, original, word, factor):
+    asf, amc = var.in_units(*var.cmu_text(cmu, "35_01"), word, factor)
+    write(tmp_path, "35.asf", asf)
+    clip = load_clip(write(tmp_path, "35_01.amc", amc))
+    skel = clip.skeleton
+    assert skel.length_unit == word and skel.mass_unit == "kg"
+    assert skel.meters_per_unit == pytest.approx(var.CMU_M / factor)
+    assert var.max_difference(var.positions_by_name(clip), original[1]) < EXACT_M
+    assert size_warning(skel, skel.meters_per_unit, "Auto") is None
+
+
+def test_unknown_unit_word_names_line_and_choices():
+    text = ":units\n  mass 1\n  length furlong\n:bonedata\n begin\n name a\n end\n"
+    with pytest.raises(AcclaimError) as err:
+        parse_asf(text, "u.asf")
+    assert err.value.line == 3 and "'furlong'" in err.value.reason and "m, cm, mm, in" in err.value.reason
+
+
+def test_pose_tool_asf_tabs_documentation_fps_child_first_hierarchy(cmu, tmp_path, original):
+    asf, amc = var.in_units(*var.cmu_text(cmu, "35_01"), "m", var.CMU_M)
+    asf = var.pose_tool_style(asf)
+    assert "\t" in asf and ":documentation\tfps:30" in asf
+    hier = asf.split(":hierarchy")[1]
+    assert hier.index("rhand\trfingers") < hier.index("root\tlhipjoint")  # children first indeed
+    write(tmp_path, "pose.asf", asf)
+    clip = load_clip(write(tmp_path, "take.amc", amc))
+    assert clip.fps == 30.0 and "fps:30" in clip.fps_source
+    assert sorted(clip.joint_names) == sorted(original[0].joint_names)
+    parents = clip.rest.parents
+    assert all(parents[j] < j for j in range(1, len(parents)))  # parents before children
+    assert var.max_difference(var.positions_by_name(clip), original[1]) < EXACT_M
+    # the index takes the true rate: 30 frames/s is not resampled, 120 is (every 4th frame)
+    assert motion_data(clip).frame_count == clip.frame_count
+    assert motion_data(original[0]).frame_count == (original[0].frame_count + 3) // 4
+
+
+@pytest.mark.parametrize("doc, fps", [("fps:30", 30.0), ("  fps 60", 60.0), ("captured at 50 fps", 50.0),
+                                      ("frame rate: 24", 24.0), ("no rate here, 35 markers", 120.0)])
+def test_frame_rate_from_documentation(cmu, doc, fps):
+    asf, _ = var.cmu_text(cmu, "35_01")
+    asf = asf.replace(":documentation", ":documentation\n " + doc, 1)
+    skel = parse_asf(asf, "x.asf")
+    assert clip_fps(skel, "35_01.amc")[0] == fps
+
+
+@pytest.mark.parametrize("name, fps", [("HDM_bd_01-01_01_120.amc", 120.0), ("HDM_bd_01-01_01_60.amc", 60.0),
+                                       ("walk_take_30.amc", 30.0), ("35_30.amc", None), ("35_60.amc", None),
+                                       ("x_y_07.amc", None), ("64_golf_01_last_frame_partial.amc", None)])
+def test_frame_rate_from_file_name_suffix(name, fps):
+    got = name_fps(name)
+    assert (got and got[0]) == fps or (got is None and fps is None)
+
+
+def test_file_name_rate_reaches_the_clip_and_documentation_wins(cmu, tmp_path):
+    asf, amc = var.cmu_text(cmu, "35_01")
+    write(tmp_path, "HDM_bd.asf", asf)
+    clip = load_clip(write(tmp_path, "HDM_bd_01-01_01_60.amc", amc))
+    assert clip.fps == 60.0 and "_60" in clip.fps_source
+    assert motion_data(clip).frame_count == (clip.frame_count + 1) // 2
+    write(tmp_path, "HDM_bd.asf", asf.replace(":documentation", ":documentation fps 30", 1))
+    assert load_clip(tmp_path / "HDM_bd_01-01_01_60.amc").fps == 30.0
+    assert load_clip(cmu / "asfamc" / "35" / "35_30.amc").fps == 120.0
+
+
+def test_forced_3dof_amc_gives_the_same_motion(cmu, tmp_path, original):
+    asf, amc = var.cmu_text(cmu, "35_01")
+    forced = var.forced_3dof(asf, amc)
+    assert ":FORCE-ALL-JOINTS-BE-3DOF" in forced and "\nltibia " in forced and "\nlhipjoint " in forced
+    line = next(l for l in forced.splitlines() if l.startswith("ltibia "))
+    assert len(line.split()) == 4 and line.split()[2] == "77.5"  # rx, then junk for ry rz
+    write(tmp_path, "35.asf", asf)
+    clip = load_clip(write(tmp_path, "35_01.amc", forced))
+    assert var.max_difference(var.positions_by_name(clip), original[1]) < 1e-12
+    # line by line (bones shuffled so the fast pass cannot take it) gives the same
+    shuffled = forced.replace("lhipjoint", "LHIP", 1)
+    with pytest.raises(AcclaimError, match="unknown bone 'LHIP'"):
+        parse_amc(shuffled, clip.skeleton, "s.amc")
+    # without the header the three values are wrong for a one-dof bone
+    with pytest.raises(AcclaimError, match=r"needs \d values, found 3"):
+        parse_amc(forced.replace(":FORCE-ALL-JOINTS-BE-3DOF", ""), clip.skeleton, "n.amc")
+
+
+@pytest.mark.parametrize("children", [False, True])
+def test_bone_left_out_of_the_hierarchy_is_warned_and_the_rest_imported(cmu, tmp_path, original, children):
+    asf, amc, begins = var.with_orphan(*var.cmu_text(cmu, "35_01"), children=children)
+    write(tmp_path, "35.asf", asf)
+    clip = load_clip(write(tmp_path, "35_01.amc", amc))
+    skel = clip.skeleton
+    names = ["extra", "extra2"] if children else ["extra"]
+    assert "extra" not in skel.bone_names and sorted(skel.left_out) == names
+    assert len(skel.warnings) == len(names)
+    for name, line, warning in zip(names, begins, skel.warnings):
+        assert asf.splitlines()[line - 1].strip() == "begin"
+        assert f"35.asf:{line}:" in warning and repr(name) in warning
+    assert var.max_difference(var.positions_by_name(clip), original[1]) < 1e-12
+
+
+def test_hierarchy_cycle_is_still_an_error():
+    text = (":bonedata\n begin\n name a\n end\n begin\n name b\n end\n"
+            ":hierarchy\n begin\n a b\n b a\n end\n")
+    with pytest.raises(AcclaimError, match="cycle"):
+        parse_asf(text, "c.asf")
+
+
+def test_endorphin_metre_skeleton_auto_scale(cmu, tmp_path, original):
+    asf, amc = var.endorphin_style(*var.cmu_text(cmu, "35_01"))
+    assert "length 0.01" in asf and "order tx ty tz rx ry rz" in asf and "_dum" in asf
+    write(tmp_path, "Take_001.asf", asf)
+    clip = load_clip(write(tmp_path, "Take_001.amc", amc))
+    skel = clip.skeleton
+    declared = rest_height(skel) * skel.meters_per_unit
+    assert declared > 4.0  # the CMU inch reading: a giant
+    scale, reading = auto_scale(skel)
+    assert scale == 1.0 and reading == "metres"
+    assert clip.meters_per_unit == 1.0
+    assert 1.5 < rest_height(skel) < 2.0
+    names = [n for n in original[1] if n != "root"]
+    assert var.max_difference(var.positions_by_name(clip), original[1], names + ["root"]) < EXACT_M
+    warning = size_warning(skel, skel.meters_per_unit, "File Units")
+    assert warning and f"{declared:.3g} m tall" in warning and "'File Units'" in warning and "'Auto'" in warning
+    assert size_warning(skel, scale, "Auto") is None
+    # the index gets the same metres as the original clip
+    a, b = motion_data(clip), motion_data(original[0])
+    ja = [clip.joint_names.index(n) for n in original[0].joint_names]
+    assert np.abs(a.positions[:, ja] - b.positions).max() < EXACT_M
+
+
+def test_tiny_or_huge_figures_without_a_fitting_unit_keep_the_declared_units(cmu):
+    asf, _ = var.cmu_text(cmu, "35_01")
+    skel = parse_asf(asf, "35.asf")
+    for b in skel.bones:  # a figure 0.003 units tall: 0.17 mm in CMU units, 3 mm even in metres
+        b.length *= 1e-4
+    assert auto_scale(skel)[0] == skel.meters_per_unit
+    warning = size_warning(skel, skel.meters_per_unit, "Auto")
+    assert "'Auto'" in warning and "Custom" in warning
+
+
+def test_find_asf_hdm05_five_actors_in_one_folder(cmu, tmp_path):
+    amcs = var.hdm05_folder(cmu, tmp_path / "HDM05")
+    for path, cmu_clip in amcs.items():
+        actor = path.name.split("_")[1]
+        assert os.path.basename(find_asf(path)) == f"HDM_{actor}.asf"  # not the decoy HDM.asf
+        clip = load_clip(path)
+        ref = load_clip(cmu / "asfamc" / cmu_clip.split("_")[0] / f"{cmu_clip}.amc")
+        assert clip.fps == 120.0 and "_120" in clip.fps_source
+        assert np.abs(clip.positions() - ref.positions()).max() < 1e-12
+
+
+def test_find_asf_parent_folder_only_asf_and_the_error(cmu, tmp_path):
+    amcs = var.hdm05_folder(cmu, tmp_path / "HDM05", amc_sub="amc", decoy=False)
+    for path in amcs:
+        assert find_asf(path) == str(tmp_path / "HDM05" / f"HDM_{path.name.split('_')[1]}.asf")
+    only = tmp_path / "only"
+    only.mkdir()
+    write(only, "skeleton.asf", var.cmu_text(cmu, "35_01")[0])
+    assert os.path.basename(find_asf(write(only, "take_12.amc", "1\n"))) == "skeleton.asf"
+    assert os.path.basename(find_asf(cmu / "asfamc" / "35" / "35_01.amc")) == "35.asf"
+    lone = tmp_path / "HDM05" / "amc" / "HDM_zz_01-01_01_120.amc"
+    lone.write_text("1\n")
+    with pytest.raises(AcclaimError) as err:
+        find_asf(lone)
+    reason = err.value.reason
+    assert "no skeleton found" in reason and "HDM_zz_01-01_01_120" in reason
+    assert str(tmp_path / "HDM05" / "amc") + ": no .asf file" in reason
+    assert "5 ASFs (HDM_bd.asf, HDM_bk.asf" in reason
+
+
+def test_bare_lines_of_bones_without_dof_are_read_past(cmu, original):
+    asf, amc = var.cmu_text(cmu, "35_01")
+    skel = read_asf(cmu / "asfamc" / "35" / "35.asf")
+    with_bare = amc.replace("\nlowerback ", "\nlhipjoint\nlowerback ")
+    motion = parse_amc(with_bare, skel, "b.amc")
+    assert "lhipjoint" not in motion.channels
+    ref = parse_amc(amc, skel, "a.amc")
+    for name in ref.channels:
+        assert np.array_equal(ref.channels[name], motion.channels[name])

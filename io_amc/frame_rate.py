@@ -37,4 +37,4 @@ def name_fps(amc_path):
 
 def clip_fps(skeleton, amc_path):
     """(fps, where it came from) of a motion of ``skeleton`` read from ``amc_path``."""
-    return documented_fps(skeleton) or name_fps(amc_path) or (DEFAULT_FPS, "default (CMU 120)")
+    return documented_fps(skeleton) or name_fps(amc_path) or (DEFAULT_FPS, "not stated in the files: the CMU rate")

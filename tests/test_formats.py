@@ -207,3 +207,73 @@ def test_bare_lines_of_bones_without_dof_are_read_past(cmu, original):
     ref = parse_amc(amc, skel, "a.amc")
     for name in ref.channels:
         assert np.array_equal(ref.channels[name], motion.channels[name])
+
+
+# ---------------------------------------------------------------- the library index
+
+def test_library_index_hdm05_folder(cmu, tmp_path):
+    from motion_index.indexers.entries import entries_from_paths
+    from motion_index.indexers.library.index import LibraryIndex, scan
+    import motion_index_test_toy as toy
+    amcs = var.hdm05_folder(cmu, tmp_path / "HDM05")
+    clips, skipped = scan(tmp_path / "HDM05")
+    assert not skipped and len(clips) == 5
+    for c in clips:
+        assert os.path.basename(c.asf) == "HDM_" + c.clip.split("_")[1] + ".asf"
+    tech = toy.ToyMean()
+    index = LibraryIndex(tmp_path / "HDM05", cache=tmp_path / "cache")
+    report = index.update([tech], workers=1)
+    assert report.clips == 5 and not report.skipped and not report.warnings
+    got = {e.clip: e for e in index.entries(tech, update=False)}
+    originals = [cmu / "asfamc" / c.split("_")[0] / f"{c}.amc" for c in amcs.values()]
+    for path, ref in zip(amcs, entries_from_paths(tech, originals)):
+        e = got[path.stem]
+        assert e.frames == ref.frames and np.array_equal(e.frame_map, ref.frame_map)
+        for k in ref.features:
+            assert np.array_equal(e.features[k], ref.features[k])
+
+
+def test_library_index_metres_rates_and_warnings(cmu, tmp_path):
+    import subprocess
+    import sys
+    from motion_index.indexers.library.index import LibraryIndex
+    import motion_index_test_toy as toy
+    lib = tmp_path / "lib"
+    (lib / "endorphin").mkdir(parents=True)
+    (lib / "cmu").mkdir()
+    (lib / "hand").mkdir()
+    asf, amc = var.endorphin_style(*var.cmu_text(cmu, "35_01"))
+    write(lib / "endorphin", "Take_001.asf", asf)
+    write(lib / "endorphin", "Take_001.amc", amc)
+    asf, amc = var.cmu_text(cmu, "35_01")
+    write(lib / "cmu", "35.asf", asf)
+    write(lib / "cmu", "35_01.amc", amc)
+    asf, amc, begins = var.with_orphan(asf, amc)
+    write(lib / "hand", "hand.asf", asf.replace(":documentation", ":documentation fps:30", 1))
+    write(lib / "hand", "hand_take.amc", amc)
+    tech = toy.ToyMean()
+    index = LibraryIndex(lib, cache=tmp_path / "cache")
+    report = index.update([tech], workers=1)
+    assert report.clips == 3 and not report.skipped
+    assert len(report.warnings) == 1 and f"hand.asf:{begins[0]}: bone 'extra'" in report.warnings[0]
+    assert "warning " + report.warnings[0] in report.summary()
+    got = {e.clip: e for e in index.entries(tech, update=False)}
+    # the metre skeleton's features are the CMU clip's (same metres), not 2.54 times larger
+    ref = got["35_01"]
+    order = [load_clip(lib / "endorphin" / "Take_001.amc").joint_names.index(n)
+             for n in load_clip(lib / "cmu" / "35_01.amc").joint_names]
+    assert np.abs(got["Take_001"].features["mean"][order] - ref.features["mean"]).max() < EXACT_M
+    assert np.abs(got["Take_001"].features["height"] - ref.features["height"]).max() < EXACT_M
+    # 30 frames/s from the documentation: every frame indexed (the 120 clip: every fourth)
+    assert np.array_equal(got["hand_take"].frame_map, np.arange(1, got["hand_take"].frames + 1))
+    assert np.array_equal(ref.frame_map, np.arange(1, ref.frames + 1, 4))
+    assert index.store.clips()["hand_take"].fps == 30.0
+    # a second build (all cached) still reports the warning, and so does the command line
+    assert index.update([tech], workers=1).warnings == report.warnings
+    index.close()
+    r = subprocess.run([sys.executable, "-c", "import sys; sys.path.insert(0, sys.argv.pop(1)); import toy_technique;"
+                        " toy_technique.register_toy(); from motion_index.cli import main; sys.exit(main(sys.argv[1:]))",
+                        os.path.dirname(__file__), "index", "--library", str(lib), "--technique", "toy_mean",
+                        "--cache", str(tmp_path / "cache")], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert f"warning {lib / 'hand' / 'hand.asf'}:{begins[0]}: bone 'extra'" in r.stdout

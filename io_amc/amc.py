@@ -23,37 +23,41 @@ class Motion:
         return int(len(self.frames))
 
 
-FORCED_3DOF = ("rx", "ry", "rz")
+ROTATIONS = ("rx", "ry", "rz")
+
+
+def _forced(dof):
+    """A bone's values under ``:FORCE-ALL-JOINTS-BE-3DOF`` (USC/CMU mocapPlayer, whose reader calls
+    ``enableAllRotationalDOFs``): its own dof in order, then each missing rotation, x y z order."""
+    return tuple(dof) + tuple(r for r in ROTATIONS if r not in dof)
 
 
 def _expected(skeleton, forced=False):
     """Bone name -> the values on its AMC line, for the lines every frame must have: the root (its
-    order) and every bone with a dof (under ``:FORCE-ALL-JOINTS-BE-3DOF``: rx ry rz, whatever its dof)."""
+    order) and every bone with a dof (forced: its dof with the missing rotations appended)."""
     exp = {"root": tuple(skeleton.root_order)}
     for b in skeleton.bones:
         if b.dof:
-            exp[b.name] = FORCED_3DOF if forced else tuple(b.dof)
+            exp[b.name] = _forced(b.dof) if forced else tuple(b.dof)
     return exp
 
 
 def _optional(skeleton, forced=False):
     """Bone name -> values of lines a frame may have and that are read past: bones without a dof
     (a bare name, or three values when forced) and bones the skeleton left out (``left_out``)."""
-    optional = {b.name: FORCED_3DOF if forced else () for b in skeleton.bones if not b.dof}
+    optional = {b.name: ROTATIONS if forced else () for b in skeleton.bones if not b.dof}
     for name, dof in getattr(skeleton, "left_out", {}).items():
-        optional[name] = FORCED_3DOF if forced else tuple(dof)
+        optional[name] = _forced(dof) if forced and dof else tuple(dof)
     return optional
 
 
 def _unforce(motion, skeleton):
-    """Forced rx ry rz values -> each bone's own dof columns (the rotations it has; a translation
-    or length dof, which the forced form does not carry, reads 0)."""
+    """Forced lines -> each bone's own dof columns: the appended rotations, which the bone has no
+    dof for, are dropped."""
     for b in skeleton.bones:
-        xyz = motion.channels.get(b.name)
-        if xyz is None:
-            continue
-        cols = [xyz[:, "xyz".index(d[1])] if d in FORCED_3DOF else np.zeros(len(xyz)) for d in b.dof]
-        motion.channels[b.name] = np.stack(cols, axis=1)
+        values = motion.channels.get(b.name)
+        if values is not None:
+            motion.channels[b.name] = np.ascontiguousarray(values[:, :len(b.dof)])
 
 
 def read_amc(path, skeleton, keep_complete=False, max_bytes=2_000_000_000):
@@ -97,7 +101,7 @@ def parse_amc(data, skeleton, path="<text>", keep_complete=False):
                 degrees = False
             elif word == ":FULLY-SPECIFIED":
                 pass
-            elif word == ":FORCE-ALL-JOINTS-BE-3DOF":  # USC/CMU mocapPlayer: rx ry rz on every bone
+            elif word == ":FORCE-ALL-JOINTS-BE-3DOF":  # USC/CMU mocapPlayer: 3 rotations on every bone
                 forced = True
             else:
                 raise AcclaimError(path, i + 1, f"unknown header keyword {s.split()[0]!r}")

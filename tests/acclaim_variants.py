@@ -107,18 +107,23 @@ def pose_tool_style(asf_text):
     return "\n".join(out)
 
 
-def forced_3dof(asf_text, amc_text, junk=77.5):
-    """mocapPlayer's ``:FORCE-ALL-JOINTS-BE-3DOF``: every bone (with a dof or not) on every frame
-    with rx ry rz; axes the bone has no dof for get ``junk`` (they must be ignored)."""
+def forced_3dof(asf_text, amc_text, junk=77.5, dofless=False):
+    """What USC/CMU mocapPlayer writes with ``:FORCE-ALL-JOINTS-BE-3DOF`` (its ``interpolate`` tool
+    calls ``enableAllRotationalDOFs``, which appends each missing rotation to a bone's dof list in
+    x y z order, then ``writeAMCfile``): every bone with a dof, its own values then ``junk`` for each
+    rotation it lacks (which must be ignored). ``dofless`` also writes bones without a dof."""
     blocks = bone_blocks(asf_text)
     header, frames = amc_frames(amc_text)
-    header = header + [":FORCE-ALL-JOINTS-BE-3DOF"]
+    header = [h for h in header if h.upper() != ":DEGREES"] + [":FORCE-ALL-JOINTS-BE-3DOF", ":DEGREES"]
     for k, (number, bones) in enumerate(frames):
         have = dict(bones)
         new = [("root", have["root"])]
         for name, block in blocks.items():
-            values = dict(zip(block["dof"], have.get(name, [])))
-            new.append((name, [values.get(axis, junk) for axis in ("rx", "ry", "rz")]))
+            if block["dof"]:
+                missing = [a for a in ("rx", "ry", "rz") if a not in block["dof"]]
+                new.append((name, list(have[name]) + [junk] * len(missing)))
+            elif dofless:
+                new.append((name, [junk] * 3))
         frames[k] = (number, new)
     return write_amc(header, frames)
 

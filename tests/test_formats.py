@@ -95,21 +95,24 @@ def test_file_name_rate_reaches_the_clip_and_documentation_wins(cmu, tmp_path):
     assert load_clip(cmu / "asfamc" / "35" / "35_30.amc").fps == 120.0
 
 
-def test_forced_3dof_amc_gives_the_same_motion(cmu, tmp_path, original):
+@pytest.mark.parametrize("dofless", [False, True])
+def test_forced_3dof_amc_gives_the_same_motion(cmu, tmp_path, original, dofless):
     asf, amc = var.cmu_text(cmu, "35_01")
-    forced = var.forced_3dof(asf, amc)
-    assert ":FORCE-ALL-JOINTS-BE-3DOF" in forced and "\nltibia " in forced and "\nlhipjoint " in forced
-    line = next(l for l in forced.splitlines() if l.startswith("ltibia "))
-    assert len(line.split()) == 4 and line.split()[2] == "77.5"  # rx, then junk for ry rz
+    forced = var.forced_3dof(asf, amc, dofless=dofless)
+    lines = forced.splitlines()
+    assert ":FORCE-ALL-JOINTS-BE-3DOF" in lines and ("lhipjoint 77.5 77.5 77.5" in lines) == dofless
+    plain, first = (dict(var.amc_frames(text)[1][0][1]) for text in (amc, forced))
+    assert first["lfoot"] == plain["lfoot"] + [77.5]  # dof rx rz, then the missing ry
+    assert first["lclavicle"] == plain["lclavicle"] + [77.5] and first["lwrist"][1:] == [77.5, 77.5]
     write(tmp_path, "35.asf", asf)
     clip = load_clip(write(tmp_path, "35_01.amc", forced))
     assert var.max_difference(var.positions_by_name(clip), original[1]) < 1e-12
-    # line by line (bones shuffled so the fast pass cannot take it) gives the same
-    shuffled = forced.replace("lhipjoint", "LHIP", 1)
-    with pytest.raises(AcclaimError, match="unknown bone 'LHIP'"):
-        parse_amc(shuffled, clip.skeleton, "s.amc")
+    # line by line (a renamed bone stops the fast pass) names the bad line
+    with pytest.raises(AcclaimError, match="unknown bone 'LFOOT'") as err:
+        parse_amc(forced.replace("lfoot", "LFOOT", 1), clip.skeleton, "s.amc")
+    assert forced.splitlines()[err.value.line - 1].startswith("lfoot")
     # without the header the three values are wrong for a one-dof bone
-    with pytest.raises(AcclaimError, match=r"needs \d values, found 3"):
+    with pytest.raises(AcclaimError, match=r"needs \d values, found [23]"):
         parse_amc(forced.replace(":FORCE-ALL-JOINTS-BE-3DOF", ""), clip.skeleton, "n.amc")
 
 

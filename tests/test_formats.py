@@ -280,3 +280,16 @@ def test_library_index_metres_rates_and_warnings(cmu, tmp_path):
                         "--cache", str(tmp_path / "cache")], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert f"warning {lib / 'hand' / 'hand.asf'}:{begins[0]}: bone 'extra'" in r.stdout
+
+
+def test_units_on_the_header_line_and_several_per_line(cmu, tmp_path, original):
+    asf, amc = var.in_units(*var.cmu_text(cmu, "35_01"), "mm", 1000 * var.CMU_M)
+    one_line = var.rewrite(r":units\s*\n\s*mass kg\s*\n\s*length mm\s*\n\s*angle deg", ":units mass kg length mm angle deg", asf)
+    pairs = var.rewrite(r":units\s*\n\s*mass kg\s*\n\s*length mm", ":units\n  mass kg length mm", asf)
+    for text in (one_line, pairs):
+        write(tmp_path, "35.asf", text)
+        clip = load_clip(write(tmp_path, "35_01.amc", amc))
+        assert clip.skeleton.length_unit == "mm" and clip.skeleton.mass_unit == "kg"
+        assert var.max_difference(var.positions_by_name(clip), original[1]) < EXACT_M
+    with pytest.raises(AcclaimError, match="'angle' has no value"):
+        parse_asf(":units mass kg angle\n:bonedata\n", "odd.asf")

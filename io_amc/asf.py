@@ -358,7 +358,12 @@ def _connected(bones, parents, skel, path):
     kept = [b for b in bones if connected(b.name)]
     for b in bones:
         if not reach[b.name]:
-            where = "is not in :hierarchy" if b.name not in parents else "hangs from a bone not connected to the root"
+            if b.name in parents:
+                where = "hangs from a bone not connected to the root"
+            elif b.name in set(parents.values()):
+                where = "is in :hierarchy only as a parent, not connected to the root"
+            else:
+                where = "is not in :hierarchy"
             skel.warnings.append(f"{path}:{b.line}: bone {b.name!r} is in :bonedata but {where}; "
                                  "it is left out (the other bones are imported)")
     skel.left_out = {b.name: b.dof for b in bones if not reach[b.name]}

@@ -87,16 +87,24 @@ def in_units(asf_text, amc_text, word, factor, mass="kg"):
 
 
 def pose_tool_style(asf_text):
-    """Tabs for spaces, ``:documentation fps:30`` on its header line, hierarchy children first."""
-    out, hierarchy, section = [], [], None
+    """Tabs for spaces, ``:documentation fps:30`` on its header line, children before parents: bone
+    blocks in reverse order and hierarchy lines reversed."""
+    out, hierarchy, blocks, section = [], [], [], None
     for line in lines_of(asf_text):
         t = line.split()
         if t and t[0].startswith(":"):
+            if section == ":bonedata":
+                out += [row for block in blocks[::-1] for row in block]
             section = t[0]
             if section == ":documentation":
                 out.append(":documentation\tfps:30")
                 continue
         if section == ":documentation":
+            continue
+        if section == ":bonedata" and t and t[0] != ":bonedata":
+            if t[0] == "begin":
+                blocks.append([])
+            blocks[-1].append("\t".join(t))
             continue
         if section == ":hierarchy" and t and t[0] not in ("begin", "end", ":hierarchy"):
             hierarchy.append("\t" + "\t".join(t))

@@ -55,6 +55,7 @@ def test_pose_tool_asf_tabs_documentation_fps_child_first_hierarchy(cmu, tmp_pat
     assert "\t" in asf and ":documentation\tfps:30" in asf
     hier = asf.split(":hierarchy")[1]
     assert hier.index("rhand\trfingers") < hier.index("root\tlhipjoint")  # children first indeed
+    assert asf.index("name\trfingers") < asf.index("name\trhand") < asf.index("name\tlhipjoint")
     write(tmp_path, "pose.asf", asf)
     clip = load_clip(write(tmp_path, "take.amc", amc))
     assert clip.fps == 30.0 and "fps:30" in clip.fps_source
@@ -128,6 +129,7 @@ def test_bone_left_out_of_the_hierarchy_is_warned_and_the_rest_imported(cmu, tmp
     for name, line, warning in zip(names, begins, skel.warnings):
         assert asf.splitlines()[line - 1].strip() == "begin"
         assert f"35.asf:{line}:" in warning and repr(name) in warning
+    assert ("only as a parent" in skel.warnings[0]) == children
     assert var.max_difference(var.positions_by_name(clip), original[1]) < 1e-12
 
 

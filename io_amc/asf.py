@@ -10,6 +10,8 @@ DOF_NAMES = ("tx", "ty", "tz", "rx", "ry", "rz", "l")
 INCH = 0.0254
 # ``:units length <word>``: meters per file unit
 LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": INCH}
+_SPELLED = {"meter": "m", "metre": "m", "centimeter": "cm", "centimetre": "cm", "millimeter": "mm",
+            "millimetre": "mm", "inch": "in", "inche": "in"}  # also with a plural s
 MASS_UNITS = ("kg", "g", "lb")
 
 
@@ -312,6 +314,8 @@ def _units(skel, tokens, path, line):
         raise AcclaimError(path, line, f"units entry {tokens[-1]!r} has no value")
     for key, value in zip(tokens[::2], tokens[1::2]):
         key, word = key.lower(), value.lower()
+        if key == "length" and word not in LENGTH_UNITS:
+            word = _SPELLED.get(word[:-1] if word.endswith("s") else word, word)
         if key == "angle":
             if word not in ("deg", "rad"):
                 raise AcclaimError(path, line, f"angle unit must be deg or rad, found {value!r}")

@@ -42,6 +42,13 @@ def test_unit_words_give_the_same_joint_positions(cmu, tmp_path, original, word,
     assert size_warning(skel, skel.meters_per_unit, "Auto") is None
 
 
+@pytest.mark.parametrize("spelled, word", [("meters", "m"), ("Metre", "m"), ("centimetres", "cm"),
+                                           ("millimeter", "mm"), ("inches", "in"), ("IN", "in")])
+def test_spelled_out_length_units(spelled, word):
+    skel = parse_asf(f":units\n  length {spelled}\n:bonedata\n begin\n name a\n end\n", "s.asf")
+    assert skel.length_unit == word
+
+
 def test_unknown_unit_word_names_line_and_choices():
     text = ":units\n  mass 1\n  length furlong\n:bonedata\n begin\n name a\n end\n"
     with pytest.raises(AcclaimError) as err:

@@ -16,7 +16,7 @@ from ..io_amc.errors import ParameterError
 from .state import SceneError
 from ..io_amc.bone_convention import ROOT, BlenderRest, convention_k, parse, prepare_clip  # noqa: F401
 from ..io_amc.clip import CMU_FPS, Clip
-from ..io_amc.units import auto_scale, size_warning
+from ..io_amc.units import auto_scale, rest_height, size_warning
 from ..io_amc.rotations import euler_matrix, make_continuous, matrix_to_quat, quat_conjugate, quat_multiply
 from ..io_amc.skeleton import Y_UP_TO_Z_UP as G
 from . import anim_compat as ac
@@ -179,7 +179,13 @@ def import_notes(skeleton, parsed, scale=None, armature=None):
     text = size_warning(skeleton, _scale_for(skeleton, scale), option)
     if text:
         warnings.append(text)
-    facts = [f"{clip.name}: {clip.fps:g} frames/s ({clip.fps_source})" for clip, _ in parsed]
+    facts = []
+    auto, reading = auto_scale(skeleton)
+    if option == "Auto" and auto != skeleton.meters_per_unit:
+        size = rest_height(skeleton)
+        facts.append(f"skeleton {skeleton.subject!r} read in {reading}, {size * auto:.3g} m tall (its "
+                     f"{skeleton.units_text} would make it {size * skeleton.meters_per_unit:.3g} m)")
+    facts += [f"{clip.name}: {clip.fps:g} frames/s ({clip.fps_source})" for clip, _ in parsed]
     return warnings, facts
 
 

@@ -65,7 +65,9 @@ def test_endorphin_metres_auto_and_file_units_warning(cmu, tmp_path, empty, capf
     obj = bpy.data.objects["Take_001"]
     assert obj.data["motion_index_scale"] == 1.0
     assert heads_match(obj, ref) < MM
-    assert "Warning" not in capfd.readouterr().out
+    out = capfd.readouterr().out
+    assert "Warning" not in out
+    assert "skeleton 'Take_001' read in metres, 1.71 m tall (its length 0.01 would make it 4.34 m)" in out
     bpy.ops.wm.read_factory_settings(use_empty=True)
     assert bpy.ops.import_anim.asf_amc(filepath=str(tmp_path / "Take_001.amc"), scale_mode='METERS') == {'FINISHED'}
     obj = bpy.data.objects["Take_001"]

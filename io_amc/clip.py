@@ -121,24 +121,34 @@ def _stem_prefix(asf_stem, amc_stem):
     return m.startswith(a) and (len(m) == len(a) or m[len(a)] in "_- .")
 
 
-def find_asf(amc_path):
+def _asfs_in(folder):
+    try:
+        with os.scandir(folder) as it:
+            return sorted(e.name for e in it if e.name.lower().endswith(".asf") and e.is_file())
+    except OSError:
+        return []
+
+
+def find_asf(amc_path, listings=None):
     """The skeleton of an AMC: in the AMC's folder, then in its parent, the first of
     1. the CMU subject number (``35/35_01.amc`` -> ``35.asf``),
     2. the ASF whose stem is the longest prefix of the AMC's stem (``HDM_bd_01-01_01_120.amc`` ->
        ``HDM_bd.asf``, beside ``HDM_dg.asf`` and others),
     3. the only ASF of the folder.
-    Raises AcclaimError listing what was tried."""
+    ``listings`` (a dict, folder -> its ASF names) lets a caller looking up many motions (the library
+    scan) list each folder once. Raises AcclaimError listing what was tried."""
     amc_path = os.path.abspath(os.fspath(amc_path))
     folder = os.path.dirname(amc_path)
     stem = os.path.splitext(os.path.basename(amc_path))[0]
     subject = re.split(r"[_\-\s]", stem, maxsplit=1)[0]
     tried = []
     for where in (folder, os.path.dirname(folder)):
-        try:
-            asfs = sorted(f for f in os.listdir(where) if f.lower().endswith(".asf")
-                          and os.path.isfile(os.path.join(where, f)))
-        except OSError:
-            asfs = []
+        if listings is None:
+            asfs = _asfs_in(where)
+        else:
+            if where not in listings:
+                listings[where] = _asfs_in(where)
+            asfs = listings[where]
         stems = {os.path.splitext(f)[0]: f for f in asfs}
         if subject.isdigit():
             exact = [f for s, f in stems.items() if s == subject] or [f for s, f in stems.items()

@@ -302,3 +302,16 @@ def test_units_on_the_header_line_and_several_per_line(cmu, tmp_path, original):
         assert var.max_difference(var.positions_by_name(clip), original[1]) < EXACT_M
     with pytest.raises(AcclaimError, match="'angle' has no value"):
         parse_asf(":units mass kg angle\n:bonedata\n", "odd.asf")
+
+
+def test_library_scan_lists_each_folder_once(cmu, tmp_path, monkeypatch):
+    """Thousands of HDM05 motions in one folder: the scan must not list the folder per motion
+    (2,000 AMCs took 3.7 s that way, 0.03 s listing once)."""
+    from motion_index.io_amc import clip as clip_module
+    from motion_index.indexers.library.index import scan
+    var.hdm05_folder(cmu, tmp_path / "HDM05")
+    listed = []
+    real = clip_module._asfs_in
+    monkeypatch.setattr(clip_module, "_asfs_in", lambda folder: listed.append(folder) or real(folder))
+    clips, _ = scan(tmp_path / "HDM05")
+    assert len(clips) == 5 and listed == [str(tmp_path / "HDM05")]

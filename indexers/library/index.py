@@ -106,10 +106,10 @@ def scan(library):
     for folder, dirs, files in os.walk(library):
         dirs[:] = sorted(d for d in dirs if not d.startswith("."))
         paths += [os.path.join(folder, f) for f in sorted(files) if f.lower().endswith(".amc")]
-    clips, skipped, seen = [], [], set()
+    clips, skipped, seen, listings = [], [], set(), {}
     for path in paths:
         try:
-            asf = find_asf(path)
+            asf = find_asf(path, listings)
         except AcclaimError as e:
             skipped.append(Skip(path, e.line, e.reason))
             continue

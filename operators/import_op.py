@@ -21,8 +21,9 @@ def group_files(paths):
     if other:
         raise AcclaimError(other[0], None, "not an .asf or .amc file")
     groups = {os.path.abspath(a): [] for a in asfs}
+    listings = {}
     for amc in amcs:
-        asf = asfs[0] if len(asfs) == 1 else find_asf(amc)
+        asf = asfs[0] if len(asfs) == 1 else find_asf(amc, listings)
         groups.setdefault(os.path.abspath(asf), []).append(amc)
     return groups
 

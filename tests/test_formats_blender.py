@@ -97,3 +97,23 @@ def test_orphan_bone_warned_and_fps_from_documentation(cmu, tmp_path, empty, cap
     assert action["frame_rate"] == 30.0 and action["source_frame_rate"] == 30.0
     assert bpy.context.scene.render.fps == 30
     assert heads_match(obj, cmu_clip(cmu, "35_01")) < MM
+
+
+@pytest.mark.parametrize("form", ["pose tool", "forced 3-DOF"])
+def test_pose_tool_and_forced_3dof_import(cmu, tmp_path, empty, form, capfd):
+    asf, amc = var.cmu_text(cmu, "35_01")
+    if form == "pose tool":  # metres, kg, tabs, fps:30, children first
+        asf, amc = var.in_units(asf, amc, "m", var.CMU_M)
+        asf = var.pose_tool_style(asf)
+    else:
+        amc = var.forced_3dof(asf, amc)
+    (tmp_path / "pose.asf").write_text(asf)
+    (tmp_path / "take.amc").write_text(amc)
+    for rotation in ('QUATERNION', 'EULER'):
+        bpy.ops.wm.read_factory_settings(use_empty=True)
+        assert bpy.ops.import_anim.asf_amc(filepath=str(tmp_path / "take.amc"), rotation_mode=rotation) == {'FINISHED'}
+        obj = bpy.data.objects["pose"]
+        assert obj.data["motion_index_scale"] == pytest.approx(1.0 if form == "pose tool" else var.CMU_M)
+        assert obj.animation_data.action["frame_rate"] == (30.0 if form == "pose tool" else 120.0)
+        assert heads_match(obj, cmu_clip(cmu, "35_01")) < MM
+    assert "Warning" not in capfd.readouterr().out

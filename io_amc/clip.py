@@ -122,6 +122,7 @@ def _stem_prefix(asf_stem, amc_stem):
 
 
 def _asfs_in(folder):
+    """Sorted names of the .asf files in ``folder`` (none when it cannot be listed)."""
     try:
         with os.scandir(folder) as it:
             return sorted(e.name for e in it if e.name.lower().endswith(".asf") and e.is_file())

@@ -117,3 +117,17 @@ def test_pose_tool_and_forced_3dof_import(cmu, tmp_path, empty, form, capfd):
         assert obj.animation_data.action["frame_rate"] == (30.0 if form == "pose tool" else 120.0)
         assert heads_match(obj, cmu_clip(cmu, "35_01")) < MM
     assert "Warning" not in capfd.readouterr().out
+
+
+def test_build_index_reports_skeleton_warnings(cmu, tmp_path, empty, capfd):
+    asf, amc, begins = var.with_orphan(*var.cmu_text(cmu, "09_06"))
+    (tmp_path / "lib").mkdir()
+    (tmp_path / "lib" / "09.asf").write_text(asf)
+    (tmp_path / "lib" / "09_06.amc").write_text(amc)
+    settings = bpy.context.scene.motion_index
+    settings.library_path = str(tmp_path / "lib")
+    settings.cache_path = str(tmp_path / "cache")
+    settings.technique = "features"
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    out = capfd.readouterr().out
+    assert f"warning {tmp_path / 'lib' / '09.asf'}:{begins[0]}: bone 'extra'" in out

@@ -89,7 +89,7 @@ def test_frame_rate_from_documentation(cmu, doc, fps):
                                        ("x_y_07.amc", None), ("64_golf_01_last_frame_partial.amc", None)])
 def test_frame_rate_from_file_name_suffix(name, fps):
     got = name_fps(name)
-    assert (got and got[0]) == fps or (got is None and fps is None)
+    assert (got[0] if got else None) == fps
 
 
 def test_file_name_rate_reaches_the_clip_and_documentation_wins(cmu, tmp_path):

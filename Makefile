@@ -1,9 +1,9 @@
-# Development tasks. `make demo` and `make test` set up .venv first (bpy, numpy, pytest; scipy for bench/scale.py).
+# Development tasks. `make demo` and `make test` set up .venv first (bpy, numpy, pytest, hypothesis; scipy for bench/scale.py).
 PYTHON ?= python3
 VENV ?= .venv
 BPY_VERSION ?= 5.0.1
 PY := $(VENV)/bin/python
-STAMP := $(VENV)/.motion_index-$(BPY_VERSION)
+STAMP := $(VENV)/.motion_index-$(BPY_VERSION)-2
 
 .PHONY: venv demo test test-fast validate build bench bench-deps clean
 
@@ -11,7 +11,7 @@ venv: $(STAMP)
 
 $(STAMP):
 	$(PYTHON) -m venv $(VENV)
-	$(VENV)/bin/pip install --quiet --disable-pip-version-check "bpy==$(BPY_VERSION)" numpy scipy pytest
+	$(VENV)/bin/pip install --quiet --disable-pip-version-check "bpy==$(BPY_VERSION)" numpy scipy pytest hypothesis
 	@# make the repository root importable as `motion_index` (it is the extension package)
 	mkdir -p $(VENV)/pkgroot
 	ln -sfn "$(CURDIR)" $(VENV)/pkgroot/motion_index

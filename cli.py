@@ -8,12 +8,14 @@ import argparse
 import json
 import sys
 import time
+import warnings
 
-from .io_amc.errors import AcclaimError
+from .io_amc.errors import MotionIndexError
+from .io_amc.textfile import TextEncodingWarning
 from .indexers.registry import TECHNIQUES
 from .indexers import names
-from .indexers.library.labels import LabelsError, read_labels, read_queries
-from .indexers.library.index import LibraryError, LibraryIndex
+from .indexers.library.labels import read_labels, read_queries
+from .indexers.library.index import LibraryIndex
 
 EXIT_USAGE = 2
 
@@ -211,13 +213,17 @@ def main(argv=None):
             return _fail("the demo command needs demo.py, which is not in this installation")
         return demo.main(argv[1:]) or 0
     args = _parser().parse_args(argv)
+    if getattr(args, "top", None) is not None and args.top < 0:
+        return _fail(f"--top must be 0 (all matches) or more, not {args.top}")
     if getattr(args, "top", None) == 0:
         args.top = None
     if getattr(args, "workers", None) is not None and args.workers < 1:
         return _fail("--workers must be at least 1")
     try:
-        return args.run(args) or 0
-    except (CliError, LibraryError, LabelsError, AcclaimError) as e:
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return args.run(args) or 0
+    except (CliError, MotionIndexError) as e:
         return _fail(str(e))
     except ValueError as e:  # bad body part names and the like
         return _fail(str(e))
@@ -225,6 +231,14 @@ def main(argv=None):
         return _fail(f"{e.filename or ''}: {e.strerror or e}" if e.filename else str(e))
     except KeyboardInterrupt:
         return _fail("interrupted; the cache keeps the clips finished so far", 130)
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None):
+    """The project's own warnings (a file read as Latin-1) as one plain line; others as Python prints them."""
+    if issubclass(category, TextEncodingWarning):
+        print(f"motion_index: warning: {message}", file=sys.stderr)
+    else:
+        print(warnings.formatwarning(message, category, filename, lineno, line), end="", file=sys.stderr)
 
 
 def _fail(message, code=EXIT_USAGE):

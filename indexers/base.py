@@ -1,5 +1,6 @@
 """What every technique shares: parameters, the match record and queries (the registry is registry.py)."""
 
+import math
 from dataclasses import dataclass, asdict
 
 
@@ -82,6 +83,10 @@ class Technique:
         if unknown:
             raise ParameterError(f"{self.name}: unknown parameter(s) {', '.join(sorted(unknown))}; "
                              f"known: {', '.join(sorted(self.defaults))}")
+        bad = sorted(k for k, v in params.items() if isinstance(v, float) and not math.isfinite(v))
+        if bad:  # NaN compares false with everything: it would rank silently wrong, never fail
+            raise ParameterError(f"{self.name}: parameter(s) {', '.join(bad)} must be finite numbers, not "
+                                 f"{', '.join(str(params[k]) for k in bad)}")
         self.params = {**self.defaults, **params}
 
     def stored_techniques(self):

@@ -5,6 +5,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import AcclaimError
+from .textfile import decode, read_bytes
+
+MAX_AMC_BYTES = 128 * 2**20  # ~30 minutes at 120 frames/s; the largest CMU clip is 4 MB
+MAX_FRAME = 10**9  # frame numbers above this are refused (they overflow int64 arithmetic downstream)
+MAX_VALUE = 1e6  # largest magnitude of a dof value (CMU values stay below 1e4)
 
 
 @dataclass
@@ -60,30 +65,23 @@ def _unforce(motion, skeleton):
             motion.channels[b.name] = np.ascontiguousarray(values[:, :len(b.dof)])
 
 
-def read_amc(path, skeleton, keep_complete=False, max_bytes=2_000_000_000):
+def read_amc(path, skeleton, keep_complete=False, max_bytes=MAX_AMC_BYTES):
     """Read an AMC file against its skeleton.
 
     A file that ends inside a frame is rejected with an error naming the last complete frame;
     ``keep_complete=True`` keeps the complete frames instead (``Motion.complete`` is then False).
+    Frame numbers must be consecutive: a gap is rejected with its line rather than read as
+    contiguous time (which would silently speed the motion up).
     """
-    try:
-        with open(path, "rb") as f:
-            data = f.read(max_bytes + 1)
-    except OSError as e:
-        raise AcclaimError(path, None, f"cannot read file: {e.strerror or e}") from None
-    if len(data) > max_bytes:
-        raise AcclaimError(path, None, f"file is larger than {max_bytes} bytes")
-    return parse_amc(data, skeleton, path, keep_complete)
+    return parse_amc(read_bytes(path, max_bytes, "an AMC file"), skeleton, path, keep_complete)
 
 
 def parse_amc(data, skeleton, path="<text>", keep_complete=False):
     """Parse AMC text (bytes or str). Vectorised for the regular CMU layout, with an exact
     line-by-line pass that finds the first bad line whenever the fast pass cannot."""
-    if isinstance(data, str):
-        data = data.encode("latin-1", "replace")
-    if b"\0" in data[:65536]:
+    if isinstance(data, bytes) and b"\0" in data[:65536]:
         raise AcclaimError(path, None, "binary data, not an AMC text file")
-    text = data.decode("latin-1")
+    text = decode(data, path)
     lines = text.splitlines()
     # header
     degrees = skeleton.angle == "deg"
@@ -175,11 +173,11 @@ def _parse_fast(body, expected, optional=None):
             values = np.array(tokens, dtype=np.float64)
         except ValueError:
             return None
-        if not np.all(np.isfinite(values)):
+        if not np.all(np.abs(values) <= MAX_VALUE):  # also False for NaN
             return None
         if name in expected:
             columns[name] = values.reshape(n_frames, ndof)
-    if np.any(np.diff(frames) <= 0):
+    if np.any(np.diff(frames) != 1) or frames.min() < 0 or frames.max() > MAX_FRAME:
         return None
     return Motion(channels=columns, frames=frames)
 
@@ -208,15 +206,23 @@ def _parse_exact(body, numbers, expected, path, keep_complete, optional=None):
         tokens = s.split()
         if not tokens:  # a line of spaces only
             continue
-        if len(tokens) == 1 and tokens[0].isdigit():
+        if len(tokens) == 1 and tokens[0] not in widths:
+            if not _is_frame_number(tokens[0]):
+                raise AcclaimError(path, number, f"{tokens[0][:40]!r} is not a frame number (digits 0-9)")
             if current is not None:
                 problem = close(current, number)
                 if problem:
                     raise AcclaimError(path, current[1], problem)
                 complete_frames.append(current[0])
             n = int(tokens[0])
+            if n > MAX_FRAME:
+                raise AcclaimError(path, number, f"frame number {tokens[0][:30]} is too large (over {MAX_FRAME})")
             if complete_frames and n <= complete_frames[-1]:
                 raise AcclaimError(path, number, f"frame number {n} does not follow frame {complete_frames[-1]}")
+            if complete_frames and n != complete_frames[-1] + 1:
+                raise AcclaimError(path, number, f"frame number {n} follows frame {complete_frames[-1]}: frames "
+                                                 f"{complete_frames[-1] + 1}-{n - 1} are missing (frame numbers "
+                                                 "must be consecutive)")
             current = (n, number, {})
             continue
         if current is None:
@@ -240,6 +246,9 @@ def _parse_exact(body, numbers, expected, path, keep_complete, optional=None):
             raise AcclaimError(path, number, f"{bad!r} is not a number (bone {name!r})") from None
         if not all(np.isfinite(row)):
             raise AcclaimError(path, number, f"bone {name!r} has a non-finite value: {' '.join(tokens[1:])}")
+        if max(map(abs, row), default=0.0) > MAX_VALUE:
+            raise AcclaimError(path, number, f"bone {name!r} has a value out of range (magnitude over "
+                                             f"{MAX_VALUE:g}): {' '.join(tokens[1:])}")
         current[2][name] = row
     if current is not None:
         got = current[2]
@@ -260,7 +269,7 @@ def _parse_exact(body, numbers, expected, path, keep_complete, optional=None):
         tokens = raw.split()
         if not tokens:
             continue
-        if len(tokens) == 1 and tokens[0].isdigit():
+        if len(tokens) == 1 and _is_frame_number(tokens[0]):
             frame = int(tokens[0])
             if frame in keep:
                 frames.append(frame)
@@ -271,6 +280,10 @@ def _parse_exact(body, numbers, expected, path, keep_complete, optional=None):
     dropped = not (current is None or current[0] in keep)
     return Motion(channels=channels, frames=np.array(frames, dtype=np.int64), complete=not dropped,
                   dropped_reason=f"frame {current[0]} is incomplete and was dropped" if dropped else "")
+
+
+def _is_frame_number(t):
+    return t.isascii() and t.isdigit()
 
 
 def _is_number(t):

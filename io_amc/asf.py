@@ -1,10 +1,12 @@
 """Acclaim skeleton files (.asf): units, root, bones and hierarchy as plain arrays."""
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .errors import AcclaimError
+from .textfile import decode, read_bytes
 
 DOF_NAMES = ("tx", "ty", "tz", "rx", "ry", "rz", "l")
 INCH = 0.0254
@@ -13,6 +15,10 @@ LENGTH_UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "in": INCH}
 _SPELLED = {"meter": "m", "metre": "m", "centimeter": "cm", "centimetre": "cm", "millimeter": "mm",
             "millimetre": "mm", "inch": "in", "inche": "in"}  # also with a plural s
 MASS_UNITS = ("kg", "g", "lb")
+MAX_ASF_BYTES = 16 * 2**20  # CMU skeletons are about 10 KB
+MAX_VALUE = 1e6  # largest magnitude of a length, position or angle (CMU values stay below 1e3)
+UNIT_RANGE = (1e-6, 1e6)  # the ``length`` and ``mass`` units (CMU: 0.45 and 1)
+MAX_NAME_BYTES = 63  # Blender's bone names are at most 63 bytes of UTF-8
 
 
 @dataclass
@@ -95,6 +101,8 @@ def _floats(tokens, n, path, line, what):
         raise AcclaimError(path, line, f"{what}: {bad!r} is not a number") from None
     if not np.all(np.isfinite(values)):
         raise AcclaimError(path, line, f"{what}: values must be finite, found {' '.join(tokens[:n])}")
+    if np.any(np.abs(values) > MAX_VALUE):
+        raise AcclaimError(path, line, f"{what}: {' '.join(tokens[:n])} is out of range (magnitude over {MAX_VALUE:g})")
     return values
 
 
@@ -115,22 +123,15 @@ def _order(token, path, line):
 
 def read_asf(path):
     """Read an ASF file; raises AcclaimError naming file, line and reason."""
-    try:
-        with open(path, "rb") as f:
-            data = f.read()
-    except OSError as e:
-        raise AcclaimError(path, None, f"cannot read file: {e.strerror or e}") from None
-    return parse_asf(data, path)
+    return parse_asf(read_bytes(path, MAX_ASF_BYTES, "an ASF file"), path)
 
 
 def parse_asf(data, path="<text>"):
-    """Parse ASF text (bytes or str, CRLF or LF, any spacing, ``#`` comments)."""
-    if isinstance(data, bytes):
-        if b"\0" in data[:4096]:
-            raise AcclaimError(path, None, "binary data, not an ASF text file")
-        text = data.decode("latin-1")
-    else:
-        text = data
+    """Parse ASF text (bytes or str, CRLF or LF, any spacing, ``#`` comments; UTF-8 with or
+    without BOM, else Latin-1 with a warning)."""
+    if isinstance(data, bytes) and b"\0" in data[:4096]:
+        raise AcclaimError(path, None, "binary data, not an ASF text file")
+    text = decode(data, path)
     skel = Skeleton(path=str(path))
     angle_scale = np.pi / 180.0
     section = None
@@ -206,12 +207,16 @@ def parse_asf(data, path="<text>"):
             elif key == "id":
                 try:
                     bone.id = int(float(tokens[1]))
-                except (IndexError, ValueError):
-                    raise AcclaimError(path, number, "bone id must be a number") from None
+                except (IndexError, ValueError, OverflowError):
+                    raise AcclaimError(path, number, "bone id must be a whole number") from None
             elif key == "name":
                 if len(tokens) < 2:
                     raise AcclaimError(path, number, "bone name is missing")
                 bone.name = tokens[1]
+                if len(bone.name.encode("utf-8")) > MAX_NAME_BYTES:
+                    raise AcclaimError(path, number, f"bone name {bone.name[:20]!r}... is "
+                                                     f"{len(bone.name.encode('utf-8'))} bytes; Blender allows "
+                                                     f"{MAX_NAME_BYTES}")
             elif key == "direction":
                 bone.direction = _floats(tokens[1:], 3, path, number, "direction")
             elif key == "length":
@@ -237,7 +242,7 @@ def parse_asf(data, path="<text>"):
                         pair.append(np.inf)
                     elif tl in ("-inf", "-infinity"):
                         pair.append(-np.inf)
-                    elif _is_float(t):
+                    elif _is_float(t) and math.isfinite(float(t)):
                         pair.append(float(t))
                     else:
                         raise AcclaimError(path, number, f"limit {t!r} is not a number")
@@ -329,8 +334,9 @@ def _units(skel, tokens, path, line):
                 words = ", ".join(LENGTH_UNITS if key == "length" else MASS_UNITS)
                 raise AcclaimError(path, line, f"{key} unit {value!r} is neither a number nor one of {words}")
             number = _floats([value], 1, path, line, key)[0]
-            if number <= 0:
-                raise AcclaimError(path, line, f"{key} unit must be positive, found {number}")
+            if not UNIT_RANGE[0] <= number <= UNIT_RANGE[1]:
+                raise AcclaimError(path, line, f"{key} unit must be between {UNIT_RANGE[0]:g} and "
+                                               f"{UNIT_RANGE[1]:g}, found {value}")
             setattr(skel, key, number)
             if key == "length":
                 skel.length_unit = ""

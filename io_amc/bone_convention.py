@@ -23,6 +23,14 @@ from .units import auto_scale
 
 ROOT = "root"
 ROOT_LENGTH_M = 0.1  # the root bone is drawn 10 cm long, pointing up
+
+
+def bone_path(name):
+    """``pose.bones["<name>"]`` with ``\\`` and ``"`` escaped as Blender's RNA paths need (what
+    bpy.utils.escape_identifier does), so a bone of any legal name can be animated."""
+    return 'pose.bones["' + name.replace("\\", "\\\\").replace('"', '\\"') + '"]'
+
+
 MIN_LENGTH_M = 0.001  # Blender drops zero-length bones
 
 
@@ -132,13 +140,13 @@ def prepare_clip(clip, motion, brest, fps, rotation_mode):
     channels = []
     loc = brest.root_locations(target.translation)
     for i in range(3):
-        channels.append((f'pose.bones["{ROOT}"].location', i, ROOT, loc[:, i]))
+        channels.append((bone_path(ROOT) + ".location", i, ROOT, loc[:, i]))
     quats = brest.pose_quats(target.rotations) if rotation_mode == 'QUATERNION' else None
     times = sample_times(src_n, clip.fps, fps) if quats is None else None
     for j, name in enumerate(rest.names):
         if not rest.dofs[j] or (j and name not in motion.channels):
             continue
-        path = f'pose.bones["{name}"]'
+        path = bone_path(name)
         if quats is not None:
             for i in range(4):
                 channels.append((path + ".rotation_quaternion", i, name, quats[:, j, i]))

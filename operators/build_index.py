@@ -201,7 +201,7 @@ class BuildJob:
         try:
             # its own LibraryIndex: sqlite connections belong to the thread that opens them
             index = LibraryIndex(self.library, cache=self.cache)
-            report = index.update(self.techniques, workers=self.workers, cancel=self.cancel,
+            report = index.update(self.techniques, workers=self.workers, cancel=self.cancel, isolate=True,
                                   progress=lambda done, total, clip: self.queue.put(("progress", done, total, clip)))
             self.queue.put(("done", report))
         except Exception as e:

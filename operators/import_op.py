@@ -7,7 +7,8 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
                        IntProperty, StringProperty)
 from bpy_extras.io_utils import ImportHelper, poll_file_object_drop
 
-from ..io_amc import AcclaimError, find_asf
+from ..io_amc import AcclaimError
+from ..io_amc.symlinks import own_asf
 from . import importer
 
 
@@ -23,7 +24,7 @@ def group_files(paths):
     groups = {os.path.abspath(a): [] for a in asfs}
     listings = {}
     for amc in amcs:
-        asf = asfs[0] if len(asfs) == 1 else find_asf(amc, listings)
+        asf = asfs[0] if len(asfs) == 1 else own_asf(amc, listings)
         groups.setdefault(os.path.abspath(asf), []).append(amc)
     return groups
 

@@ -14,7 +14,7 @@ from mathutils import Matrix
 from ..io_amc import AcclaimError, Rest
 from ..io_amc.errors import ParameterError
 from .state import SceneError
-from ..io_amc.bone_convention import ROOT, BlenderRest, convention_k, parse, prepare_clip  # noqa: F401
+from ..io_amc.bone_convention import ROOT, BlenderRest, bone_path, convention_k, parse, prepare_clip  # noqa: F401
 from ..io_amc.clip import CMU_FPS, Clip
 from ..io_amc.units import auto_scale, rest_height, size_warning
 from ..io_amc.rotations import euler_matrix, make_continuous, matrix_to_quat, quat_conjugate, quat_multiply
@@ -303,7 +303,7 @@ def clip_from_action(action, armature_obj, skeleton, frame_start=None, frame_end
         p = np.array(bone.matrix_local, dtype=np.float64)[:3, :3]
         k = p.T @ G @ rest.axes[j]
         pb = armature_obj.pose.bones[name]
-        path = f'pose.bones["{name}"]'
+        path = bone_path(name)
         mode = pb.rotation_mode
         if mode == 'QUATERNION':
             r = channel(path + ".rotation_quaternion", 4, (1.0, 0.0, 0.0, 0.0))

@@ -11,7 +11,7 @@ import os
 
 import bpy
 
-from ..io_amc import find_asf
+from ..io_amc.symlinks import own_asf
 from . import anim_compat as ac
 from . import preview
 from .results_shared import ResultOperator, action_frame
@@ -67,7 +67,7 @@ def results_armature(context, settings, path):
         return obj, None
     active, selected = _keep_selection(context)
     try:
-        obj, _ = import_clips(context, find_asf(path), [], name=RESULTS_NAME)
+        obj, _ = import_clips(context, own_asf(path), [], name=RESULTS_NAME)
     finally:
         _restore_selection(context, active, selected)
     obj[RESULTS_MARK] = True
@@ -87,7 +87,7 @@ def import_result_action(context, obj, path):
     adt = obj.animation_data
     before = adt.action if adt else None
     try:
-        _, actions = import_clips(context, find_asf(path), [path], armature=obj, fps=fps)
+        _, actions = import_clips(context, own_asf(path), [path], armature=obj, fps=fps)
     except USER_ERRORS as e:
         raise SceneError(str(e)) from None
     finally:
@@ -251,7 +251,7 @@ class MOTIONINDEX_OT_import_result(ResultOperator, bpy.types.Operator):
             return {"CANCELLED"}
         item = settings.results[index]
         try:
-            obj, actions = import_clips(context, find_asf(item.path), [item.path], name=item.clip)
+            obj, actions = import_clips(context, own_asf(item.path), [item.path], name=item.clip)
         except Exception as e:
             return report_error(self, e, f"Cannot import {item.clip}: ")
         self.report({"INFO"}, f"Imported {item.clip} as {obj.name} with action {actions[0].name}")

@@ -13,6 +13,7 @@ import re
 
 import numpy as np
 
+from ..io_amc.bone_convention import bone_path
 from ..io_amc.rotations import euler_matrix, matrix_to_quat, quat_multiply, quat_to_matrix
 from . import anim_compat as ac
 from .state import SceneError
@@ -25,7 +26,7 @@ EULER_ORDERS = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 def bone_of(data_path):
     """The bone name an F-curve data path animates (None for object-level channels)."""
     m = _BONE_PATH.match(data_path)
-    return m.group(1).replace('\\"', '"') if m else None
+    return re.sub(r"\\(.)", r"\1", m.group(1)) if m else None
 
 
 def root_bone(obj):
@@ -46,7 +47,7 @@ def _rest(obj, bone):
 
 def _curves(action, bone, slot=None):
     curves = ac.fcurves(action, slot)
-    path = f'pose.bones["{bone}"]'
+    path = bone_path(bone)
     loc = [ac.find_fcurve(curves, path + ".location", i) for i in range(3)]
     quat = [ac.find_fcurve(curves, path + ".rotation_quaternion", i) for i in range(4)]
     euler = [ac.find_fcurve(curves, path + ".rotation_euler", i) for i in range(3)]

@@ -14,7 +14,8 @@ import numpy as np
 from ..indexers.base import Query
 from ..indexers.library.cache import CATALOGUE
 from ..indexers.motion_data import INDEX_FPS, motion_data
-from ..io_amc import AcclaimError, find_asf, read_asf
+from ..io_amc import AcclaimError, read_asf
+from ..io_amc.symlinks import own_asf
 from . import anim_compat as ac
 from . import build_index, results_nla, root_motion
 from .results_shared import source_frame
@@ -29,7 +30,7 @@ def skeleton_for(obj, action):
     path = obj.get("asf_path") if obj is not None else None
     if not path and action is not None and action.get("source_path"):
         try:
-            path = find_asf(action["source_path"])
+            path = own_asf(action["source_path"])
         except AcclaimError:
             path = None
     if not path:

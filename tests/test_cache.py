@@ -129,13 +129,17 @@ def test_other_format_version_is_rebuilt(built):
     with con:
         con.execute("UPDATE meta SET value=? WHERE key='format'", (str(FORMAT_VERSION + 1),))
     con.close()
-    stale = npz_of(index, "07_09").with_name("left_over_from_old_format.npz")
-    shutil.copyfile(npz_of(index, "07_09"), stale)
+    real = npz_of(index, "07_09")
+    stale = real.with_name("07_09.0123456789abcdef.npz")  # of the store's naming
+    foreign = real.with_name("not_written_by_the_store.npz")
+    shutil.copyfile(real, stale)
+    shutil.copyfile(real, foreign)
     report = LibraryIndex(index.library, cache=index.cache_dir).update([tech], workers=1)
     assert "format version" in report.reset_reason
     assert sorted(report.computed) == sorted(CLIPS)
     assert_complete(index, tech, direct)
     assert not stale.exists()  # the old format's arrays went with its catalogue
+    assert foreign.exists()  # a file the store did not write is never deleted
 
 
 def test_missing_array_file_is_recomputed(built):

@@ -65,3 +65,28 @@ class CrashesOn(ToyMean):
 def register_toy():
     register(ToyMean)
 
+
+
+class Sleeps(ToyMean):
+    """Takes ``sleep`` seconds per clip (a slow technique: for cancel and kill tests)."""
+
+    name = "toy_sleeps"
+    defaults = {**ToyMean.defaults, "sleep": 0.5}
+
+    def features(self, data):
+        import time
+        time.sleep(self.params["sleep"])
+        return super().features(data)
+
+
+class NanOn(ToyMean):
+    """Returns NaN features for the clips named in ``nan`` (numbers that overflowed)."""
+
+    name = "toy_nan"
+    defaults = {**ToyMean.defaults, "nan": ""}
+
+    def features(self, data):
+        feats = super().features(data)
+        if data.name in self.params["nan"].split(","):
+            feats["mean"] = feats["mean"] * np.nan
+        return feats

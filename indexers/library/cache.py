@@ -2,6 +2,7 @@
 
 Layout of a cache folder::
 
+    motion_index-cache.json     the marker: this folder was made by Motion Index, for which library
     catalogue.sqlite            clips (path, size, mtime, content hash, frames, fps),
                                 features (clip, technique key, content hash, file, bytes),
                                 failures (unreadable clips with file, line, reason), meta (format)
@@ -11,13 +12,20 @@ Data only, never code: arrays are loaded with ``allow_pickle=False`` and object 
 Every file is written to a temporary name and moved into place with ``os.replace``; catalogue
 changes happen in sqlite transactions, after the array file they point to exists. A catalogue that
 is not a database, fails sqlite's check or has another format version is thrown away and rebuilt.
+
+The store owns its folder and nothing else: it opens a folder only when it is new, empty, marked by
+the marker file or an older cache of this program, and it deletes only files of its own naming
+(``catalogue.sqlite*``, ``arrays/<16 hex>/<name>.<16 hex>.npz`` and their temporary files). Storage
+failures (read-only folder, full disk, a database locked by another process) raise
+:class:`CacheError`: one line naming the folder and what to do.
 """
 
+import errno
 import hashlib
+import io
 import json
 import os
 import re
-import shutil
 import sqlite3
 import time
 import zipfile
@@ -25,11 +33,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ...io_amc.errors import MotionIndexError
+from ...io_amc.textfile import not_regular, open_regular
 from ..atomic import atomic_write
 
-FORMAT_VERSION = 2  # 2: Auto scale and per-file frame rates (io_amc.units, io_amc.frame_rate)
+# 2: Auto scale and per-file frame rates (io_amc.units, io_amc.frame_rate)
+# 3: failures name the file that failed (the ASF or the AMC)
+FORMAT_VERSION = 3
 CATALOGUE = "catalogue.sqlite"
+MARKER = "motion_index-cache.json"
 ARRAYS = "arrays"
+BUSY_SECONDS = 30.0  # how long to wait for another process's write before saying the cache is locked
+_KEY_DIR = re.compile(r"[0-9a-f]{16}")
+_OWN_FILE = re.compile(r"[A-Za-z0-9_.-]+\.[0-9a-f]{16}\.npz|\.tmp-[A-Za-z0-9_]+\.npz")
 FRAME_MAP = "frame_map"
 _FEATURE_PREFIX = "f__"
 
@@ -44,13 +60,48 @@ CREATE TABLE IF NOT EXISTS features (
     content TEXT NOT NULL, file TEXT NOT NULL, nbytes INTEGER NOT NULL, version INTEGER NOT NULL,
     PRIMARY KEY (clip, key));
 CREATE TABLE IF NOT EXISTS failures (
-    path TEXT PRIMARY KEY, stat TEXT NOT NULL, line INTEGER, reason TEXT NOT NULL);
+    path TEXT PRIMARY KEY, stat TEXT NOT NULL, line INTEGER, reason TEXT NOT NULL, file TEXT);
 """
 
 
 class CorruptEntry(Exception):
     """A stored array file that cannot be trusted (missing, truncated, not an npz, pickled data)."""
 
+
+class CacheError(MotionIndexError, ValueError):
+    """The cache folder cannot be used (not ours, not writable, full, locked): names it, says what to do."""
+
+
+def storage_error(root, action, e):
+    """A :class:`CacheError` for an OSError or sqlite error met while ``action`` (e.g. "writing")."""
+    text = (e.strerror or str(e)) if isinstance(e, OSError) else str(e)
+    code = getattr(e, "errno", None)
+    low = text.lower()
+    if code in (errno.EACCES, errno.EPERM, errno.EROFS) or "readonly" in low or "unable to open" in low:
+        advice = "the folder is not writable: make it writable or choose another cache folder"
+    elif code in (errno.ENOSPC, errno.EDQUOT, errno.EFBIG) or "full" in low:
+        advice = "the disk is full: free some space or choose another cache folder"
+    elif "locked" in low or "busy" in low:
+        advice = ("another process is writing this cache: wait for it to finish or choose another "
+                  "cache folder")
+    else:
+        advice = "choose another cache folder, or delete this one to start afresh"
+    return CacheError(f"{action} failed ({text}); {advice}", root)
+
+
+class _Guard:
+    """``with self._guard("writing"):`` turns storage failures into one CacheError line."""
+
+    def __init__(self, root, action):
+        self.root, self.action = root, action
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, kind, value, tb):
+        if kind is not None and issubclass(kind, (OSError, sqlite3.OperationalError)):
+            raise storage_error(self.root, self.action, value) from None
+        return False
 
 @dataclass
 class ClipRow:
@@ -100,8 +151,10 @@ def technique_key(technique, fps):
 
 
 def file_sha256(path, chunk=1 << 20):
+    """Hash of a regular file's bytes (a FIFO or device raises AcclaimError instead of blocking)."""
     h = hashlib.sha256()
-    with open(path, "rb") as f:
+    f, _ = open_regular(path)
+    with f:
         for block in iter(lambda: f.read(chunk), b""):
             h.update(block)
     return h.hexdigest()
@@ -117,8 +170,13 @@ def _safe(name):
 
 
 def _atomic_savez(path, arrays):
-    atomic_write(path, lambda f: np.savez(f, **arrays), suffix=".npz")
-    return os.path.getsize(path)
+    """Write the archive in memory first: a failing disk then fails one plain write (np.savez
+    straight to a file leaves a half-closed ZipFile that complains again when collected)."""
+    buf = io.BytesIO()
+    np.savez(buf, **arrays)
+    data = buf.getvalue()
+    atomic_write(path, lambda f: f.write(data), suffix=".npz")
+    return len(data)
 
 
 def read_npz(path, nbytes=None):
@@ -148,25 +206,84 @@ class FeatureStore:
     """One cache folder. Opening it checks the catalogue and starts afresh if it is unusable;
     ``reset_reason`` then says why (None when the old catalogue was kept)."""
 
-    def __init__(self, root):
+    def __init__(self, root, library=None):
         self.root = os.path.abspath(root)
         self.db_path = os.path.join(self.root, CATALOGUE)
         self.arrays = os.path.join(self.root, ARRAYS)
         self.reset_reason = None
         self.conn = None
-        os.makedirs(self.root, exist_ok=True)
+        self._claim(library)
+        with self._guard("opening the catalogue"):
+            try:
+                self._open()
+            except sqlite3.OperationalError:
+                raise  # locked, read-only, full: the catalogue may be fine, never throw it away
+            except sqlite3.DatabaseError as e:
+                self.reset(f"catalogue unreadable ({e})")
+            else:
+                reason = self._check()
+                if reason:
+                    self.reset(reason)
+
+    def _guard(self, action):
+        return _Guard(self.root, action)
+
+    # -- owning the folder ------------------------------------------------------------------
+    def _claim(self, library):
+        """Make sure the folder is this program's (creating it and its marker when new) and, when
+        ``library`` is given, that it holds that library's index and no other's."""
+        library = os.path.realpath(library) if library is not None else None
+        marker = os.path.join(self.root, MARKER)
+        with self._guard("creating the cache folder"):
+            os.makedirs(self.root, exist_ok=True)
+            names = set(os.listdir(self.root))
+        for name in sorted(names & {CATALOGUE, CATALOGUE + "-journal"}):
+            kind = not_regular(os.path.join(self.root, name))
+            if kind:  # sqlite would block on a FIFO for good
+                raise CacheError(f"{name} is {kind}, not a regular file; remove it or choose another cache "
+                                 "folder", self.root)
+        if MARKER in names:
+            owner = self._marker_library(marker)
+            if library is not None and owner is not None and owner != library:
+                raise CacheError(f"this cache folder holds the index of the library {owner}; give the "
+                                 f"library {library} its own cache folder (or leave the cache folder unset: "
+                                 "each library then gets its own)", self.root)
+            if owner is not None or library is None:
+                return
+        elif names and not self._is_old_cache(names):
+            raise CacheError("the folder is not empty and was not made by Motion Index; its files are left "
+                             "alone: choose an empty or new cache folder", self.root)
+        with self._guard("writing the cache marker"):
+            text = json.dumps({"motion_index_cache": FORMAT_VERSION, "library": library}) + "\n"
+            atomic_write(marker, lambda f: f.write(text.encode()), suffix=".json")
+
+    def _marker_library(self, marker):
         try:
-            self._open()
-        except sqlite3.DatabaseError as e:
-            self.reset(f"catalogue unreadable ({e})")
-        else:
-            reason = self._check()
-            if reason:
-                self.reset(reason)
+            f, size = open_regular(marker, CacheError)
+            with f:
+                info = json.loads(f.read(65536).decode("utf-8"))
+        except (CacheError, ValueError, OSError):
+            raise CacheError(f"the marker file {MARKER} is unreadable; delete the folder to start afresh "
+                             "or choose another cache folder", self.root) from None
+        owner = info.get("library") if isinstance(info, dict) else None
+        return owner if isinstance(owner, str) else None
+
+    def _is_old_cache(self, names):
+        """A folder made by an older version (catalogue and arrays only, the catalogue ours)."""
+        if CATALOGUE not in names or not names <= {CATALOGUE, CATALOGUE + "-journal", ARRAYS}:
+            return False
+        try:
+            conn = sqlite3.connect(f"file:{self.db_path}?mode=ro", uri=True, timeout=BUSY_SECONDS)
+            try:
+                return conn.execute("SELECT value FROM meta WHERE key='format'").fetchone() is not None
+            finally:
+                conn.close()
+        except sqlite3.Error:
+            return False
 
     # -- opening, checking, resetting -------------------------------------------------------
     def _open(self):
-        self.conn = sqlite3.connect(self.db_path, timeout=30)
+        self.conn = sqlite3.connect(self.db_path, timeout=BUSY_SECONDS)
         self.conn.execute("PRAGMA journal_mode=DELETE")
         with self.conn:
             self.conn.executescript(_SCHEMA)
@@ -180,6 +297,8 @@ class FeatureStore:
             if not ok or ok[0] != "ok":
                 return f"catalogue check failed ({ok[0] if ok else 'no answer'})"
             version = self.conn.execute("SELECT value FROM meta WHERE key='format'").fetchone()[0]
+        except sqlite3.OperationalError:
+            raise
         except sqlite3.DatabaseError as e:
             return f"catalogue unreadable ({e})"
         if version != str(FORMAT_VERSION):
@@ -187,7 +306,8 @@ class FeatureStore:
         return None
 
     def reset(self, reason):
-        """Drop the catalogue and every stored array, then start an empty catalogue."""
+        """Drop the catalogue and every stored array (files of this store's naming only), then start
+        an empty catalogue."""
         self.reset_reason = reason
         if self.conn is not None:
             try:
@@ -195,13 +315,15 @@ class FeatureStore:
             except sqlite3.Error:
                 pass
             self.conn = None
-        for suffix in ("", "-journal", "-wal", "-shm"):
-            try:
-                os.unlink(self.db_path + suffix)
-            except FileNotFoundError:
-                pass
-        shutil.rmtree(self.arrays, ignore_errors=True)
-        self._open()
+        with self._guard("resetting the catalogue"):
+            for suffix in ("", "-journal", "-wal", "-shm"):
+                try:
+                    os.unlink(self.db_path + suffix)
+                except FileNotFoundError:
+                    pass
+            for rel in self._own_files():
+                self._unlink(rel)
+            self._open()
 
     def close(self):
         if self.conn is not None:
@@ -215,13 +337,13 @@ class FeatureStore:
         return {r[0]: ClipRow(*r) for r in rows}
 
     def put_clips(self, rows):
-        with self.conn:
+        with self._guard("writing the catalogue"), self.conn:
             self.conn.executemany("INSERT OR REPLACE INTO clips VALUES (?,?,?,?,?,?,?,?,?,?)",
                                   [(r.clip, r.path, r.asf, r.size, r.mtime_ns, r.asf_size, r.asf_mtime_ns,
                                     r.content, r.frames, r.fps) for r in rows])
 
     def set_frames(self, clip, frames, fps):
-        with self.conn:
+        with self._guard("writing the catalogue"), self.conn:
             self.conn.execute("UPDATE clips SET frames=?, fps=? WHERE clip=?", (int(frames), float(fps), clip))
 
     def drop_clips(self, clips):
@@ -230,7 +352,7 @@ class FeatureStore:
         if not clips:
             return
         files = []
-        with self.conn:
+        with self._guard("writing the catalogue"), self.conn:
             for clip in clips:
                 files += [r[0] for r in self.conn.execute("SELECT file FROM features WHERE clip=?", (clip,))]
                 self.conn.execute("DELETE FROM features WHERE clip=?", (clip,))
@@ -240,15 +362,17 @@ class FeatureStore:
 
     # -- failures (unreadable clips, remembered by file stats so they are not re-read) -------
     def failures(self):
-        return {r[0]: (r[1], r[2], r[3]) for r in
-                self.conn.execute("SELECT path, stat, line, reason FROM failures")}
+        """{clip path: (stat, line, reason, failing file)}; the failing file may be the clip's ASF."""
+        return {r[0]: (r[1], r[2], r[3], r[4] or r[0]) for r in
+                self.conn.execute("SELECT path, stat, line, reason, file FROM failures")}
 
-    def put_failure(self, path, stat, line, reason):
-        with self.conn:
-            self.conn.execute("INSERT OR REPLACE INTO failures VALUES (?,?,?,?)", (path, stat, line, reason))
+    def put_failure(self, path, stat, line, reason, file=None):
+        with self._guard("writing the catalogue"), self.conn:
+            self.conn.execute("INSERT OR REPLACE INTO failures VALUES (?,?,?,?,?)",
+                              (path, stat, line, reason, file or path))
 
     def drop_failures(self, paths):
-        with self.conn:
+        with self._guard("writing the catalogue"), self.conn:
             self.conn.executemany("DELETE FROM failures WHERE path=?", [(p,) for p in paths])
 
     # -- features ---------------------------------------------------------------------------
@@ -274,9 +398,10 @@ class FeatureStore:
                                 "features must be plain numeric arrays")
             arrays[_FEATURE_PREFIX + name] = value
         rel = os.path.join(ARRAYS, key[:16], f"{_safe(clip)}.{content[:16]}.npz")
-        nbytes = _atomic_savez(os.path.join(self.root, rel), arrays)
+        with self._guard("writing features"):
+            nbytes = _atomic_savez(os.path.join(self.root, rel), arrays)
         old = self.conn.execute("SELECT file FROM features WHERE clip=? AND key=?", (clip, key)).fetchone()
-        with self.conn:
+        with self._guard("writing the catalogue"), self.conn:
             self.conn.execute("INSERT OR REPLACE INTO features VALUES (?,?,?,?,?,?,?,?)",
                               (clip, key, technique, key_json, content, rel, nbytes, FORMAT_VERSION))
         if old and old[0] != rel:
@@ -284,7 +409,7 @@ class FeatureStore:
         return rel
 
     def forget_features(self, clip, key):
-        with self.conn:
+        with self._guard("writing the catalogue"), self.conn:
             self.conn.execute("DELETE FROM features WHERE clip=? AND key=?", (clip, key))
 
     def load_features(self, row):
@@ -294,31 +419,45 @@ class FeatureStore:
         feats = {k[len(_FEATURE_PREFIX):]: v for k, v in arrays.items() if k.startswith(_FEATURE_PREFIX)}
         return frame_map, feats
 
+    def _own_files(self):
+        """Relative paths of the array files this store may have written (its naming only)."""
+        try:
+            keys = [d for d in os.listdir(self.arrays) if _KEY_DIR.fullmatch(d)]
+        except OSError:
+            return []
+        out = []
+        for d in sorted(keys):
+            try:
+                names = os.listdir(os.path.join(self.arrays, d))
+            except OSError:
+                continue
+            out += [os.path.join(ARRAYS, d, f) for f in sorted(names) if _OWN_FILE.fullmatch(f)]
+        return out
+
     def collect_garbage(self, min_age=3600.0):
-        """Delete array files no catalogue row points to (and stale temporary files)."""
-        if not os.path.isdir(self.arrays):
-            return 0
+        """Delete array files of this store's naming that no catalogue row points to (and stale
+        temporary files). Anything else under the folder is left alone."""
         known = {r[0] for r in self.conn.execute("SELECT file FROM features")}
         now, removed = time.time(), 0
-        for folder, _, files in os.walk(self.arrays):
-            for f in files:
-                full = os.path.join(folder, f)
-                rel = os.path.relpath(full, self.root)
-                if f.startswith(".tmp-"):
-                    try:
-                        stale = now - os.path.getmtime(full) > min_age
-                    except OSError:
-                        continue
-                    if not stale:
-                        continue
-                elif rel in known:
+        for rel in self._own_files():
+            full = os.path.join(self.root, rel)
+            if os.path.basename(rel).startswith(".tmp-"):
+                try:
+                    stale = now - os.path.getmtime(full) > min_age
+                except OSError:
                     continue
-                self._unlink(rel)
+                if not stale:
+                    continue
+            elif rel in known:
+                continue
+            if self._unlink(rel):
                 removed += 1
         return removed
 
     def _unlink(self, rel):
+        """Remove one of this store's files (quietly: a read-only cache keeps its garbage)."""
         try:
             os.unlink(os.path.join(self.root, rel))
+            return True
         except OSError:
-            pass
+            return False

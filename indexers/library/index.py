@@ -3,7 +3,8 @@
 ``LibraryIndex(folder).update([technique])`` scans the folder, recomputes features only for new or
 changed clips (stat first, content hash only when the stat changed), drops removed clips, and does
 the work on all cores. ``search(query, technique)`` loads :class:`Entry` objects from the cache and
-hands them to the technique. Clips that cannot be read are reported (file, line, reason) and skipped.
+hands them to the technique. Clips that cannot be read are reported (file, line, reason) and skipped:
+whatever one clip does (a bad file, a FIFO, a technique failing on it), the build goes on.
 """
 
 import hashlib
@@ -11,16 +12,21 @@ import os
 import re
 import sys
 import time
+from collections import Counter
 from concurrent.futures import ProcessPoolExecutor, FIRST_COMPLETED, wait
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 
+import numpy as np
+
 from ...io_amc.asf import read_asf
-from ...io_amc.clip import find_asf, load_clip
-from ...io_amc.errors import AcclaimError, MotionIndexError
+from ...io_amc.clip import load_clip
+from ...io_amc.errors import AcclaimError, MotionIndexError, ParameterError
+from ...io_amc.symlinks import own_asf
+from ...io_amc.textfile import not_regular
 from ...io_amc.units import auto_scale, size_warning
 from ..base import Query
-from .cache import ClipRow, CorruptEntry, FeatureStore, content_hash, technique_key
+from .cache import CacheError, ClipRow, CorruptEntry, FeatureStore, content_hash, technique_key
 from ..entries import Entry
 from .labels import LabelsError, find_labels, read_labels
 from ..motion_data import INDEX_FPS, MotionData, motion_data
@@ -44,6 +50,7 @@ class Skip:
     path: str
     line: int | None
     reason: str
+    folder: bool = False  # an unreadable folder: its clips stay in the index as they were
 
     def __str__(self):
         return f"{self.path}{'' if self.line is None else ':' + str(self.line)}: {self.reason}"
@@ -61,21 +68,25 @@ class BuildReport:
     cancelled: bool = False
     reset_reason: str | None = None
     seconds: float = 0.0
+    notes: list = field(default_factory=list)  # e.g. clip ids made path-qualified because a stem repeats
+    todo: int = 0  # clips that needed computing when the build started
 
     def headline(self):
         """One line: what the build did (the panel's message, the first line of the summary)."""
-        head = (f"{self.clips} clips, techniques: {', '.join(self.techniques)}: indexed {len(self.computed)} "
-                f"clip(s), reused {self.reused} cached (clip, technique) pair(s), removed {len(self.removed)}, "
-                f"skipped {len(self.skipped)}, {self.seconds:.2f} s")
-        if self.cancelled:
-            head += " (cancelled: the clips done so far are kept)"
+        done = (f"cancelled after computing {len(self.computed)} of {self.todo} clip(s) (the clips done so far "
+                "are kept)" if self.cancelled else f"indexed {len(self.computed)} clip(s)")
+        head = (f"{self.clips} clips, techniques: {', '.join(self.techniques)}: {done}, reused {self.reused} "
+                f"cached (clip, technique) pair(s), removed {len(self.removed)}, skipped {len(self.skipped)}, "
+                f"{self.seconds:.2f} s")
         if self.reset_reason:
             head += f"; cache rebuilt: {self.reset_reason}"
         return head
 
     def skipped_lines(self):
-        """One line per skipped clip, then one per skeleton warning (read past, not skipped)."""
-        return [f"skipped {s}" for s in self.skipped] + [f"warning {w}" for w in self.warnings]
+        """One line per note (clip ids made path-qualified), per skipped clip, then one per skeleton
+        warning (read past, not skipped)."""
+        return ([f"note {n}" for n in self.notes] + [f"skipped {s}" for s in self.skipped]
+                + [f"warning {w}" for w in self.warnings])
 
     def summary(self):
         return "\n".join([self.headline()] + ["  " + line for line in self.skipped_lines()])
@@ -96,29 +107,92 @@ def _slug(name):
     return re.sub(r"[^A-Za-z0-9_-]", "_", name)[:40] or "library"
 
 
+MOTION_SUFFIXES = (".amc",)
+
+
 def scan(library):
-    """(clips, skipped) for every .amc under ``library`` (recursive, sorted by path). Clip ids are
-    file stems (``35_01``); a stem seen twice gets its relative path as id."""
+    """(clips, skipped) for every .amc under ``library`` (recursive, sorted by path; symlinked
+    folders followed once; FIFOs, devices and unreadable folders reported in ``skipped``). Clip ids
+    are file stems (``35_01``); a stem found more than once gives every file with it its relative
+    path as id (``A/07/07_01``), so an id never silently means another file."""
     if not os.path.isdir(library):
         raise LibraryError(f"library folder not found: {library}")
     library = os.path.abspath(library)
-    paths = []
-    for folder, dirs, files in os.walk(library):
-        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
-        paths += [os.path.join(folder, f) for f in sorted(files) if f.lower().endswith(".amc")]
-    clips, skipped, seen, listings = [], [], set(), {}
-    for path in paths:
+    skipped = []
+    paths = _regular_files(_walk(library, skipped), skipped)
+    clips, listings = [], {}
+    for path, clip in zip(paths, clip_ids(paths, library)):
         try:
-            asf = find_asf(path, listings)
+            asf = own_asf(path, listings)
         except AcclaimError as e:
             skipped.append(Skip(path, e.line, e.reason))
             continue
-        clip = os.path.splitext(os.path.basename(path))[0]
-        if clip in seen:
-            clip = os.path.splitext(os.path.relpath(path, library))[0].replace(os.sep, "/")
-        seen.add(clip)
         clips.append(ClipFile(clip, path, asf))
     return clips, skipped
+
+
+def _walk(library, skipped):
+    """Motion file paths under ``library``: hidden folders left out, symlinked folders followed with
+    loop protection (a folder is read once, by device and inode), unreadable folders reported."""
+    def unreadable(e):
+        skipped.append(Skip(e.filename or library, None, f"folder unreadable ({e.strerror or e}); the "
+                                                         "clips indexed from it are kept as they were",
+                            folder=True))
+
+    seen, paths = set(), []
+    for folder, dirs, files in os.walk(library, onerror=unreadable, followlinks=True):
+        try:
+            st = os.stat(folder)
+        except OSError:
+            dirs[:] = []
+            continue
+        if (st.st_dev, st.st_ino) in seen:  # a symlink loop, or a second link to a folder already read
+            dirs[:] = []
+            continue
+        seen.add((st.st_dev, st.st_ino))
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        paths += [os.path.join(folder, f) for f in sorted(files) if f.lower().endswith(MOTION_SUFFIXES)]
+    return paths
+
+
+def _regular_files(paths, skipped):
+    """The paths that are regular files; FIFOs, devices and sockets are reported and never opened."""
+    out = []
+    for path in paths:
+        kind = not_regular(path)
+        if kind:
+            skipped.append(Skip(path, None, f"{kind}, not a regular file: skipped"))
+        else:
+            out.append(path)
+    return out
+
+
+def _stem(path):
+    return os.path.splitext(os.path.basename(path))[0]
+
+
+def _relative_id(path, library):
+    return os.path.splitext(os.path.relpath(path, library))[0].replace(os.sep, "/")
+
+
+def clip_ids(paths, library):
+    """Each path's clip id: its stem, or its relative path when the stem is not unique."""
+    counts = Counter(_stem(p) for p in paths)
+    return [_stem(p) if counts[_stem(p)] == 1 else _relative_id(p, library) for p in paths]
+
+
+def duplicate_notes(clips):
+    """One line per stem used by several files (their ids are then path-qualified)."""
+    by_stem = {}
+    for c in clips:
+        if "/" in c.clip:
+            by_stem.setdefault(c.clip.rsplit("/", 1)[1], []).append(c.clip)
+    return [f"clip id {stem} is used by {len(ids)} files; they are indexed as {', '.join(ids)}"
+            for stem, ids in sorted(by_stem.items()) if len(ids) > 1]
+
+
+def _under(path, folders):
+    return any(os.path.commonpath([path, f]) == f for f in folders)
 
 
 def _stat(path):
@@ -130,13 +204,14 @@ def _compute(clip_id, amc, asf, jobs, fps):
     """Worker: read one clip and compute the features of every (key, technique) in ``jobs``.
 
     Returns ("ok", clip, frames, src_fps, frame_map, {key: features}) or ("error", clip, path, line,
-    reason, parse_error). Runs in a worker process (or inline when workers=1)."""
+    reason, parse_error); never raises, whatever the file holds. Runs in a worker process (or inline
+    when workers=1)."""
     try:
         clip = load_clip(amc, asf)
-    except AcclaimError as e:
-        return ("error", clip_id, e.path, e.line, e.reason, True)
-    except (OSError, ValueError) as e:
-        return ("error", clip_id, amc, None, f"{type(e).__name__}: {e}", True)
+    except MotionIndexError as e:
+        return ("error", clip_id, e.path or amc, e.line, e.reason, True)
+    except Exception as e:  # noqa: BLE001 - an unforeseen input must skip its clip, not stop the build
+        return ("error", clip_id, amc, None, f"cannot be read: {type(e).__name__}: {e}", False)
     try:
         data = motion_data(clip, fps)
         out = {}
@@ -144,10 +219,20 @@ def _compute(clip_id, amc, asf, jobs, fps):
             feats = tech.features(data)
             if not isinstance(feats, dict):
                 raise TypeError(f"{tech.name}.features returned {type(feats).__name__}, not a dict of arrays")
+            bad = [name for name, v in feats.items() if not _finite(v)]
+            if bad:
+                return ("error", clip_id, amc, None, f"{tech.name} features {', '.join(bad)} are not finite "
+                                                     "(NaN or infinite): the clip's numbers are out of range",
+                        False)
             out[key] = feats
     except Exception as e:  # a technique failing on one clip must not stop the build
         return ("error", clip_id, amc, None, f"features failed: {type(e).__name__}: {e}", False)
     return ("ok", clip_id, clip.frame_count, clip.fps, data.frame_map, out)
+
+
+def _finite(value):
+    arr = np.asarray(value)
+    return arr.dtype.kind not in "fc" or bool(np.all(np.isfinite(arr)))
 
 
 def _is_cancelled(cancel):
@@ -189,12 +274,38 @@ def _worker_bootstrap():
         "            setattr(sys.modules['.'.join(parts[:i - 1])], parts[i - 1], m)\n")
 
 
+def _worker_guard(parent, prctl=True):
+    """Source run first in every worker: end the worker when its parent process ends, by any signal
+    (SIGKILL included), so no orphan stays blocked on a dead pool. Linux: prctl(PR_SET_PDEATHSIG,
+    SIGKILL); everywhere: a thread that exits when the parent pid changes (the fallback, and the
+    cover for a parent that died before prctl took effect). One function, so that exec'd as a
+    pool initializer (no globals of its own) its names are closure cells, not lost locals."""
+    return (
+        f"def _motion_index_guard(parent={int(parent)}, use_prctl={bool(prctl)}):\n"
+        "    import os, signal, sys, threading, time\n"
+        "    if use_prctl and sys.platform.startswith('linux'):\n"
+        "        try:\n"
+        "            import ctypes\n"
+        "            ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG\n"
+        "        except Exception:\n"
+        "            pass\n"
+        "    def watch():\n"
+        "        while True:\n"
+        "            if os.getppid() != parent:\n"
+        "                os._exit(1)\n"
+        "            time.sleep(0.25)\n"
+        "    if os.getppid() != parent:\n"
+        "        os._exit(1)\n"
+        "    threading.Thread(target=watch, name='motion_index_parent_watch', daemon=True).start()\n"
+        "_motion_index_guard()\n")
+
+
 def _make_pool(workers):
     ctx = _pool_context()
-    if ctx.get_start_method() == "fork":
-        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx)
-    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=exec,
-                               initargs=(_worker_bootstrap(),))
+    source = _worker_guard(os.getpid())
+    if ctx.get_start_method() != "fork":
+        source = _worker_bootstrap() + source
+    return ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=exec, initargs=(source,))
 
 
 def _stored(techniques, fps):
@@ -229,6 +340,7 @@ class LibraryIndex:
             raise LibraryError(f"library folder not found: {library}")
         self.library = os.path.abspath(library)
         self.cache_dir = os.path.abspath(cache) if cache else default_cache_dir(self.library)
+        _check_apart(self.library, self.cache_dir)
         self.fps = float(fps)
         self.labels_warning = ""
         if labels is not None:
@@ -245,11 +357,12 @@ class LibraryIndex:
         self._prepared = {}  # technique's prepare key -> (entries list, Prepared)
         self.skipped = []
         self._skeletons = {}  # asf path -> (stat, warnings)
+        self.notes = []
 
     @property
     def store(self):
         if self._store is None:
-            self._store = FeatureStore(self.cache_dir)
+            self._store = FeatureStore(self.cache_dir, library=self.library)
         return self._store
 
     def close(self):
@@ -263,22 +376,29 @@ class LibraryIndex:
         if self._clips is None or rescan:
             files, self.skipped = scan(self.library)
             self._clips = {c.clip: c for c in files}
+            self.notes = duplicate_notes(files)
         return self._clips
 
-    def _sync_catalogue(self, report):
-        """Bring the clips table up to date with the folder; returns {clip: ClipRow} of readable clips."""
+    def _sync_catalogue(self, report, cancel=None):
+        """Bring the clips table up to date with the folder; returns {clip: ClipRow} of readable clips.
+        A cancel while hashing keeps what was hashed and drops nothing (``report.cancelled``)."""
         store = self.store
         files = self.clips(rescan=True)
         if not files and not self.skipped:
             raise LibraryError(f"no .amc files found under {self.library}")
         known = store.clips()
-        rows, changed = {}, []
+        rows, changed, kept = {}, [], set()  # kept: clips that exist but cannot be read now
         for clip, f in files.items():
+            if _is_cancelled(cancel):
+                store.put_clips(changed)
+                report.cancelled = True
+                return rows
             try:
                 size, mtime = _stat(f.path)
                 asf_size, asf_mtime = _stat(f.asf)
             except OSError as e:
-                report.skipped.append(Skip(f.path, None, f"cannot read: {e.strerror or e}"))
+                report.skipped.append(_unreadable(f, e))
+                kept.add(clip)
                 continue
             old = known.get(clip)
             row = ClipRow(clip, f.path, f.asf, size, mtime, asf_size, asf_mtime, "")
@@ -287,15 +407,19 @@ class LibraryIndex:
                 continue
             try:
                 row.content = content_hash(f.path, f.asf)
-            except OSError as e:
-                report.skipped.append(Skip(f.path, None, f"cannot read: {e.strerror or e}"))
+            except (OSError, MotionIndexError) as e:
+                report.skipped.append(_unreadable(f, e))
+                kept.add(clip)
                 continue
             if old is not None and old.content == row.content:
                 row.frames, row.fps = old.frames, old.fps
             rows[clip] = row
             changed.append(row)
         store.put_clips(changed)
-        gone = [c for c in known if c not in rows]
+        # clips that cannot be read now (or are in a folder that cannot) are not "removed": they stay
+        hidden = [s.path for s in self.skipped if s.folder]
+        gone = [c for c, r in known.items()
+                if c not in rows and c not in kept and not (hidden and _under(r.path, hidden))]
         store.drop_clips(gone)
         report.removed = gone
         return rows
@@ -324,19 +448,26 @@ class LibraryIndex:
         return out
 
     # -- building ---------------------------------------------------------------------------
-    def update(self, techniques, workers=None, progress=None, cancel=None):
+    def update(self, techniques, workers=None, progress=None, cancel=None, isolate=False):
         """Compute missing or stale features for ``techniques`` (Technique objects) and return a
         :class:`BuildReport`. ``progress(done, total, clip)`` is called after each clip; ``cancel``
-        (a threading.Event or a callable) stops the build between clips, keeping what is done."""
+        (a threading.Event or a callable) stops the build, keeping what is done: at once with worker
+        processes (they are ended), between clips when serial. ``isolate=True`` computes in worker
+        processes even for one worker or one clip, so a cancel never waits for a clip."""
         t0 = time.perf_counter()
         techniques = list(techniques)
         report = BuildReport([t.name for t in techniques])
         techniques = _stored(techniques, self.fps)
         store = self.store
         report.reset_reason, store.reset_reason = store.reset_reason, None
-        rows = self._sync_catalogue(report)
+        rows = self._sync_catalogue(report, cancel)
         report.skipped = [*self.skipped, *report.skipped]
         report.warnings = self._skeleton_warnings(sorted({r.asf for r in rows.values()}))
+        report.notes = list(self.notes)
+        if report.cancelled:
+            report.clips = len(rows)
+            report.seconds = time.perf_counter() - t0
+            return report
         report.clips = len(rows)
         keys = [(technique_key(t, self.fps), t) for t in techniques]
 
@@ -358,7 +489,7 @@ class LibraryIndex:
             failure_stats[row.path] = stat
             old = failures.get(row.path)
             if old is not None and old[0] == stat:
-                report.skipped.append(Skip(row.path, old[1], old[2]))
+                report.skipped.append(Skip(old[3], old[1], old[2]))
                 unreadable.add(clip)
                 del todo[clip]
         store.drop_failures([p for p in failures if p not in failure_stats and
@@ -366,17 +497,16 @@ class LibraryIndex:
 
         key_json = {key: text for (key, text), _ in keys}
         tasks = [(clip, rows[clip].path, rows[clip].asf, jobs, self.fps) for clip, jobs in todo.items()]
+        report.todo = len(tasks)
         done = 0
 
         def finish(result):
             nonlocal done
             done += 1
             if result[0] == "ok":
+                result = _store_result(store, keys, key_json, rows, result)
+            if result[0] == "ok":
                 _, clip, frames, src_fps, frame_map, out = result
-                content = rows[clip].content
-                for key, feats in out.items():
-                    tech = next(t for (k, _), t in keys if k == key)
-                    store.write_features(clip, key, tech.name, key_json[key], content, frame_map, feats)
                 if rows[clip].frames != frames or rows[clip].fps != src_fps:
                     store.set_frames(clip, frames, src_fps)
                     rows[clip].frames, rows[clip].fps = frames, src_fps
@@ -386,20 +516,20 @@ class LibraryIndex:
             else:
                 _, clip, path, line, reason, parse_error = result
                 report.skipped.append(Skip(path, line, reason))
+                unreadable.add(clip)
                 if parse_error:
-                    unreadable.add(clip)
-                    store.put_failure(rows[clip].path, failure_stats[rows[clip].path], line, reason)
+                    store.put_failure(rows[clip].path, failure_stats[rows[clip].path], line, reason, path)
             if progress is not None:
                 progress(done, len(tasks), clip)
 
         workers = (os.cpu_count() or 1) if workers is None else max(1, int(workers))
-        if workers == 1 or len(tasks) <= 1:
+        if not isolate and (workers == 1 or len(tasks) <= 1):
             for task in tasks:
                 if _is_cancelled(cancel):
                     report.cancelled = True
                     break
                 finish(_compute(*task))
-        else:
+        elif tasks:
             self._run_pool(tasks, workers, finish, cancel, report)
         report.clips = len(rows) - len(unreadable)
         if not report.cancelled:
@@ -410,30 +540,41 @@ class LibraryIndex:
     @staticmethod
     def _run_pool(tasks, workers, finish, cancel, report):
         pool = _make_pool(min(workers, len(tasks)))
-        pending = set()
+        pending = {}  # future -> task
         it = iter(tasks)
+        stop_now = False
         try:
             # keep a bounded number of tasks in flight so a cancel takes effect quickly
             for task in it:
-                pending.add(pool.submit(_compute, *task))
+                pending[pool.submit(_compute, *task)] = task
                 if len(pending) >= 2 * workers:
                     break
             while pending:
                 if _is_cancelled(cancel):
-                    report.cancelled = True
-                    for f in pending:
-                        f.cancel()
+                    report.cancelled = stop_now = True
                     break
-                finished, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
+                finished, _ = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
                 for f in finished:
-                    finish(f.result())
+                    task = pending.pop(f)
+                    try:
+                        result = f.result()
+                    except BrokenProcessPool:
+                        raise
+                    except Exception as e:  # noqa: BLE001 - e.g. a result that cannot be sent back
+                        result = ("error", task[0], task[1], None, f"worker failed: {type(e).__name__}: {e}", False)
+                    finish(result)
                     nxt = next(it, None)
                     if nxt is not None and not _is_cancelled(cancel):
-                        pending.add(pool.submit(_compute, *nxt))
+                        pending[pool.submit(_compute, *nxt)] = nxt
         except BrokenProcessPool as e:
             raise LibraryError(f"a worker process died while indexing ({e}); the cache keeps the clips "
                                "finished so far") from None
+        except BaseException:
+            stop_now = True
+            raise
         finally:
+            if stop_now:  # cancelled or failing: do not wait for clips in progress
+                _stop_workers(pool)
             pool.shutdown(wait=True, cancel_futures=True)
 
     # -- reading entries and searching ------------------------------------------------------
@@ -460,7 +601,7 @@ class LibraryIndex:
                 except CorruptEntry:
                     bad.append(clip)
                     continue
-                label = self.labels.get(clip)
+                label = self.labels.get(clip) or self.labels.get(clip.rsplit("/", 1)[-1])
                 entries.append(Entry(clip, row.path, feats, frame_map, row.frames,
                                      label.description if label else "", label.classes if label else ()))
             if not bad or attempt:
@@ -471,10 +612,20 @@ class LibraryIndex:
         return entries
 
     def clip_path(self, clip):
+        """The ClipFile of a clip id; a path-qualified id (``A/07/07_01``, with or without ``.amc``)
+        names its file whatever the other files are; a stem used by several files is ambiguous."""
         files = self.clips()
-        if clip not in files:
-            raise LibraryError(f"clip {clip} is not in the library {self.library}")
-        return files[clip]
+        if clip in files:
+            return files[clip]
+        want = clip[:-4] if clip.lower().endswith(".amc") else clip
+        by_path = [f for f in files.values() if _relative_id(f.path, self.library) == want]
+        if len(by_path) == 1:
+            return by_path[0]
+        same = sorted(c for c in files if c.rsplit("/", 1)[-1] == clip)
+        if same:
+            raise LibraryError(f"clip id {clip} is ambiguous: {len(same)} files have it; use one of "
+                               f"{', '.join(same)}")
+        raise LibraryError(f"clip {clip} is not in the library {self.library}")
 
     def query(self, spec):
         """A :class:`Query` from a library clip id ``"35_01"`` or ``"35_01:1-240"`` (1-based
@@ -484,8 +635,11 @@ class LibraryIndex:
         if isinstance(spec, MotionData):
             return Query(spec, label=spec.name)
         spec = str(spec)
+        if not spec.strip():
+            raise ParameterError("the query is empty: give a clip id (35_01), a range (35_01:1-240) or an "
+                                 ".amc path")
         if spec.lower().endswith(".amc") and os.path.isfile(spec):
-            clip = load_clip(spec)
+            clip = load_clip(spec, own_asf(spec))
             real = os.path.realpath(spec)
             own = next((c.clip for c in self.clips().values() if os.path.realpath(c.path) == real), "")
             return Query(motion_data(clip, self.fps), clip=own, start=1, end=clip.frame_count, label=spec)
@@ -519,13 +673,64 @@ class LibraryIndex:
         return prepared
 
     def search(self, query, technique, top=10, joints=None, update=True, workers=None, entries=None):
-        """Ranked matches (best first) of ``query`` (see :meth:`query`) with ``technique``."""
+        """Ranked matches (best first) of ``query`` (see :meth:`query`) with ``technique``; ``top``
+        is a whole number >= 1, or None for every match."""
+        if top is not None and (isinstance(top, bool) or not isinstance(top, (int, np.integer)) or top < 1):
+            raise ParameterError(f"top must be a whole number of at least 1, or None for all matches; got {top!r}")
         q = self.query(query)
         if entries is None:
             entries = self.entries(technique, update=update, workers=workers)
         matches = technique.search(q, self.prepare(technique, entries, joints), top=top, joints=joints)
+        matches = [m for m in matches if np.isfinite(m.score)]  # features are checked finite at build time
         paths = {e.clip: e.path for e in entries}
         for m in matches:
             if not m.path:
                 m.path = paths.get(m.clip, "")
         return matches
+
+
+def _check_apart(library, cache):
+    """Refuse a cache folder inside the library (its files would sit among the user's) and a library
+    inside the cache folder (the cache's clean-up would run over the user's files)."""
+    lib, cache_real = os.path.realpath(library), os.path.realpath(cache)
+    if os.path.commonpath([lib, cache_real]) == lib:
+        raise LibraryError(f"the cache folder {cache} is inside the library {library}; choose a cache folder "
+                           "outside it (or leave it unset)")
+    if os.path.commonpath([lib, cache_real]) == cache_real:
+        raise LibraryError(f"the library {library} is inside the cache folder {cache}; choose a cache folder "
+                           "outside it (or leave it unset)")
+
+
+def _unreadable(f, e):
+    """The Skip of a clip whose motion or skeleton file cannot be read, naming the file that failed."""
+    if isinstance(e, MotionIndexError):
+        path, line, reason = e.path or f.path, e.line, e.reason
+    else:
+        path, line, reason = e.filename or f.path, None, f"cannot read: {e.strerror or e}"
+    if os.path.abspath(path) != os.path.abspath(f.path):
+        reason += f" (the skeleton of {f.path})"
+    return Skip(path, line, reason)
+
+
+def _store_result(store, keys, key_json, rows, result):
+    """Write a computed clip's features; a clip whose features cannot be stored (not storage
+    trouble, which stops the build) becomes an error result."""
+    _, clip, frames, src_fps, frame_map, out = result
+    try:
+        for key, feats in out.items():
+            tech = next(t for (k, _), t in keys if k == key)
+            store.write_features(clip, key, tech.name, key_json[key], rows[clip].content, frame_map, feats)
+    except CacheError:
+        raise
+    except Exception as e:  # noqa: BLE001 - e.g. a technique returning object arrays
+        return ("error", clip, rows[clip].path, None, f"features cannot be stored: {type(e).__name__}: {e}", False)
+    return result
+
+
+def _stop_workers(pool):
+    """End a pool's worker processes at once (a cancel must not wait for clips in progress)."""
+    for proc in list(getattr(pool, "_processes", {}).values()):
+        try:
+            proc.kill()
+        except (OSError, AttributeError):
+            pass

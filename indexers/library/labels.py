@@ -4,6 +4,9 @@ import os
 from dataclasses import dataclass, field
 
 from ...io_amc.errors import MotionIndexError
+from ...io_amc.textfile import decode, read_bytes
+
+MAX_TABLE_BYTES = 64 * 2**20  # labels.tsv of the whole CMU database is about 1 MB
 
 
 class LabelsError(MotionIndexError, ValueError):
@@ -36,11 +39,10 @@ class QuerySpec:
 
 def _rows(path, required):
     """Header-keyed rows of a tab-separated file, with their 1-based line numbers."""
-    try:
-        with open(path, encoding="utf-8-sig", newline="") as f:
-            lines = f.read().splitlines()
-    except OSError as e:
-        raise LabelsError(path, None, f"cannot read: {e.strerror or e}") from None
+    data = read_bytes(path, MAX_TABLE_BYTES, "a table", LabelsError)
+    if b"\0" in data[:65536]:
+        raise LabelsError(path, None, "binary data, not a tab-separated text file")
+    lines = decode(data, path).splitlines()
     if not lines:
         raise LabelsError(path, None, "empty file")
     header = [h.strip() for h in lines[0].split("\t")]

@@ -363,8 +363,19 @@ def test_fifo_clip_and_fifo_skeleton_do_not_hang_the_build(lib, tmp_path):
     assert r.returncode == 0, r.stderr
     out = r.stdout
     assert f"{lib / '07' / '07_50.amc'}: a FIFO (named pipe), not a regular file" in out, out
-    assert f"{lib / '09' / '09.asf'}: a FIFO (named pipe)" in out and "skeleton of" in out, out
+    # find_asf lists regular files only: the FIFO skeleton is not there, its clip is skipped saying so
+    assert f"{lib / '09' / '09_06.amc'}: no skeleton found" in out, out
     assert "indexed 4 clip(s)" in out, out
+    # and hashing (the build's first read of a changed file) refuses a FIFO instead of blocking on it
+    from motion_index.indexers.library.cache import content_hash
+    from motion_index.io_amc.errors import AcclaimError
+    box = {}
+    t = threading.Thread(target=lambda: box.update(r=pytest.raises(AcclaimError, content_hash,
+                                                                    lib / "07" / "07_09.amc", lib / "09" / "09.asf")),
+                         daemon=True)
+    t.start()
+    t.join(5)
+    assert not t.is_alive() and "FIFO" in str(box["r"].value)
 
 
 @pytest.mark.parametrize("workers", [2, 1])
@@ -386,12 +397,11 @@ def test_cancel_stops_a_build_within_a_second(lib, tmp_path, workers):
     assert "cancelled after computing 0 of 5 clip(s)" in report.summary()
 
 
-def test_cancelled_blender_build_says_cancelled():
-    pytest.importorskip("bpy")
+def test_cancelled_build_says_cancelled():
+    """The headline the CLI prints and the panel shows, for a build cancelled before any clip."""
     from motion_index.indexers.library.index import BuildReport
-    from motion_index.operators.build_index import report_lines
-    head, _ = report_lines(BuildReport(["features"], clips=5, cancelled=True, todo=5))
-    assert head.startswith("Build cancelled after computing 0 of 5 clip(s)") and "Indexed" not in head
+    head = BuildReport(["features"], clips=5, cancelled=True, todo=5).headline()
+    assert "cancelled after computing 0 of 5 clip(s)" in head and "indexed" not in head
 
 
 # ---------------------------------------------------------------- 4. orphaned workers
@@ -522,7 +532,7 @@ def test_duplicate_stems_get_path_qualified_ids_and_stay_unambiguous(cmu, tmp_pa
     index = LibraryIndex(root, cache=tmp_path / "cache")
     report = index.update([tech], workers=1)
     assert sorted(report.computed) == ["A/07/07_09", "B/07/07_09"]
-    assert any("07_09 is used by 2 files" in n for n in report.notes) and "note:" in report.summary()
+    assert any("07_09 is used by 2 files" in n for n in report.notes) and "note clip id 07_09" in report.summary()
     with pytest.raises(LibraryError, match="ambiguous.*A/07/07_09, B/07/07_09"):
         index.query("07_09")
     q = index.query("A/07/07_09")

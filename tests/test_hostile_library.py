@@ -661,3 +661,24 @@ def test_cancel_while_hashing_keeps_the_catalogue(lib, tmp_path):
     assert report.cancelled and not report.removed and not report.computed
     again = LibraryIndex(lib, cache=tmp_path / "cache").update([tech], workers=1)
     assert again.reused == len(ALL) and not again.computed and not again.removed
+
+
+def test_file_name_that_is_not_utf8_skips_only_that_file(lib, tmp_path):
+    """Other cases of the same kind: a name with a byte that is not UTF-8 stopped every build (the
+    catalogue could not store it)."""
+    bad = os.path.join(os.fsencode(lib / "07"), b"07_\xff.amc")
+    shutil.copyfile(lib / "07" / "07_10.amc", bad)
+    r = cli("index", "--library", lib, "--technique", "toy_mean", "--cache", tmp_path / "c", "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    assert "indexed 5 clip(s)" in r.stdout and "07_\\xff.amc: the file name is not valid UTF-8" in r.stdout, r.stdout
+
+
+@pytest.mark.parametrize("target", ["/dev/null", "file"])
+def test_cache_path_that_is_a_file_is_refused(lib, tmp_path, target):
+    path = tmp_path / "file" if target == "file" else pathlib.Path(target)
+    if target == "file":
+        path.write_text("mine")
+    r = cli("index", "--library", lib, "--technique", "toy_mean", "--cache", path, "--workers", "1")
+    one_line_error(r, str(path), "not a folder")
+    if target == "file":
+        assert path.read_text() == "mine"

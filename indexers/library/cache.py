@@ -84,8 +84,10 @@ def storage_error(root, action, e):
     elif "locked" in low or "busy" in low:
         advice = ("another process is writing this cache: wait for it to finish or choose another "
                   "cache folder")
+    elif code in (errno.EEXIST, errno.ENOTDIR):
+        advice = "that path is not a folder: choose another cache folder"
     else:
-        advice = "choose another cache folder, or delete this one to start afresh"
+        advice = "choose another cache folder"
     return CacheError(f"{action} failed ({text}); {advice}", root)
 
 

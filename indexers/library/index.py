@@ -156,9 +156,16 @@ def _walk(library, skipped):
 
 
 def _regular_files(paths, skipped):
-    """The paths that are regular files; FIFOs, devices and sockets are reported and never opened."""
+    """The paths that are regular files with UTF-8 names; FIFOs, devices and sockets are reported and
+    never opened, and so are names the catalogue (UTF-8 text) cannot hold."""
     out = []
     for path in paths:
+        try:
+            path.encode("utf-8")
+        except UnicodeEncodeError:  # bytes that are not UTF-8, kept by Python as surrogates
+            shown = os.fsencode(path).decode("utf-8", "backslashreplace")
+            skipped.append(Skip(shown, None, "the file name is not valid UTF-8: rename the file to index it"))
+            continue
         kind = not_regular(path)
         if kind:
             skipped.append(Skip(path, None, f"{kind}, not a regular file: skipped"))

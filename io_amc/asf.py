@@ -19,6 +19,7 @@ MAX_ASF_BYTES = 16 * 2**20  # CMU skeletons are about 10 KB
 MAX_VALUE = 1e6  # largest magnitude of a length, position or angle (CMU values stay below 1e3)
 UNIT_RANGE = (1e-6, 1e6)  # the ``length`` and ``mass`` units (CMU: 0.45 and 1)
 MAX_NAME_BYTES = 63  # Blender's bone names are at most 63 bytes of UTF-8
+MAX_BONES = 10_000  # CMU skeletons have 30 bones; more than this is not a body
 
 
 @dataclass
@@ -188,6 +189,9 @@ def parse_asf(data, path="<text>"):
                 raise AcclaimError(path, number, f"unknown root entry {tokens[0]!r}")
         elif section == "bonedata":
             if key == "begin":
+                if len(bones) >= MAX_BONES:
+                    raise AcclaimError(path, number, f"more than {MAX_BONES} bones: not a skeleton this "
+                                                     "program reads")
                 bone = Bone(name="", line=number)
                 last_dof_limits = 0
             elif key == "end":
@@ -296,20 +300,31 @@ def parse_asf(data, path="<text>"):
         bones = _connected(bones, parents, skel, path)
     for b in bones:
         b.parent = parents.get(b.name, "root")
-    # order parents before children, keeping file order among siblings
-    ordered, placed = [], {"root"}
-    pending = list(bones)
-    while pending:
-        progress = [b for b in pending if b.parent in placed]
-        if not progress:
-            raise AcclaimError(path, pending[0].line, f"bone {pending[0].name!r} is part of a cycle in the hierarchy")
-        for b in progress:
-            ordered.append(b)
-            placed.add(b.name)
-        pending = [b for b in pending if b.name not in placed]
+    # order parents before children: by depth, file order within a depth (linear: a chain of
+    # thousands of bones must not take rounds over every bone per level)
+    depth = _depths(bones, path)
+    ordered = sorted(bones, key=lambda b: depth[b.name])
     # stable: re-sort into file order where that already satisfies parents-first
     skel.bones = _parents_first(bones, ordered)
     return skel
+
+
+def _depths(bones, path):
+    """Bone name -> number of bones from the root down to it (children of the root: 1)."""
+    parent = {b.name: b.parent for b in bones}
+    line = {b.name: b.line for b in bones}
+    depth = {"root": 0}
+    for b in bones:
+        chain, seen, name = [], set(), b.name
+        while name not in depth:
+            if name in seen or name not in parent:
+                raise AcclaimError(path, line.get(b.name), f"bone {b.name!r} is part of a cycle in the hierarchy")
+            chain.append(name)
+            seen.add(name)
+            name = parent[name]
+        for name in reversed(chain):
+            depth[name] = depth[parent[name]] + 1
+    return depth
 
 
 def _units(skel, tokens, path, line):
@@ -351,12 +366,13 @@ def _connected(bones, parents, skel, path):
     reach = {}
 
     def connected(name):
-        seen = []
+        seen, walked = [], set()  # the set keeps a chain of thousands of bones linear
         while name != "root" and name not in reach:
-            if name in seen:
+            if name in walked:
                 b = by_name[name]
                 raise AcclaimError(path, b.line, f"bone {name!r} is part of a cycle in the hierarchy")
             seen.append(name)
+            walked.add(name)
             name = parents.get(name)
             if name is None:
                 break
@@ -366,11 +382,12 @@ def _connected(bones, parents, skel, path):
         return ok
 
     kept = [b for b in bones if connected(b.name)]
+    parent_names = set(parents.values())
     for b in bones:
         if not reach[b.name]:
             if b.name in parents:
                 where = "hangs from a bone not connected to the root"
-            elif b.name in set(parents.values()):
+            elif b.name in parent_names:
                 where = "is in :hierarchy only as a parent, not connected to the root"
             else:
                 where = "is not in :hierarchy"

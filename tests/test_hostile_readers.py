@@ -226,3 +226,37 @@ def test_every_reader_error_is_in_the_family(tmp_path):
                  lambda: read_labels(tmp_path / "none.tsv"), lambda: read_queries(tmp_path)):
         with pytest.raises(MotionIndexError, match=str(tmp_path)):
             call()
+
+
+def _chain_asf(n, reverse=False):
+    """An ASF whose ``n`` bones form one chain, listed children first when ``reverse``."""
+    head = (":version 1.10\n:name chain\n:units\n mass 1.0\n length 0.45\n angle deg\n:root\n order TX TY TZ RX RY RZ\n"
+            " axis XYZ\n position 0 0 0\n orientation 0 0 0\n:bonedata\n")
+    order = reversed(range(n)) if reverse else range(n)
+    bones = "".join(f" begin\n id {i}\n name b{i}\n direction 0 1 0\n length 1\n axis 0 0 0 XYZ\n dof rx\n end\n"
+                    for i in order)
+    return head + bones + ":hierarchy\n begin\n root b0\n" + "".join(f" b{i} b{i + 1}\n" for i in range(n - 1)) + " end\n"
+
+
+def test_long_bone_chain_parses_in_linear_time():
+    """Other cases of the same kind: ordering parents first went round every bone once per level, and
+    the hierarchy walk searched a list: quadratic, 6-8 s for a 10,000-bone chain (minutes for what
+    fits in 16 MB). Now linear: four times the bones take about four times as long (quadratic: 16)."""
+    import time
+    from motion_index.io_amc.asf import MAX_BONES, parse_asf
+
+    def seconds(n):
+        text = _chain_asf(n, reverse=True)
+        best = float("inf")
+        for _ in range(2):
+            t0 = time.perf_counter()
+            parse_asf(text, "chain.asf")
+            best = min(best, time.perf_counter() - t0)
+        return best
+    small, large = seconds(MAX_BONES // 4), seconds(MAX_BONES)
+    assert large / small < 8.0, (small, large)
+    skel = parse_asf(_chain_asf(MAX_BONES, reverse=True), "chain.asf")
+    assert [b.name for b in skel.bones] == [f"b{i}" for i in range(MAX_BONES)]  # parents first
+    with pytest.raises(AcclaimError, match="more than 10000 bones") as info:
+        parse_asf(_chain_asf(MAX_BONES + 1), "chain.asf")
+    assert info.value.line is not None

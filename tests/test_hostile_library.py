@@ -682,3 +682,18 @@ def test_cache_path_that_is_a_file_is_refused(lib, tmp_path, target):
     one_line_error(r, str(path), "not a folder")
     if target == "file":
         assert path.read_text() == "mine"
+
+
+def test_huge_sparse_clip_is_skipped_from_its_size_without_hashing(lib, tmp_path, monkeypatch):
+    """Other cases of the same kind: a 1 GB sparse .amc was hashed (read whole) before being refused."""
+    from motion_index.indexers.library import cache as cache_module
+    big = lib / "07" / "07_99.amc"
+    with open(big, "wb") as f:
+        f.truncate(1 << 30)
+    hashed = []
+    real = cache_module.file_sha256
+    monkeypatch.setattr(cache_module, "file_sha256", lambda p, *a: hashed.append(str(p)) or real(p, *a))
+    report = LibraryIndex(lib, cache=tmp_path / "cache").update([toy.ToyMean()], workers=1)
+    assert str(big) not in hashed and sorted(report.computed) == ALL
+    (skip,) = report.skipped
+    assert skip.path == str(big) and "1024 MB, more than the 128 MB an AMC file may have" in skip.reason

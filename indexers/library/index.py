@@ -19,7 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ...io_amc.asf import read_asf
+from ...io_amc.amc import MAX_AMC_BYTES
+from ...io_amc.asf import MAX_ASF_BYTES, read_asf
 from ...io_amc.clip import load_clip
 from ...io_amc.errors import AcclaimError, MotionIndexError, ParameterError
 from ...io_amc.symlinks import own_asf
@@ -407,6 +408,10 @@ class LibraryIndex:
                 report.skipped.append(_unreadable(f, e))
                 kept.add(clip)
                 continue
+            too_big = _too_big(f, size, asf_size)
+            if too_big:  # refused from its size, before hashing reads it all
+                report.skipped.append(too_big)
+                continue
             old = known.get(clip)
             row = ClipRow(clip, f.path, f.asf, size, mtime, asf_size, asf_mtime, "")
             if old is not None and old.stat_key() == row.stat_key():
@@ -717,6 +722,15 @@ def _unreadable(f, e):
     if os.path.abspath(path) != os.path.abspath(f.path):
         reason += f" (the skeleton of {f.path})"
     return Skip(path, line, reason)
+
+
+def _too_big(f, size, asf_size):
+    """A Skip when the motion or skeleton file is over the size its reader accepts, else None."""
+    for path, n, limit, what in ((f.path, size, MAX_AMC_BYTES, "an AMC file"),
+                                 (f.asf, asf_size, MAX_ASF_BYTES, "an ASF file")):
+        if n > limit:
+            return Skip(path, None, f"file is {n / 2**20:.0f} MB, more than the {limit / 2**20:.0f} MB {what} may have")
+    return None
 
 
 def _store_result(store, keys, key_json, rows, result):

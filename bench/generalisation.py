@@ -1,0 +1,114 @@
+"""Held-out evaluation on subject-disjoint folds (indexers/evaluation/folds.py): every technique,
+fusion as shipped, fusion chosen on folds, and the choice of technique, each with its match rule
+chosen on the training subjects and measured on the held-out ones.
+
+    nice .venv/bin/python bench/generalisation.py                  # leave one subject out
+    nice .venv/bin/python bench/generalisation.py --folds 5        # 5 subject folds
+    nice .venv/bin/python bench/generalisation.py --methods dtw_3d,dtw_3d/weighting=none
+
+Score tables (every query's complete ranking) are computed once and kept in ``--tables``
+(default /tmp/motion_index_tables); the first run takes about 15 minutes on one core, later runs
+seconds. Per method and query set it prints held-out mean AP, cross-subject AP (the query
+subject's clips removed, relevant = same class from other subjects), F1, the thesis FP/FN ratios
+of the chosen rule; beside it the *tuned* figure (rule chosen and measured on all subjects), which
+is not a result.
+"""
+
+import argparse
+import os
+import pathlib
+import sys
+import time
+
+from motion_index.indexers.evaluation import folds as F
+from motion_index.indexers.evaluation.heldout import QUERY_SETS, Tables
+from motion_index.indexers.library.index import LibraryIndex
+from motion_index.indexers.library.labels import read_labels, read_queries
+
+DATA = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", pathlib.Path(__file__).resolve().parents[2] / "shared" / "cmu"))
+SINGLE = ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d")
+SHIPPED_FUSION = F.Fusion(("features", "dtw_quat", "dtw_3d"), (1.0, 1.0, 1.0), 10.0, 1)
+
+
+def line(label, held, tuned, sets):
+    cells = []
+    for s in sets + [None]:
+        h, t = F.summarise_folds(held, s), F.summarise_folds(tuned, s)
+        f = lambda v: " n/a " if v is None else f"{v:5.3f}"
+        cells.append(f"{f(h['map'])} {f(h['xmap'])} {f(h['f1'])} ({f(t['map'])} {f(t['f1'])})")
+    print(f"{label:34s} " + " | ".join(cells), flush=True)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--library", default=str(DATA / "asfamc"))
+    ap.add_argument("--labels", default=str(DATA / "labels.tsv"))
+    ap.add_argument("--queries", default=str(DATA / "queries.tsv"))
+    ap.add_argument("--cache", default="/tmp/motion_index_features", help="feature cache folder")
+    ap.add_argument("--tables", default="/tmp/motion_index_tables", help="score table folder")
+    ap.add_argument("--folds", type=int, default=None, help="subject folds (default: leave one subject out)")
+    ap.add_argument("--methods", default=",".join(SINGLE), help="comma list of technique labels")
+    ap.add_argument("--sets", default=",".join(QUERY_SETS))
+    ap.add_argument("--compute-only", action="store_true")
+    ap.add_argument("--no-fusion", action="store_true")
+    ap.add_argument("--details", action="store_true", help="per fold choices")
+    args = ap.parse_args(argv)
+    methods = args.methods.split(";") if ";" in args.methods else args.methods.split(",")
+    sets = args.sets.split(",")
+    index = LibraryIndex(args.library, cache=args.cache, labels=args.labels)
+    labels = read_labels(args.labels)
+    t0 = time.perf_counter()
+
+    def progress(label, set_name, done, total):
+        if done == total or done % 25 == 0:
+            print(f"  {label} {set_name}: {done}/{total} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+
+    tables = Tables(index, labels, read_queries(args.queries), cache_dir=args.tables, progress=progress)
+    data = {s: tables.labelled(methods, s) for s in sets}
+    print(f"tables ready in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
+    if args.compute_only:
+        return 0
+    subjects = data[sets[0]].subjects()
+    folds = F.subject_folds(subjects, args.folds)
+    whole = [frozenset()]  # tuned: "hold out nothing", choose and measure on everything
+    print(f"{len(subjects)} subjects, {len(folds)} folds; held-out mAP xAP F1 (tuned mAP F1) per set: "
+          + " | ".join(sets + ["all"]))
+
+    def tuned(chooser):
+        train = dict(data)
+        method, rule = chooser(train)
+        every = frozenset(subjects)
+        return [F.apply_choice(data, every, method, rule)]
+
+    results = {}
+    for m in methods:
+        ch = F.rule_only(F.Single(m))
+        results[m] = F.cross_validate(data, folds, ch)
+        line(m, results[m], tuned(ch), sets)
+        if args.details:
+            print("   rules:", ", ".join(h.rule.label() for h in results[m]))
+    for m in methods:
+        ch = F.fixed(F.Single(m), F.Rule("own"))
+        line(f"{m} (own threshold)", F.cross_validate(data, folds, ch), tuned(ch), sets)
+    ch = F.method_and_rule([F.Single(m) for m in methods])
+    res = F.cross_validate(data, folds, ch)
+    line("best technique chosen on folds", res, tuned(ch), sets)
+    print("   chosen:", ", ".join(h.method.label() for h in res))
+    if args.no_fusion:
+        return 0
+    members = [m for m in ("features", "dtw_quat", "dtw_3d") if m in methods]
+    if len(members) == 3:
+        for fb in (0, 1):
+            fu = F.Fusion(tuple(members), (1.0, 1.0, 1.0), 10.0, fb)
+            ch = F.rule_only(fu)
+            line(f"fusion as shipped{' + feedback' if fb else ''}", F.cross_validate(data, folds, ch), tuned(ch), sets)
+    grid = F.fusion_grid([m for m in methods if "/" not in m], ks=(10.0,), feedback=(0,))
+    ch = F.method_and_rule(grid)
+    res = F.cross_validate(data, folds, ch)
+    line("fusion weights chosen on folds", res, tuned(ch), sets)
+    print("   chosen:", ", ".join(h.method.label() for h in res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,149 @@
+"""Score tables: every query's full ranking of the library with one technique, computed once and
+reused by every fold, rule and fusion of the generalisation protocol (``folds.py``).
+
+A table holds, for Q query segments and N library clips, the technique's score of every clip as a
+*goodness* (higher is better: a distance is negated) and the technique's own match decisions.
+Query segments are described by :class:`Segment` (library clip, 1-based inclusive file frames),
+so a table can be cached as plain arrays (npz, ``allow_pickle=False``) and checked against the
+segments and clips it was computed for.
+
+Query sets (:func:`query_set`):
+
+* ``tsv``: the rows of queries.tsv;
+* ``clips``: every labelled clip as a whole-clip query (what a user gets from a strip);
+* ``windows``: one random window of 2 to 6 s of every clip (fixed seed);
+* ``seeds``: the middle ``seconds`` of every clip (fusion's feedback query for that clip).
+"""
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..base import Query
+from ...io_amc.errors import ParameterError
+
+WINDOW_SECONDS = (2.0, 6.0)
+WINDOW_SEED = 10
+
+
+@dataclass(frozen=True)
+class Segment:
+    """A query: frames start..end (1-based inclusive, of the clip's file) of library clip ``clip``."""
+
+    qid: str
+    clip: str
+    start: int
+    end: int
+
+
+def query_set(name, frames, fps=None, tsv=None, seed=WINDOW_SEED, seconds=4.0):
+    """The segments of query set ``name`` over clips ``frames`` {clip: (file frame count, file
+    frames per second)} in sorted clip order; ``tsv`` the QuerySpec rows for ``"tsv"``."""
+    clips = sorted(frames)
+    if name == "tsv":
+        if tsv is None:
+            raise ParameterError("query set tsv needs the queries.tsv rows")
+        return [Segment(q.name, q.clip, q.start, q.end) for q in tsv]
+    if name == "clips":
+        return [Segment(c, c, 1, frames[c][0]) for c in clips]
+    if name == "windows":
+        rng = np.random.default_rng(seed)
+        out = []
+        for c in clips:
+            n, f = frames[c]
+            length = int(round(rng.uniform(*WINDOW_SECONDS) * f))
+            length = min(n, max(1, length))
+            a = int(rng.integers(0, n - length + 1))
+            out.append(Segment(f"{c}@{a + 1}", c, a + 1, a + length))
+        return out
+    if name == "seeds":
+        out = []
+        for c in clips:
+            n, f = frames[c]
+            length = min(n, max(1, int(round(seconds * f))))
+            a = (n - length) // 2
+            out.append(Segment(f"{c}~mid", c, a + 1, a + length))
+        return out
+    raise ParameterError(f"unknown query set {name!r}; choose from tsv, clips, windows, seeds")
+
+
+@dataclass
+class ScoreTable:
+    """``good[q, j]``: how well library clip ``clips[j]`` matches query ``segments[q]`` (higher is
+    better; -inf for a clip the technique did not rank); ``match[q, j]`` its own decision."""
+
+    technique: str
+    clips: list
+    segments: list
+    good: np.ndarray
+    match: np.ndarray
+    seconds: float = 0.0
+
+    def row(self, qid):
+        return [s.qid for s in self.segments].index(qid)
+
+
+def rank_table(tech, entries, segments, query_data, label=None, progress=None):
+    """Search every segment over ``entries`` with ``top=None`` (the complete, exact ranking).
+    ``query_data(segment)`` gives its MotionData; the query's own clip is ranked like any other
+    (measures leave it out), as the library's search does."""
+    import time
+    clips = [e.clip for e in entries]
+    col = {c: j for j, c in enumerate(clips)}
+    good = np.full((len(segments), len(clips)), -np.inf)
+    match = np.zeros((len(segments), len(clips)), bool)
+    sign = 1.0 if tech.higher_is_better else -1.0
+    t0 = time.perf_counter()
+    for q, s in enumerate(segments):
+        got = tech.search(Query(query_data(s), clip=s.clip, start=s.start, end=s.end, label=s.qid),
+                          entries, top=None)
+        for m in got:
+            j = col[m.clip]
+            good[q, j] = sign * float(m.score)
+            match[q, j] = bool(m.match)
+        if progress is not None:
+            progress(q + 1, len(segments))
+    return ScoreTable(label or tech.name, clips, list(segments), good, match, time.perf_counter() - t0)
+
+
+def table_key(label, params, clips, segments):
+    """A digest of what a table depends on: technique label and parameters, clips, segments."""
+    blob = json.dumps([label, params, list(clips), [[s.qid, s.clip, s.start, s.end] for s in segments]],
+                      sort_keys=True, default=str)
+    return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+def save_table(path, table):
+    from ..atomic import atomic_write
+    seg = np.array([[s.qid, s.clip, str(s.start), str(s.end)] for s in table.segments], dtype=str).reshape(-1, 4)
+    arrays = dict(clips=np.array(table.clips, dtype=str), segments=seg, good=table.good,
+                  match=table.match, seconds=np.array(table.seconds), technique=np.array(table.technique))
+    atomic_write(path, lambda f: np.savez(f, **arrays))
+
+
+def load_table(path):
+    with np.load(path, allow_pickle=False) as z:
+        segs = [Segment(str(a), str(b), int(c), int(d)) for a, b, c, d in z["segments"]]
+        return ScoreTable(str(z["technique"]), [str(c) for c in z["clips"]], segs, z["good"].copy(),
+                          z["match"].copy(), float(z["seconds"]))
+
+
+def cached_table(cache_dir, label, params, entries, segments, compute):
+    """The table from ``cache_dir`` when one with the same key is there, else ``compute()``
+    (saved there). ``cache_dir`` None: always computed."""
+    if cache_dir is None:
+        return compute()
+    key = table_key(label, params, [e.clip for e in entries], segments)
+    path = os.path.join(cache_dir, f"{label.replace('/', '_')}-{key}.npz")
+    if os.path.exists(path):
+        try:
+            return load_table(path)
+        except (OSError, ValueError, KeyError):
+            pass  # unreadable: computed again and replaced
+    table = compute()
+    os.makedirs(cache_dir, exist_ok=True)
+    save_table(path, table)
+    return table

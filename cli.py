@@ -12,7 +12,7 @@ import warnings
 
 from .io_amc.errors import MotionIndexError
 from .io_amc.textfile import TextEncodingWarning
-from .indexers.registry import TECHNIQUES
+from .indexers.registry import DEFAULT_TECHNIQUE, TECHNIQUES
 from .indexers import names
 from .indexers.library.labels import read_labels, read_queries
 from .indexers.library.index import LibraryIndex
@@ -122,6 +122,8 @@ def cmd_evaluate(args):
         if q.clip not in known:
             raise CliError(f"{args.queries}: query {q.name} uses clip {q.clip}, which is not in the library")
     result = run_evaluation(index, techs, queries, labels)
+    if args.folds is not None:
+        result["heldout"] = _heldout(args, index, techs, labels, queries)
     result["seconds"] = time.perf_counter() - t0
     js, page = write_report(result, args.out)
     print(f"{'technique':<10} {'query':<10} {'FP ratio':>9} {'FN ratio':>9} {'prec':>6} {'recall':>6} "
@@ -134,6 +136,29 @@ def cmd_evaluate(args):
                   f"{f(r['precision'])} {f(r['recall'])} {f(r['f1'])} {f(r['ap'])} {f(r['random_ap'])}")
     print(f"wrote {js}\nwrote {page}")
     return 0
+
+
+def _heldout(args, index, techs, labels, queries):
+    """``evaluate --folds``: subject-disjoint folds over the query sets (see
+    indexers/evaluation/folds.py); prints the held-out table and returns its rows."""
+    from .indexers.evaluation import folds as F
+    from .indexers.evaluation.heldout import QUERY_SETS, Tables, format_rows, heldout_rows
+    sets = args.query_sets.split(",")
+    bad = [s for s in sets if s not in QUERY_SETS]
+    if bad:
+        raise CliError(f"unknown query set(s) {', '.join(bad)}; choose from {', '.join(QUERY_SETS)}")
+    methods = [t.name for t in techs]
+    tables = Tables(index, labels, queries, cache_dir=args.tables)
+    data = {s: tables.labelled(methods, s, seeds="fusion" in methods or len(methods) > 1) for s in sets}
+    subjects = data[sets[0]].subjects()
+    if args.folds == 1 or (args.folds > len(subjects)):
+        raise CliError(f"--folds must be 0 (leave one subject out) or 2 to {len(subjects)}")
+    folds = F.subject_folds(subjects, args.folds or None)
+    rows = heldout_rows(data, [m for m in methods if m != "fusion"], folds)
+    print(f"held out: {len(subjects)} subjects in {len(folds)} folds; every threshold, weight and choice "
+          f"made on the other folds")
+    print("\n".join(format_rows(rows, sets)))
+    return {"folds": [sorted(f) for f in folds], "query_sets": sets, "rows": rows}
 
 
 def cmd_bench_pairs(args):
@@ -163,7 +188,8 @@ def _parser():
     def common(sp, technique_default=None):
         sp.add_argument("--library", required=True, help="folder of ASF/AMC clips (searched recursively)")
         sp.add_argument("--technique", required=technique_default is None, default=technique_default,
-                        help=f"{', '.join(names())} or all")
+                        help=f"{', '.join(names())} or all"
+                             + (f" (default: {technique_default})" if technique_default else ""))
         sp.add_argument("--param", action="append", metavar="NAME=VALUE",
                         help="technique parameter (JSON value), repeatable")
         sp.add_argument("--cache", help="cache folder (default: $MOTION_INDEX_CACHE or ~/.cache/motion_index/...)")
@@ -175,7 +201,7 @@ def _parser():
     sp.set_defaults(run=cmd_index)
 
     sp = sub.add_parser("search", help="rank the library's clips against a query")
-    common(sp)
+    common(sp, DEFAULT_TECHNIQUE)
     sp.add_argument("--query", required=True, help="CLIP, CLIP:START-END (1-based inclusive) or an .amc path")
     sp.add_argument("--top", type=int, default=10, help="number of matches (0: all)")
     sp.add_argument("--joints", default=None, help="body part (upper, lower, arms, legs, ...) or bone list")
@@ -187,6 +213,14 @@ def _parser():
     sp.add_argument("--labels", required=True, help="labels.tsv")
     sp.add_argument("--queries", required=True, help="queries.tsv")
     sp.add_argument("--out", required=True, help="folder for report.json and report.html")
+    sp.add_argument("--folds", type=int, default=None, metavar="K",
+                    help="also evaluate on K subject-disjoint folds (0: leave one subject out): rules, "
+                         "weights and choices made on the other folds, figures on the held-out one")
+    sp.add_argument("--query-sets", default="tsv,clips,windows",
+                    help="query sets for --folds: tsv (queries.tsv), clips (every labelled clip whole), "
+                         "windows (a random 2-6 s window of each clip, fixed seed)")
+    sp.add_argument("--tables", default=None,
+                    help="folder to keep the complete rankings for --folds (default: not kept)")
     sp.set_defaults(run=cmd_evaluate)
 
     sp = sub.add_parser("bench-pairs", help="the thesis's timing test: all ordered pairs of ten clips")

@@ -15,28 +15,20 @@ is not a result.
 """
 
 import argparse
+import json
 import os
 import pathlib
 import sys
 import time
 
 from motion_index.indexers.evaluation import folds as F
-from motion_index.indexers.evaluation.heldout import QUERY_SETS, Tables
+from motion_index.indexers.evaluation.heldout import QUERY_SETS, Tables, format_rows, heldout_rows
+from motion_index.indexers.evaluation.report import json_safe
 from motion_index.indexers.library.index import LibraryIndex
 from motion_index.indexers.library.labels import read_labels, read_queries
 
 DATA = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", pathlib.Path(__file__).resolve().parents[2] / "shared" / "cmu"))
 SINGLE = ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d")
-SHIPPED_FUSION = F.Fusion(("features", "dtw_quat", "dtw_3d"), (1.0, 1.0, 1.0), 10.0, 1)
-
-
-def line(label, held, tuned, sets):
-    cells = []
-    for s in sets + [None]:
-        h, t = F.summarise_folds(held, s), F.summarise_folds(tuned, s)
-        f = lambda v: " n/a " if v is None else f"{v:5.3f}"
-        cells.append(f"{f(h['map'])} {f(h['xmap'])} {f(h['f1'])} ({f(t['map'])} {f(t['f1'])})")
-    print(f"{label:34s} " + " | ".join(cells), flush=True)
 
 
 def main(argv=None):
@@ -52,6 +44,7 @@ def main(argv=None):
     ap.add_argument("--compute-only", action="store_true")
     ap.add_argument("--no-fusion", action="store_true")
     ap.add_argument("--details", action="store_true", help="per fold choices")
+    ap.add_argument("--json", help="write the rows to this file")
     args = ap.parse_args(argv)
     methods = args.methods.split(";") if ";" in args.methods else args.methods.split(",")
     sets = args.sets.split(",")
@@ -70,43 +63,17 @@ def main(argv=None):
         return 0
     subjects = data[sets[0]].subjects()
     folds = F.subject_folds(subjects, args.folds)
-    whole = [frozenset()]  # tuned: "hold out nothing", choose and measure on everything
-    print(f"{len(subjects)} subjects, {len(folds)} folds; held-out mAP xAP F1 (tuned mAP F1) per set: "
-          + " | ".join(sets + ["all"]))
-
-    def tuned(chooser):
-        train = dict(data)
-        method, rule = chooser(train)
-        every = frozenset(subjects)
-        return [F.apply_choice(data, every, method, rule)]
-
-    results = {}
-    for m in methods:
-        ch = F.rule_only(F.Single(m))
-        results[m] = F.cross_validate(data, folds, ch)
-        line(m, results[m], tuned(ch), sets)
-        if args.details:
-            print("   rules:", ", ".join(h.rule.label() for h in results[m]))
-    for m in methods:
-        ch = F.fixed(F.Single(m), F.Rule("own"))
-        line(f"{m} (own threshold)", F.cross_validate(data, folds, ch), tuned(ch), sets)
-    ch = F.method_and_rule([F.Single(m) for m in methods])
-    res = F.cross_validate(data, folds, ch)
-    line("best technique chosen on folds", res, tuned(ch), sets)
-    print("   chosen:", ", ".join(h.method.label() for h in res))
-    if args.no_fusion:
-        return 0
-    members = [m for m in ("features", "dtw_quat", "dtw_3d") if m in methods]
-    if len(members) == 3:
-        for fb in (0, 1):
-            fu = F.Fusion(tuple(members), (1.0, 1.0, 1.0), 10.0, fb)
-            ch = F.rule_only(fu)
-            line(f"fusion as shipped{' + feedback' if fb else ''}", F.cross_validate(data, folds, ch), tuned(ch), sets)
-    grid = F.fusion_grid([m for m in methods if "/" not in m], ks=(10.0,), feedback=(0,))
-    ch = F.method_and_rule(grid)
-    res = F.cross_validate(data, folds, ch)
-    line("fusion weights chosen on folds", res, tuned(ch), sets)
-    print("   chosen:", ", ".join(h.method.label() for h in res))
+    print(f"{len(subjects)} subjects, {len(folds)} folds ({'leave one subject out' if len(folds) == len(subjects) else 'subject folds'})")
+    rows = heldout_rows(data, methods, folds, fusion=not args.no_fusion)
+    print("\n".join(format_rows(rows, sets)))
+    if args.details:
+        for r in rows:
+            print(f"{r['label']}: tuned choice {r['tuned_choice']}")
+            for c in r["chosen"]:
+                print(f"   held {','.join(c['held'])}: {c['method']}, {c['rule']}")
+    if args.json:
+        with open(args.json, "w") as f:
+            json.dump(json_safe(rows), f, indent=1)
     return 0
 
 

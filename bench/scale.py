@@ -109,7 +109,48 @@ def remake(recipe):
     md, copy, state = recipe
     rng = np.random.default_rng()
     rng.bit_generator.state = state
+    if isinstance(md, list):  # a spliced clip: md holds the sources
+        return spliced_clip(md, copy, rng)
     return variant(md, copy, rng)
+
+
+def _piece(md, rng):
+    """A random 1-8 s piece of a clip (all of it when shorter), as MotionData."""
+    n = len(md.positions)
+    length = min(n, int(rng.integers(30, 241)))
+    a = int(rng.integers(0, n - length + 1))
+    sl = slice(a, a + length)
+    return MotionData(md.joint_names, md.positions[sl], md.world[sl], md.local[sl], 30.0,
+                      np.arange(1, length + 1), md.rest_offsets, md.name)
+
+
+def spliced_clip(sources, number, rng):
+    """A clip of 3 to 6 random pieces of different source clips (each time-warped, mirrored or
+    not, turned, shifted, with noise, as :func:`variant`), joined end to end."""
+    picks = rng.choice(len(sources), size=int(rng.integers(3, 7)), replace=False)
+    parts = [variant(_piece(sources[i], rng), int(rng.integers(2)), rng) for i in picks]
+    pos = np.concatenate([p.positions for p in parts])
+    n = len(pos)
+    return MotionData(parts[0].joint_names, pos, np.concatenate([p.world for p in parts]),
+                      np.concatenate([p.local for p in parts]), 30.0, np.arange(1, n + 1),
+                      parts[0].rest_offsets, f"splice~{number}")
+
+
+def spliced_library(sources, frames, seed=0, recipes=None):
+    """Yield spliced clips (:func:`spliced_clip`) until ``frames`` frames: no clip is a near-copy
+    of another, unlike :func:`library`. Only sources with the joints of the first are used (the
+    joint lists of CMU subjects agree)."""
+    rng = np.random.default_rng(seed)
+    names = sources[0].joint_names
+    same = [m for m in sources if m.joint_names == names]
+    total, number = 0, 0
+    while total < frames:
+        if recipes is not None:
+            recipes[f"splice~{number}"] = (same, number, rng.bit_generator.state)
+        v = spliced_clip(same, number, rng)
+        total += len(v.positions)
+        number += 1
+        yield v
 
 
 def queries(sources, count, seed=1):
@@ -132,7 +173,7 @@ def peak_mb():
 
 # ---------------------------------------------------------------------------- one technique
 
-def run_technique(name, frames, nq, check, params=None):
+def run_technique(name, frames, nq, check, params=None, kind="copies"):
     try:
         tech = technique(name, **(params or {}))
     except ValueError as e:
@@ -140,7 +181,8 @@ def run_technique(name, frames, nq, check, params=None):
     sources = source_clips()
     base_mb = peak_mb()
     entries, nframes, build, recipes = [], 0, 0.0, {}
-    for md in library(sources, frames, recipes=recipes):
+    make = spliced_library if kind == "spliced" else library
+    for md in make(sources, frames, recipes=recipes):
         t0 = time.perf_counter()                  # only the technique's own work is timed
         feats = tech.features(md)
         build += time.perf_counter() - t0
@@ -151,20 +193,22 @@ def run_technique(name, frames, nq, check, params=None):
     prepared = tech.prepare(entries, motion=lambda entry, start, end, fps: remake(recipes[entry.clip]).segment(start, end))
     prep = time.perf_counter() - t1
     qs = queries(sources, nq)
-    times, exact, tops = [], None, []
+    times, exact, tops, plain_s = [], None, [], None
     for k, q in enumerate(qs):
         t = time.perf_counter()
         res = tech.search(Query(q, q.name), prepared, top=10)
         times.append(time.perf_counter() - t)
         tops.append([(m.clip, round(float(m.score), 6)) for m in res])
         if check and k == 0 and hasattr(tech, "_search_plain"):
+            t = time.perf_counter()
             ref = tech._search_plain(Query(q, q.name), entries, 10, None)
+            plain_s = time.perf_counter() - t
             exact = ([m.clip for m in ref] == [m.clip for m in res]
                      and all(abs(a.score - b.score) <= 1e-9 * max(1.0, abs(b.score)) for a, b in zip(res, ref)))
     return {"name": name, "frames": nframes, "clips": len(entries), "build_s": build, "prepare_s": prep,
             "fps": nframes / (build + prep), "peak_mb": peak_mb(), "base_mb": base_mb,
             "query_median_s": statistics.median(times), "query_times": times, "exact": exact,
-            "top_first": tops[0][:3]}
+            "top_first": tops[0][:3], "plain_s": plain_s, "library": kind}
 
 
 # ---------------------------------------------------------------------------- same DTW, three ways
@@ -244,7 +288,8 @@ def run_compare(frames, nq, skip):
 def child(args, what):
     cmd = [sys.executable, __file__, "--frames", str(args.frames), "--queries", str(args.queries),
            "--one", what] + (["--no-check"] if args.no_check else []) + (["--skip", args.skip] if args.skip else []) \
-        + (["--compare-queries", str(args.compare_queries)]) + sum((["--params", p] for p in args.params), [])
+        + (["--compare-queries", str(args.compare_queries)]) + sum((["--params", p] for p in args.params), []) \
+        + ["--library", args.library]
     try:
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
     except subprocess.TimeoutExpired:
@@ -270,6 +315,9 @@ def main(argv=None):
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds allowed per technique")
     ap.add_argument("--params", action="append", default=[],
                     help="technique parameters, e.g. dtw_3d:rho=0 (repeatable)")
+    ap.add_argument("--library", choices=("copies", "spliced"), default="copies",
+                    help="copies: 29 warped/mirrored/noisy copies of each clip; spliced: every clip 3-6 random "
+                         "pieces of different clips, each warped, mirrored or not, turned, with noise")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     skip = set(filter(None, args.skip.split(",")))
@@ -286,17 +334,21 @@ def main(argv=None):
                         params[k] = ast.literal_eval(v)
                     except (ValueError, SyntaxError):
                         params[k] = v
-            res = run_technique(args.one, args.frames, args.queries, not args.no_check, params)
+            res = run_technique(args.one, args.frames, args.queries, not args.no_check, params, args.library)
         print(json.dumps(res))
         return 0
 
-    print(f"library: >= {args.frames:,} frames at 30 frames/s from the {len(list((DATA / 'asfamc').glob('*/*.amc')))} "
-          f"shared clips (time warp 0.8-1.25, mirrored every other round, turned, shifted, noise)")
+    how = ("3-6 random pieces of 1-8 s of different clips per library clip, each time-warped 0.8-1.25, "
+           "mirrored or not, turned, shifted, noise" if args.library == "spliced" else
+           "time warp 0.8-1.25, mirrored every other round, turned, shifted, noise")
+    print(f"library ({args.library}): >= {args.frames:,} frames at 30 frames/s from the "
+          f"{len(list((DATA / 'asfamc').glob('*/*.amc')))} shared clips ({how})")
     print(f"queries: {args.queries} x {QUERY_FRAMES} frames (2 s), top 10; one subprocess per technique")
     if args.params:
         print("parameters: " + ", ".join(args.params))
     print()
-    hdr = f"{'technique':10s} {'frames':>9s} {'clips':>6s} {'build s':>8s} {'frames/s':>10s} {'peak MB':>8s} {'query s (median)':>17s} {'exact top 10':>13s}"
+    hdr = (f"{'technique':10s} {'frames':>9s} {'clips':>6s} {'build s':>8s} {'frames/s':>10s} {'peak MB':>8s} "
+           f"{'query s (median)':>17s} {'max':>6s} {'unpruned s':>10s} {'exact top 10':>13s}")
     print(hdr)
     print("-" * len(hdr))
     for name in args.techniques.split(","):
@@ -309,7 +361,8 @@ def main(argv=None):
             continue
         ex = {None: "n/a", True: "yes", False: "NO"}[r["exact"]]
         print(f"{name[:10]:10s} {r['frames']:9,d} {r['clips']:6d} {r['build_s'] + r['prepare_s']:8.1f} {r['fps']:10,.0f} "
-              f"{r['peak_mb']:8.0f} {r['query_median_s']:17.3f} {ex:>13s}")
+              f"{r['peak_mb']:8.0f} {r['query_median_s']:17.3f} {max(r['query_times']):6.3f} "
+              f"{r['plain_s'] if r.get('plain_s') is not None else float('nan'):10.3f} {ex:>13s}")
         sys.stdout.flush()
     if "compare" in skip:
         return 0

@@ -5,6 +5,7 @@ Sub-packages: ``segmentation`` (PCA-SVD, PPCA), ``relational`` (Müller's featur
 (measures and the report); ``fusion`` fuses techniques' rankings."""
 
 from .base import Match, Query, Technique
-from .registry import MODULES, TECHNIQUES, load_all, names, register, technique
+from .registry import DEFAULT_TECHNIQUE, MODULES, TECHNIQUES, load_all, names, register, technique
 
-__all__ = ["Match", "Query", "Technique", "TECHNIQUES", "technique", "register", "load_all", "names", "MODULES"]
+__all__ = ["Match", "Query", "Technique", "TECHNIQUES", "technique", "register", "load_all", "names", "MODULES",
+           "DEFAULT_TECHNIQUE"]

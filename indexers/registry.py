@@ -13,6 +13,11 @@ MODULES = ("segmentation.pca_svd", "segmentation.ppca", "relational.features", "
 
 TECHNIQUES = {}  # name -> Technique subclass
 
+# The technique the panel and ``search`` use unless told otherwise: the best on held-out subject
+# folds among those that answer Find Similar and a top-10 query at a million frames in under a
+# second (docs/generalisation.md: bench/generalisation.py, bench/find_similar.py, bench/scale.py).
+DEFAULT_TECHNIQUE = "dtw_3d"
+
 
 def register(cls):
     """Class decorator: make ``cls`` known by its ``name``."""

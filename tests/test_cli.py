@@ -113,3 +113,27 @@ def test_search_with_a_real_technique(cmu, tmp_path):
     assert r.returncode == 0, r.stderr
     ms = json.loads(r.stdout)["matches"]
     assert len(ms) == 95 and len({m["clip"] for m in ms}) == 95  # every clip ranked once
+
+
+def test_evaluate_on_subject_folds(cmu, tmp_path, toy_cache):
+    """``evaluate --folds``: the held-out rows are in report.json; a ranking's AP does not depend
+    on the folds, so its held-out mean AP on queries.tsv equals the plain evaluation's (two
+    separate code paths: LibraryIndex.search per query and the score tables)."""
+    args = ["evaluate", "--library", cmu / "asfamc", "--technique", "toy_mean", "--labels", cmu / "labels.tsv",
+            "--queries", cmu / "queries.tsv", "--cache", toy_cache, "--folds", "3", "--query-sets", "tsv,clips",
+            "--tables", tmp_path / "tables"]
+    r = run(*args, "--out", tmp_path / "a", toy=True)
+    assert r.returncode == 0, r.stderr
+    assert "held out: 18 subjects in 3 folds" in r.stdout
+    data = json.loads((tmp_path / "a" / "report.json").read_text())
+    held = data["heldout"]
+    assert len(held["folds"]) == 3 and sorted(sum(held["folds"], [])) == sorted({l.split("\t")[1] for l in
+           (cmu / "labels.tsv").read_text().splitlines()[1:] if l.strip()})
+    row = next(x for x in held["rows"] if x["label"] == "toy_mean")
+    assert row["heldout"]["tsv"]["map"] == pytest.approx(data["techniques"]["toy_mean"]["overall"]["map"])
+    assert 0 <= row["heldout"]["clips"]["xmap"] <= 1 and len(row["chosen"]) == 3
+    assert list((tmp_path / "tables").glob("*.npz"))
+    again = run(*args, "--out", tmp_path / "b", toy=True)  # from the kept tables: the same figures
+    assert again.returncode == 0, again.stderr
+    assert json.loads((tmp_path / "b" / "report.json").read_text())["heldout"]["rows"] == held["rows"]
+    _error(run(*args[:-4], "--folds", "1", "--out", tmp_path / "c", toy=True), "--folds")

@@ -13,6 +13,7 @@ from bpy.types import PropertyGroup
 
 from ..operators import state
 from ..operators.state import PARAM_GROUPS, settings_of
+from ..indexers.registry import DEFAULT_TECHNIQUE
 
 def technique_items():
     """The Technique menu: every registered technique (registry order) with its title and summary."""
@@ -156,7 +157,7 @@ class MotionIndexSettings(PropertyGroup):
     cache_path: StringProperty(name="Cache", subtype="DIR_PATH",
                                description="Where index caches are stored (empty: the extension's "
                                            "user folder, or a user cache folder)")
-    technique: EnumProperty(name="Technique", items=TECHNIQUE_ITEMS, default="features",
+    technique: EnumProperty(name="Technique", items=TECHNIQUE_ITEMS, default=DEFAULT_TECHNIQUE,
                             update=_technique_changed)
     top_k: IntProperty(name="Results", default=10, min=1, max=200,
                        description="How many results to list and place on the NLA")

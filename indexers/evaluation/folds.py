@@ -250,12 +250,14 @@ class Fusion:
 # ---------------------------------------------------------------------------------------------
 # match rules on per-query normalised scores
 
-RULE_KINDS = ("own", "rank", "relative", "z")
+RULE_KINDS = ("own", "absolute", "rank", "relative", "z")
 
 
 @dataclass(frozen=True)
 class Rule:
-    """One global match rule. ``own``: the technique's own decisions; ``rank``: the best ``t``
+    """One global match rule. ``own``: the technique's own decisions; ``absolute``: goodness at
+    least ``t`` (a global threshold on the technique's score, like ``own`` but chosen on the
+    training folds); ``rank``: the best ``t``
     clips of each query's ranking; ``relative``: clips at least ``t`` of the way from the query's
     median score to its best score; ``z``: clips ``t`` standard deviations above the query's mean
     score. The statistics are over the clips ranked for that query (own clip left out)."""
@@ -266,26 +268,43 @@ class Rule:
     def decide(self, good, own, keep):
         if self.kind == "own":
             return own & keep
-        g = np.where(keep & np.isfinite(good), good, np.nan)
-        if self.kind == "rank":
-            better = (np.nan_to_num(g, nan=-np.inf)[:, None, :] > np.nan_to_num(g, nan=-np.inf)[:, :, None]).sum(axis=2)
-            return (better < self.t) & keep & np.isfinite(good)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            if self.kind == "relative":
-                med, top = np.nanmedian(g, axis=1, keepdims=True), np.nanmax(g, axis=1, keepdims=True)
-                u = (g - med) / np.where(top > med, top - med, 1.0)
-            elif self.kind == "z":
-                u = (g - np.nanmean(g, axis=1, keepdims=True)) / np.maximum(np.nanstd(g, axis=1, keepdims=True), 1e-12)
-            else:
-                raise ParameterError(f"unknown rule kind {self.kind!r}")
-            return np.nan_to_num(u, nan=-np.inf) >= self.t
+        return normalised(self.kind, good, keep) >= _cut(self.kind, self.t)
 
     def label(self):
-        return "own threshold" if self.kind == "own" else f"{self.kind} >= {self.t:g}" if self.kind != "rank" \
-            else f"top {self.t:g}"
+        if self.kind == "own":
+            return "own threshold"
+        return f"top {self.t:g}" if self.kind == "rank" else f"{self.kind} >= {self.t:.4g}"
 
 
-RULE_GRID = {"rank": tuple(range(1, 21)), "relative": tuple(np.round(np.arange(0.05, 1.0001, 0.05), 3)),
+def normalised(kind, good, keep):
+    """The per-query score a rule of ``kind`` thresholds (higher is better; -inf for clips left
+    out or not ranked): goodness, minus the rank (so ``>= -t`` keeps the best t), the relative
+    position between median and best, or the z score."""
+    ok = keep & np.isfinite(good)
+    if kind == "absolute":
+        return np.where(ok, good, -np.inf)
+    g = np.where(ok, good, np.nan)
+    if kind == "rank":
+        gi = np.where(ok, good, -np.inf)
+        better = (gi[:, None, :] > gi[:, :, None]).sum(axis=2)
+        return np.where(ok, -(better + 1.0), -np.inf)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        if kind == "relative":
+            med, top = np.nanmedian(g, axis=1, keepdims=True), np.nanmax(g, axis=1, keepdims=True)
+            u = (g - med) / np.where(top > med, top - med, 1.0)
+        elif kind == "z":
+            u = (g - np.nanmean(g, axis=1, keepdims=True)) / np.maximum(np.nanstd(g, axis=1, keepdims=True), 1e-12)
+        else:
+            raise ParameterError(f"unknown rule kind {kind!r}")
+    return np.where(ok, np.nan_to_num(u, nan=-np.inf), -np.inf)
+
+
+def _cut(kind, t):
+    """The value of :func:`normalised` a rule's ``t`` stands for (``rank``: the best t clips)."""
+    return -t if kind == "rank" else t
+
+
+RULE_GRID = {"rank": tuple(float(r) for r in range(1, 21)), "relative": tuple(np.round(np.arange(0.05, 1.0001, 0.05), 3)),
              "z": tuple(np.round(np.arange(0.5, 4.001, 0.25), 3))}
 
 
@@ -297,23 +316,66 @@ def f1_of(counts):
 # ---------------------------------------------------------------------------------------------
 # choosers: they see a training view only
 
-def choose_rule(views, method, kinds=("rank", "relative", "z")):
-    """The rule (kind and threshold) with the best pooled F1 over the training ``views`` (one per
-    query set) for ``method``'s rankings."""
-    prepared = []
+DEFAULT_KINDS = ("absolute", "rank", "relative", "z")
+
+
+def absolute_grid(goods, n=200):
+    """Thresholds for ``absolute``: quantiles of the training goodness (it has the technique's
+    own units, so no fixed grid fits every technique)."""
+    g = np.concatenate([x[np.isfinite(x)] for x in goods])
+    return tuple(np.unique(np.quantile(g, np.linspace(0.0, 1.0, n)))) if len(g) else (0.0,)
+
+
+def _prepared(views, method):
+    out = []
     for v in views:
         good, own = method.apply(v)
         keep, rel, rows = v.masks()
-        prepared.append((good[rows], own[rows], keep, rel))
-    best = None
-    for kind in kinds:
-        for t in RULE_GRID[kind]:
-            rule = Rule(kind, float(t))
-            counts = np.sum([decision_counts(rule.decide(g, o, k), k, r) for g, o, k, r in prepared], axis=0)
-            f = f1_of(counts)
-            if best is None or f > best[0] + 1e-12:
-                best = (f, rule)
-    return best[1]
+        out.append((v, good[rows], keep, rel, rows))
+    return out
+
+
+def _best_threshold(prepared, kind, subjects=None):
+    """(F1, t): the threshold of ``kind`` with the best pooled F1 over ``prepared`` units whose
+    query subject is in ``subjects`` (all when None)."""
+    parts = []
+    for v, good, keep, rel, rows in prepared:
+        u = normalised(kind, good, keep)
+        if subjects is not None:
+            take = np.array([v.subject_of[v.segments[r].clip] in subjects for r in rows], bool)
+            u, keep, rel = u[take], keep[take], rel[take]
+        parts.append((u, keep, rel))
+    grid = absolute_grid([p[0] for p in parts]) if kind == "absolute" else RULE_GRID[kind]
+    best = (-1.0, grid[0])
+    for t in grid:
+        counts = np.sum([decision_counts(u >= _cut(kind, t), k, r) for u, k, r in parts], axis=0)
+        f = f1_of(counts)
+        if f > best[0] + 1e-12:
+            best = (f, float(t))
+    return best
+
+
+def choose_rule(views, method, kinds=DEFAULT_KINDS, inner=5):
+    """The match rule for ``method`` from the training ``views`` (one per query set): its kind by
+    an inner subject-fold cross-validation of the pooled F1 (thresholds chosen on the inner
+    training subjects, counted on the inner held-out ones: a kind whose best threshold does not
+    carry over between subjects loses), then its threshold on all the training views."""
+    prepared = _prepared(views, method)
+    subjects = sorted({v.subject_of[s.clip] for v in views for s in v.segments})
+    if len(kinds) > 1 and inner and len(subjects) > 2:
+        scores = []
+        for kind in kinds:
+            counts = np.zeros(4)
+            for held in subject_folds(subjects, inner):
+                _, t = _best_threshold(prepared, kind, set(subjects) - held)
+                for v, good, keep, rel, rows in prepared:
+                    take = np.array([v.subject_of[v.segments[r].clip] in held for r in rows], bool)
+                    u = normalised(kind, good[take], keep[take])
+                    counts += decision_counts(u >= _cut(kind, t), keep[take], rel[take])
+            scores.append((f1_of(counts), -kinds.index(kind), kind))
+        kinds = (max(scores)[2],)
+    best = max((_best_threshold(prepared, k) + (k,) for k in kinds), key=lambda x: x[0])
+    return Rule(best[2], best[1])
 
 
 def mean_fast_ap(view, method, cross=False):
@@ -422,12 +484,12 @@ def fixed(method, rule):
     return lambda train: (method, rule)
 
 
-def rule_only(method, kinds=("rank", "relative", "z")):
+def rule_only(method, kinds=DEFAULT_KINDS):
     """A chooser for a fixed ranking: only the match rule is chosen on the training views."""
     return lambda train: (method, choose_rule(list(train.values()), method, kinds))
 
 
-def method_and_rule(methods, kinds=("rank", "relative", "z")):
+def method_and_rule(methods, kinds=DEFAULT_KINDS):
     """A chooser that picks the ranking among ``methods`` and then its match rule."""
     def choose(train):
         views = list(train.values())

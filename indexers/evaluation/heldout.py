@@ -12,7 +12,9 @@ import json
 from ..base import technique
 from ...io_amc.clip import load_clip
 from ..motion_data import motion_data
-from .folds import Labelled
+from .folds import (Labelled, Rule, Single, apply_choice, cross_validate, fixed, fusion_grid, method_and_rule,
+                    rule_only, summarise_folds)
+from .folds import Fusion as FusionRanking
 from .score_table import cached_table, query_set, rank_table
 
 QUERY_SETS = ("tsv", "clips", "windows")
@@ -85,3 +87,56 @@ class Tables:
         subject_of = {c: (self.labels[c].subject or c.split("_")[0]) for c in self.clip_ids}
         unit_classes = {q.name: (q.cls,) for q in self.tsv} if set_name == "tsv" else None
         return Labelled(tables, classes_of, subject_of, seed, unit_classes=unit_classes)
+
+
+SHIPPED_MEMBERS = ("features", "dtw_quat", "dtw_3d")
+
+
+def _tuned(data, chooser):
+    """The figure on the tuned set: chosen on every subject and measured on the same queries
+    (not a result; printed beside the held-out figure to show how much tuning flatters)."""
+    method, rule = chooser(dict(data))
+    return [apply_choice(data, frozenset(next(iter(data.values())).subjects()), method, rule)]
+
+
+def _row(label, data, folds, chooser):
+    held = cross_validate(data, folds, chooser)
+    tuned = _tuned(data, chooser)
+    sets = list(data)
+    return {"label": label,
+            "heldout": {s: summarise_folds(held, s) for s in sets} | {"all": summarise_folds(held)},
+            "tuned": {s: summarise_folds(tuned, s) for s in sets} | {"all": summarise_folds(tuned)},
+            "chosen": [{"held": sorted(h.subjects), "method": h.method.label(), "rule": h.rule.label()}
+                       for h in held],
+            "tuned_choice": {"method": tuned[0].method.label(), "rule": tuned[0].rule.label()}}
+
+
+def heldout_rows(data, methods, folds, fusion=True, grid_weights=(0.0, 1.0)):
+    """One row per ranking: every method with its rule chosen on folds, the same with the
+    technique's own threshold, the technique chosen on folds, fusion as shipped (without and
+    with feedback) and fusion whose members' weights are chosen on folds."""
+    rows = [_row(m, data, folds, rule_only(Single(m))) for m in methods]
+    rows += [_row(f"{m} (own threshold)", data, folds, fixed(Single(m), Rule("own"))) for m in methods]
+    rows.append(_row("technique chosen on folds", data, folds, method_and_rule([Single(m) for m in methods])))
+    if fusion and all(m in methods for m in SHIPPED_MEMBERS):
+        for fb in (0, 1):
+            fu = FusionRanking(SHIPPED_MEMBERS, (1.0, 1.0, 1.0), 10.0, fb)
+            rows.append(_row(f"fusion as shipped{', feedback' if fb else ', no feedback'}", data, folds,
+                             rule_only(fu)))
+    plain = [m for m in methods if "/" not in m]
+    if fusion and len(plain) >= 2:
+        feedback = (0, 1) if all(d.seeds for d in data.values()) else (0,)
+        grid = fusion_grid(plain, grid_weights, ks=(10.0,), feedback=feedback)
+        rows.append(_row("fusion members chosen on folds", data, folds, method_and_rule(grid)))
+    return rows
+
+
+def format_rows(rows, sets):
+    """Text lines: held-out mAP, cross-subject mAP, F1 (tuned mAP, F1) per query set."""
+    f = lambda v: "  n/a" if v is None else f"{v:5.3f}"
+    out = [f"{'ranking':36s} " + " | ".join(f"{s + ': mAP  xAP   F1  (tuned mAP F1)':34s}" for s in sets + ["all"])]
+    for r in rows:
+        cells = [f"{f(r['heldout'][s]['map'])} {f(r['heldout'][s]['xmap'])} {f(r['heldout'][s]['f1'])} "
+                 f"({f(r['tuned'][s]['map'])} {f(r['tuned'][s]['f1'])})" for s in sets + ["all"]]
+        out.append(f"{r['label']:36s} " + " | ".join(f"{c:34s}" for c in cells))
+    return out

@@ -349,3 +349,49 @@ def test_geodesic_bound_constant():
     t = np.linspace(0.0, np.pi / 2, 200001)
     assert np.all(GEODESIC_BOUND * np.sin(t) ** 2 <= 2 * t / np.pi + 1e-15)
     assert np.any(1.001 * GEODESIC_BOUND * np.sin(t) ** 2 > 2 * t / np.pi)
+
+
+def loop_most_active(positions, n):
+    """By hand: every window's summed mean joint step, the first best."""
+    best, at = -1.0, 0
+    for a in range(len(positions) - n + 1):
+        total = 0.0
+        for t in range(a, a + n - 1):
+            total += float(np.mean(np.linalg.norm(positions[t + 1] - positions[t], axis=1)))
+        if total > best + 1e-12:
+            best, at = total, a
+    return at
+
+
+def test_most_active_window_against_loop():
+    from motion_index.indexers.dtw.technique import most_active_window
+    rng = np.random.default_rng(4)
+    for n in (1, 2, 7, 30):
+        p = rng.standard_normal((40, 5, 3)).cumsum(axis=0) * rng.uniform(0, 2, (40, 1, 1))
+        assert most_active_window(p, n) == loop_most_active(p, n)
+    assert most_active_window(np.zeros((5, 2, 3)), 9) == 0
+
+
+@pytest.mark.parametrize("tname", ["dtw_3d", "dtw_quat"])
+def test_long_query_searched_by_its_active_part(real_entries, amc_path, tname):
+    """max_query_seconds: standing (the first frame held for 6 s) + a walk + standing again is
+    searched exactly as the walk window alone; 0 keeps the whole query (the thesis)."""
+    from motion_index.indexers.motion_data import MotionData
+    walk = motion_data(load_clip(amc_path("35_01")), 30, 1, 120)  # 4 s
+    n = len(walk.positions)
+    hold = lambda a, k: np.repeat(a[:1], k, axis=0)
+    parts = lambda a: np.concatenate([hold(a, 180), a, hold(a[-1:], 180)])
+    rows = 180 + n + 180
+    long = MotionData(walk.joint_names, parts(walk.positions), parts(walk.world), parts(walk.local), 30.0,
+                      np.arange(1, rows + 1), walk.rest_offsets, "stand+walk+stand")
+    entries = real_entries[0][tname][1]
+    t = technique(tname, max_query_seconds=n / 30.0)
+    got = t.search(Query(long), entries, top=3)
+    window = long.segment(181, 180 + n)
+    want = technique(tname).search(Query(window), entries, top=3)
+    assert [(m.clip, m.start, m.end) for m in got] == [(m.clip, m.start, m.end) for m in want]
+    assert [m.score for m in got] == pytest.approx([m.score for m in want])
+    whole = technique(tname).search(Query(long), entries, top=3)
+    assert [m.score for m in whole] != pytest.approx([m.score for m in want])
+    with pytest.raises(ValueError):
+        technique(tname, max_query_seconds=-1)

@@ -41,7 +41,8 @@ class DTW3D(DTWTechnique):
     title = "DTW, 3-D point cloud distance"
     summary = "Dynamic time warping on joint point clouds (aligned, localises)"
     defaults = {"mode": "subsequence", "band": None, "rho": 1, "window_step": 1, "mirror": True,
-                "normalise_size": True, "weighting": "motion"}
+                "normalise_size": True, "weighting": "motion",
+                "max_query_seconds": 0.0}
     default_joints = CLOUD_JOINTS
     # Global threshold on the normalised cost (mean RMS distance in meters per query frame), the
     # F1-best over all (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds),

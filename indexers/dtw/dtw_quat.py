@@ -78,7 +78,7 @@ class DTWQuat(DTWTechnique):
     title = "DTW, quaternion distance"
     summary = "Dynamic time warping on joint rotations"
     defaults = {"mode": "subsequence", "band": None, "distance": "rms_chordal", "mirror": False,
-                "weighting": "motion"}
+                "weighting": "motion", "max_query_seconds": 0.0}
     default_joints = QUAT_JOINTS
     # One global threshold per distance and weighting on the normalised cost (DTW cost / query
     # frames), the F1-best over all 7 x 94 (query, clip) pairs of the shared labels

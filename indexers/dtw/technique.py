@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from ..base import Match, Technique, entries_of
+from ..base import Match, Query, Technique, entries_of
 from ..entries import frame_range
 from ._kernels import (WEIGHTINGS, Blocks, _row_weighted, accumulate, backtrack, backtrack_banded, bound_query,
                        clip_lower_bounds, dtw, motion_weights, projection_basis, subsequence_search, whole_row)
@@ -47,9 +47,30 @@ class DTWTechnique(Technique):
         super().__init__(**params)
         if self.params["mode"] not in ("subsequence", "whole"):
             raise ParameterError(f"{self.name}: mode must be 'subsequence' or 'whole', not {self.params['mode']!r}")
+        if not float(self.params.get("max_query_seconds") or 0.0) >= 0:
+            raise ParameterError(f"{self.name}: max_query_seconds must be >= 0 (0: the whole query)")
         if self.params.get("weighting", "none") not in WEIGHTINGS:
             raise ParameterError(f"{self.name}: weighting must be one of {', '.join(WEIGHTINGS)}, "
                              f"not {self.params['weighting']!r}")
+
+    def cache_key(self):
+        """Every parameter but ``max_query_seconds``, which only changes the query."""
+        return {k: self.params[k] for k in sorted(self.params) if k != "max_query_seconds"}
+
+    def active_part(self, query):
+        """The query to search: with ``max_query_seconds`` > 0 (subsequence mode) a longer query
+        is searched by its most active window of that length (:func:`most_active_window`), so a
+        long strip that starts and ends standing is matched by its action, and its search costs
+        no more than a query of that length. 0 (the thesis's behaviour): the whole query."""
+        seconds = float(self.params.get("max_query_seconds") or 0.0)
+        data = query.data
+        n = int(round(seconds * data.fps))
+        if seconds <= 0 or self.params["mode"] != "subsequence" or data.frame_count <= n:
+            return query
+        a = most_active_window(data.positions, n)
+        seg = data.segment(int(data.frame_map[a]), int(data.frame_map[a + n - 1]))
+        return Query(seg, clip=query.clip, start=int(seg.frame_map[0]), end=int(seg.frame_map[-1]),
+                     label=query.label)
 
     def row_weights(self, qdata, idx, w):
         """Per query frame weights of the local costs (subsequence mode): None (all 1) or, with
@@ -105,6 +126,7 @@ class DTWTechnique(Technique):
         return len(next(iter(v for k, v in entry.features.items() if k != "joint_names")))
 
     def search(self, query, prepared, top=10, joints=None):
+        query = self.active_part(query)
         if self.params["mode"] == "whole" or self.params["band"] is not None or top is None:
             entries = entries_of(prepared)
             if not entries:
@@ -217,3 +239,15 @@ class DTWTechnique(Technique):
                              *frame_range(e, path[0][1], path[-1][1]), e.path))
         out.sort(key=lambda m: m.score)
         return out[:top] if top is not None else out
+
+
+def most_active_window(positions, n):
+    """First row of the ``n``-row window with the largest summed joint speed (mean over joints
+    of the distance each joint moves from one row to the next; the first such window on ties)."""
+    p = np.asarray(positions, np.float64)
+    if len(p) <= n:
+        return 0
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=2).mean(axis=1)  # row t -> t + 1
+    c = np.concatenate([[0.0], np.cumsum(speed)])
+    sums = c[n - 1:] - c[: len(c) - n + 1]  # steps inside rows a .. a + n - 1
+    return int(np.argmax(sums))

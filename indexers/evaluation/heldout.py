@@ -75,8 +75,11 @@ class Tables:
         tech, entries = self.entries(name, params)
         segs = self.segments(set_name)
         show = None if self.progress is None else (lambda d, n: self.progress(label, set_name, d, n))
+        # a query-only parameter at its off value is left out, so tables made before it existed
+        # stay valid
+        search = {k: str(v) for k, v in tech.params.items() if not (k == "max_query_seconds" and not v)}
         return cached_table(self.cache_dir, f"{label}-{set_name}", tech.cache_key() | {"_class": name,
-                            "_search": {k: str(v) for k, v in tech.params.items()}}, entries, segs,
+                            "_search": search}, entries, segs,
                             lambda: rank_table(tech, entries, segs, self.query_data, label, show))
 
     def labelled(self, labels, set_name, seeds=True):

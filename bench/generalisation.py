@@ -42,6 +42,8 @@ def main(argv=None):
     ap.add_argument("--methods", default=",".join(SINGLE), help="comma list of technique labels")
     ap.add_argument("--sets", default=",".join(QUERY_SETS))
     ap.add_argument("--compute-only", action="store_true")
+    ap.add_argument("--fast", help="';' list of the methods fast enough for the default (bench/scale.py, "
+                                   "bench/find_similar.py): one more row choosing among them on folds")
     ap.add_argument("--no-fusion", action="store_true")
     ap.add_argument("--details", action="store_true", help="per fold choices")
     ap.add_argument("--json", help="write the rows to this file")
@@ -64,7 +66,8 @@ def main(argv=None):
     subjects = data[sets[0]].subjects()
     folds = F.subject_folds(subjects, args.folds)
     print(f"{len(subjects)} subjects, {len(folds)} folds ({'leave one subject out' if len(folds) == len(subjects) else 'subject folds'})")
-    rows = heldout_rows(data, methods, folds, fusion=not args.no_fusion)
+    fast = [m for m in (args.fast.split(";") if args.fast else []) if m in methods]
+    rows = heldout_rows(data, methods, folds, fusion=not args.no_fusion, fast=fast)
     print("\n".join(format_rows(rows, sets)))
     if args.details:
         for r in rows:

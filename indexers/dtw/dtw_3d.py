@@ -15,9 +15,16 @@ prunes far less at scale (bench/dtw_ap.py, bench/scale.py). Equal weights over 1
 hands, fingers and toes add little but cost.
 
 Defaults beyond the thesis (bench/dtw_ap.py, notes): the query frames are weighted by how much
-the query moves (``weighting="motion"``, :func:`dtw.motion_weights`), and the mirrored query is
-tried too (``mirror=True``: a movement done with the other side matches); ``mode="whole",
-mirror=False`` is the thesis's whole-clip DTW.
+the query moves (``weighting="motion"``, :func:`dtw.motion_weights`); ``mode="whole"`` is the
+thesis's whole-clip DTW.
+
+Defaults for speed, chosen with held-out subject folds (docs/generalisation.md): one frame per
+cloud (``rho=0``), the query not mirrored (``mirror=False``), and a query longer than 8 s searched
+by its most active 8 s (``max_query_seconds=8``). On held-out subjects they cost 0.01 to 0.02 mean
+AP against rho=1, mirror=True, whole queries, and make a top-10 query at a million spliced
+frames 7x faster (bench/scale.py --library spliced) and every Find Similar on the shared clips
+take under a second (bench/find_similar.py). ``rho=1, mirror=True, max_query_seconds=0`` is the
+earlier default.
 """
 
 import numpy as np
@@ -39,10 +46,10 @@ CLOUD_JOINTS = ["root", "lhipjoint", "lfemur", "ltibia", "lfoot", "rhipjoint", "
 class DTW3D(DTWTechnique):
     name = "dtw_3d"
     title = "DTW, 3-D point cloud distance"
-    summary = "Dynamic time warping on joint point clouds (aligned, localises)"
-    defaults = {"mode": "subsequence", "band": None, "rho": 1, "window_step": 1, "mirror": True,
-                "normalise_size": True, "weighting": "motion",
-                "max_query_seconds": 0.0}
+    summary = ("Dynamic time warping on joint point clouds (aligned, localises; the best on held-out "
+               "subjects among the fast techniques)")
+    defaults = {"mode": "subsequence", "band": None, "rho": 0, "window_step": 1, "mirror": False,
+                "normalise_size": True, "weighting": "motion", "max_query_seconds": 8.0}
     default_joints = CLOUD_JOINTS
     # Global threshold on the normalised cost (mean RMS distance in meters per query frame), the
     # F1-best over all (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds),
@@ -52,7 +59,7 @@ class DTW3D(DTWTechnique):
                   ("none", True, 1): 0.0947, ("none", False, 1): 0.095,
                   ("motion", True, 6): 0.1812, ("motion", False, 6): 0.1408,
                   ("none", True, 6): 0.1173, ("none", False, 6): 0.1410}
-    threshold = THRESHOLDS[("motion", True, 1)]
+    threshold = THRESHOLDS[("motion", False, 1)]
     # Whole-clip mode: the thesis's regression (section 4.1) fitted on the same pairs
     # (bench/dtw_ap.py dtw_3d --fit-whole), threshold (Y+ + Y-) / 2 as in the thesis.
     whole_coefficients = np.array([116.04494, 38.9434, 9.60839, 0.2427, 44.97548])

@@ -114,19 +114,32 @@ def _row(label, data, folds, chooser):
             "tuned_choice": {"method": tuned[0].method.label(), "rule": tuned[0].rule.label()}}
 
 
-def heldout_rows(data, methods, folds, fusion=True, grid_weights=(0.0, 1.0)):
+def heldout_rows(data, methods, folds, fusion=True, grid_weights=(0.0, 1.0), fast=None):
     """One row per ranking: every method with its rule chosen on folds, the same with the
     technique's own threshold, the technique chosen on folds, fusion as shipped (without and
     with feedback) and fusion whose members' weights are chosen on folds."""
     rows = [_row(m, data, folds, rule_only(Single(m))) for m in methods]
     rows += [_row(f"{m} (own threshold)", data, folds, fixed(Single(m), Rule("own"))) for m in methods]
-    rows.append(_row("technique chosen on folds", data, folds, method_and_rule([Single(m) for m in methods])))
+    families = {}
+    for m in methods:
+        families.setdefault(m.partition("/")[0], []).append(m)
+    for base, family in families.items():
+        if len(family) > 1:
+            rows.append(_row(f"{base}: variant chosen on folds", data, folds,
+                             method_and_rule([Single(m) for m in family])))
+    plain = [m for m in methods if "/" not in m]
+    rows.append(_row("technique chosen on folds", data, folds, method_and_rule([Single(m) for m in plain])))
+    if len(plain) < len(methods):
+        rows.append(_row("technique or variant chosen on folds", data, folds,
+                         method_and_rule([Single(m) for m in methods])))
+    if fast:  # the candidates for the default: fast enough (bench/scale.py), chosen on folds
+        rows.append(_row("fast technique chosen on folds", data, folds,
+                         method_and_rule([Single(m) for m in fast])))
     if fusion and all(m in methods for m in SHIPPED_MEMBERS):
         for fb in (0, 1):
             fu = FusionRanking(SHIPPED_MEMBERS, (1.0, 1.0, 1.0), 10.0, fb)
             rows.append(_row(f"fusion as shipped{', feedback' if fb else ', no feedback'}", data, folds,
                              rule_only(fu)))
-    plain = [m for m in methods if "/" not in m]
     if fusion and len(plain) >= 2:
         feedback = (0, 1) if all(d.seeds for d in data.values()) else (0,)
         grid = fusion_grid(plain, grid_weights, ks=(10.0,), feedback=feedback)

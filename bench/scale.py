@@ -121,7 +121,7 @@ def _piece(md, rng):
     a = int(rng.integers(0, n - length + 1))
     sl = slice(a, a + length)
     return MotionData(md.joint_names, md.positions[sl], md.world[sl], md.local[sl], 30.0,
-                      np.arange(1, length + 1), md.rest_offsets, md.name)
+                      np.arange(1, length + 1), md.rest_offsets, md.name, md.parents)
 
 
 def spliced_clip(sources, number, rng):
@@ -133,16 +133,16 @@ def spliced_clip(sources, number, rng):
     n = len(pos)
     return MotionData(parts[0].joint_names, pos, np.concatenate([p.world for p in parts]),
                       np.concatenate([p.local for p in parts]), 30.0, np.arange(1, n + 1),
-                      parts[0].rest_offsets, f"splice~{number}")
+                      parts[0].rest_offsets, f"splice~{number}", parts[0].parents)
 
 
 def spliced_library(sources, frames, seed=0, recipes=None):
     """Yield spliced clips (:func:`spliced_clip`) until ``frames`` frames: no clip is a near-copy
     of another, unlike :func:`library`. Only sources with the joints of the first are used (the
-    joint lists of CMU subjects agree)."""
+    joint lists and hierarchies of CMU subjects agree)."""
     rng = np.random.default_rng(seed)
     names = sources[0].joint_names
-    same = [m for m in sources if m.joint_names == names]
+    same = [m for m in sources if m.joint_names == names and m.parents == sources[0].parents]
     total, number = 0, 0
     while total < frames:
         if recipes is not None:

@@ -376,14 +376,14 @@ def test_most_active_window_against_loop():
 def test_long_query_searched_by_its_active_part(real_entries, amc_path, tname):
     """max_query_seconds: standing (the first frame held for 6 s) + a walk + standing again is
     searched exactly as the walk window alone; 0 keeps the whole query (the thesis)."""
-    from motion_index.indexers.motion_data import MotionData
+    import dataclasses
     walk = motion_data(load_clip(amc_path("35_01")), 30, 1, 120)  # 4 s
     n = len(walk.positions)
     hold = lambda a, k: np.repeat(a[:1], k, axis=0)
     parts = lambda a: np.concatenate([hold(a, 180), a, hold(a[-1:], 180)])
     rows = 180 + n + 180
-    long = MotionData(walk.joint_names, parts(walk.positions), parts(walk.world), parts(walk.local), 30.0,
-                      np.arange(1, rows + 1), walk.rest_offsets, "stand+walk+stand")
+    long = dataclasses.replace(walk, positions=parts(walk.positions), world=parts(walk.world),
+                               local=parts(walk.local), frame_map=np.arange(1, rows + 1), name="stand+walk+stand")
     entries = real_entries[0][tname][1]
     t = technique(tname, max_query_seconds=n / 30.0)
     got = t.search(Query(long), entries, top=3)

@@ -9,7 +9,7 @@ choice is made on folds like any other.
 
 import json
 
-from ..base import technique
+from ..registry import technique
 from ...io_amc.clip import load_clip
 from ..motion_data import motion_data
 from .folds import (Labelled, Rule, Single, apply_choice, cross_validate, fixed, fusion_grid, method_and_rule,

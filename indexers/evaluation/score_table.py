@@ -97,9 +97,10 @@ def rank_table(tech, entries, segments, query_data, label=None, progress=None):
     match = np.zeros((len(segments), len(clips)), bool)
     sign = 1.0 if tech.higher_is_better else -1.0
     t0 = time.perf_counter()
+    prepared = tech.prepare(entries)  # once for every query (the technique contract)
     for q, s in enumerate(segments):
         got = tech.search(Query(query_data(s), clip=s.clip, start=s.start, end=s.end, label=s.qid),
-                          entries, top=None)
+                          prepared, top=None)
         for m in got:
             j = col[m.clip]
             good[q, j] = sign * float(m.score)

@@ -250,7 +250,6 @@ class Fusion:
 # ---------------------------------------------------------------------------------------------
 # match rules on per-query normalised scores
 
-RULE_KINDS = ("own", "absolute", "rank", "relative", "z")
 
 
 @dataclass(frozen=True)

@@ -5,7 +5,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..io_amc.kinematics import forward_kinematics
-from ..io_amc.rotations import make_continuous
+from ..io_amc.resample import sample_times
+from ..io_amc.rotations import make_continuous, slerp
 from ..io_amc.skeleton import Y_UP_TO_Z_UP
 from ..io_amc.errors import ParameterError
 
@@ -62,3 +63,37 @@ def motion_data(clip, fps=INDEX_FPS, start=None, end=None):
     offsets = scale * (clip.rest.offsets @ Y_UP_TO_Z_UP.T)
     return MotionData(list(res.rest.names), pos, make_continuous(world), make_continuous(res.rotations),
                       res.fps, frame_map, offsets, clip.name, tuple(int(p) for p in res.rest.parents))
+
+
+def canonical_data(canon, fps=INDEX_FPS, start=None, end=None):
+    """MotionData of a :class:`io_amc.bvh_canonical.CanonicalMotion` (a BVH clip on the CMU joints),
+    optionally file frames start..end (1-based inclusive), at ``fps``: positions interpolated
+    linearly and rotations by slerp between the file's frames, as for AMC clips."""
+    fm = np.asarray(canon.frame_map)
+    keep = np.ones(len(fm), bool)
+    if start is not None:
+        keep &= fm >= start
+    if end is not None:
+        keep &= fm <= end
+    if not keep.any():
+        raise ParameterError(f"frames {start}-{end} select nothing in {canon.name}")
+    rows = np.nonzero(keep)[0]
+    pos, world, local, fm = canon.positions[rows], canon.world[rows], canon.local[rows], fm[rows]
+    src = canon.fps
+    if fps and fps != src:
+        t = sample_times(len(rows), src, fps)
+        i0 = np.floor(t).astype(np.int64)
+        frac = t - i0
+        i1 = np.minimum(i0 + 1, len(rows) - 1)
+        if np.all(frac == 0):
+            pos, world, local = pos[i0], world[i0], local[i0]
+        else:
+            w = frac[:, None, None]
+            pos = pos[i0] * (1 - w) + pos[i1] * w
+            f = np.broadcast_to(frac[:, None], world[i0].shape[:-1])
+            world, local = slerp(world[i0], world[i1], f), slerp(local[i0], local[i1], f)
+        fm = fm[0] + np.rint(t).astype(np.int64)  # rows are consecutive file frames
+    else:
+        fps = src
+    return MotionData(list(canon.joint_names), pos, make_continuous(world), make_continuous(local), float(fps),
+                      np.asarray(fm, np.int64), canon.rest_offsets, canon.name, tuple(canon.parents))

@@ -45,7 +45,7 @@ def test_error_cases(cmu, tmp_path, toy_cache):
                "--cache", tmp_path / "c", toy=True), "library folder not found", "nowhere")
     (tmp_path / "empty").mkdir()
     _error(run("index", "--library", tmp_path / "empty", "--technique", "toy_mean", "--cache", tmp_path / "c",
-               toy=True), "no .amc files", "empty")
+               toy=True), "no .amc or .bvh files", "empty")
     broken = tmp_path / "broken" / "07"
     broken.mkdir(parents=True)
     (broken / "07.asf").write_bytes((lib / "07" / "07.asf").read_bytes())

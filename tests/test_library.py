@@ -257,7 +257,7 @@ def test_library_errors(tmp_path):
     with pytest.raises(LibraryError, match="not found"):
         LibraryIndex(tmp_path / "missing")
     (tmp_path / "empty").mkdir()
-    with pytest.raises(LibraryError, match="no .amc files"):
+    with pytest.raises(LibraryError, match="no .amc or .bvh files"):
         LibraryIndex(tmp_path / "empty", cache=tmp_path / "c").update([toy.ToyMean()])
 
 

@@ -1,4 +1,4 @@
-"""The library index: a folder of AMC clips, their per-technique features in a cache, and search.
+"""The library index: a folder of AMC and BVH clips, their per-technique features in a cache, and search.
 
 ``LibraryIndex(folder).update([technique])`` scans the folder, recomputes features only for new or
 changed clips (stat first, content hash only when the stat changed), drops removed clips, and does
@@ -21,16 +21,45 @@ import numpy as np
 
 from ...io_amc.amc import MAX_AMC_BYTES
 from ...io_amc.asf import MAX_ASF_BYTES, read_asf
+from ...io_amc import canonical as bvh_table
+from ...io_amc.bvh import MAX_BYTES as MAX_BVH_BYTES, read_bvh
+from ...io_amc.bvh_canonical import canonical_motion
 from ...io_amc.clip import load_clip
 from ...io_amc.errors import AcclaimError, MotionIndexError, ParameterError
 from ...io_amc.symlinks import own_asf
 from ...io_amc.textfile import not_regular
 from ...io_amc.units import auto_scale, size_warning
 from ..base import Query
-from .cache import CacheError, ClipRow, CorruptEntry, FeatureStore, content_hash, technique_key
+from .cache import CacheError, ClipRow, CorruptEntry, FeatureStore, content_hash, file_sha256, technique_key
 from ..entries import Entry
 from .labels import LabelsError, find_labels, read_labels
-from ..motion_data import INDEX_FPS, MotionData, motion_data
+from ..motion_data import INDEX_FPS, MotionData, canonical_data, motion_data
+
+# the BVH reader and canonical mapping version: part of every BVH clip's content hash, so a change
+# to either recomputes BVH clips only
+BVH_READER_VERSION = 1
+
+
+def is_bvh(path):
+    return str(path).lower().endswith(".bvh")
+
+
+def bvh_version():
+    return 1000 * BVH_READER_VERSION + bvh_table.VERSION
+
+
+def clip_content_hash(path, asf):
+    """Content hash of a clip: AMC + ASF bytes, or BVH bytes + reader and name-table versions."""
+    if is_bvh(path):
+        tag = f"bvh-reader-{BVH_READER_VERSION}:table-{bvh_table.VERSION}"
+        return hashlib.sha256(f"{tag}:{file_sha256(path)}".encode()).hexdigest()
+    return content_hash(path, asf)
+
+
+def load_bvh_data(path, fps=INDEX_FPS, start=None, end=None):
+    """(CanonicalMotion, MotionData) of a BVH file."""
+    canon = canonical_motion(read_bvh(path))
+    return canon, canonical_data(canon, fps, start, end)
 
 
 class LibraryError(MotionIndexError, ValueError):
@@ -108,14 +137,16 @@ def _slug(name):
     return re.sub(r"[^A-Za-z0-9_-]", "_", name)[:40] or "library"
 
 
-MOTION_SUFFIXES = (".amc",)
+MOTION_SUFFIXES = (".amc", ".bvh")
 
 
 def scan(library):
-    """(clips, skipped) for every .amc under ``library`` (recursive, sorted by path; symlinked
-    folders followed once; FIFOs, devices and unreadable folders reported in ``skipped``). Clip ids
-    are file stems (``35_01``); a stem found more than once gives every file with it its relative
-    path as id (``A/07/07_01``), so an id never silently means another file."""
+    """(clips, skipped) for every .amc and .bvh under ``library`` (recursive, sorted by path;
+    symlinked folders followed once; FIFOs, devices and unreadable folders reported in ``skipped``).
+    Clip ids are file stems (``35_01``); a stem found more than once gives every file with it its
+    relative path as id (``A/07/07_01``; with the extension when an .amc and a .bvh share a folder
+    and stem), so an id never silently means another file. A BVH clip's ``asf`` is the BVH file
+    itself (it holds its skeleton)."""
     if not os.path.isdir(library):
         raise LibraryError(f"library folder not found: {library}")
     library = os.path.abspath(library)
@@ -123,6 +154,9 @@ def scan(library):
     paths = _regular_files(_walk(library, skipped), skipped)
     clips, listings = [], {}
     for path, clip in zip(paths, clip_ids(paths, library)):
+        if is_bvh(path):
+            clips.append(ClipFile(clip, path, path))
+            continue
         try:
             asf = own_asf(path, listings)
         except AcclaimError as e:
@@ -186,7 +220,9 @@ def _relative_id(path, library):
 def clip_ids(paths, library):
     """Each path's clip id: its stem, or its relative path when the stem is not unique."""
     counts = Counter(_stem(p) for p in paths)
-    return [_stem(p) if counts[_stem(p)] == 1 else _relative_id(p, library) for p in paths]
+    ids = [_stem(p) if counts[_stem(p)] == 1 else _relative_id(p, library) for p in paths]
+    again = Counter(ids)  # 07_01.amc and 07_01.bvh in one folder: keep the extension
+    return [i if again[i] == 1 else os.path.relpath(p, library).replace(os.sep, "/") for i, p in zip(ids, paths)]
 
 
 def duplicate_notes(clips):
@@ -215,13 +251,19 @@ def _compute(clip_id, amc, asf, jobs, fps):
     reason, parse_error); never raises, whatever the file holds. Runs in a worker process (or inline
     when workers=1)."""
     try:
-        clip = load_clip(amc, asf)
+        if is_bvh(amc):
+            clip, data = load_bvh_data(amc, fps)
+            frames = clip.file_frames
+        else:
+            clip = load_clip(amc, asf)
+            frames = clip.frame_count
     except MotionIndexError as e:
         return ("error", clip_id, e.path or amc, e.line, e.reason, True)
     except Exception as e:  # noqa: BLE001 - an unforeseen input must skip its clip, not stop the build
         return ("error", clip_id, amc, None, f"cannot be read: {type(e).__name__}: {e}", False)
     try:
-        data = motion_data(clip, fps)
+        if not is_bvh(amc):
+            data = motion_data(clip, fps)
         out = {}
         for key, tech in jobs:
             feats = tech.features(data)
@@ -235,7 +277,7 @@ def _compute(clip_id, amc, asf, jobs, fps):
             out[key] = feats
     except Exception as e:  # a technique failing on one clip must not stop the build
         return ("error", clip_id, amc, None, f"features failed: {type(e).__name__}: {e}", False)
-    return ("ok", clip_id, clip.frame_count, clip.fps, data.frame_map, out)
+    return ("ok", clip_id, frames, clip.fps, data.frame_map, out)
 
 
 def _finite(value):
@@ -393,7 +435,7 @@ class LibraryIndex:
         store = self.store
         files = self.clips(rescan=True)
         if not files and not self.skipped:
-            raise LibraryError(f"no .amc files found under {self.library}")
+            raise LibraryError(f"no .amc or .bvh files found under {self.library}")
         known = store.clips()
         rows, changed, kept = {}, [], set()  # kept: clips that exist but cannot be read now
         for clip, f in files.items():
@@ -403,7 +445,9 @@ class LibraryIndex:
                 return rows
             try:
                 size, mtime = _stat(f.path)
-                asf_size, asf_mtime = _stat(f.asf)
+                # a BVH clip has no skeleton file: its "skeleton stat" is the reader and table version,
+                # so a new version re-hashes (and recomputes) BVH clips only
+                asf_size, asf_mtime = (0, bvh_version()) if is_bvh(f.path) else _stat(f.asf)
             except OSError as e:
                 report.skipped.append(_unreadable(f, e))
                 kept.add(clip)
@@ -418,7 +462,7 @@ class LibraryIndex:
                 rows[clip] = old
                 continue
             try:
-                row.content = content_hash(f.path, f.asf)
+                row.content = clip_content_hash(f.path, f.asf)
             except (OSError, MotionIndexError) as e:
                 report.skipped.append(_unreadable(f, e))
                 kept.add(clip)
@@ -474,7 +518,7 @@ class LibraryIndex:
         report.reset_reason, store.reset_reason = store.reset_reason, None
         rows = self._sync_catalogue(report, cancel)
         report.skipped = [*self.skipped, *report.skipped]
-        report.warnings = self._skeleton_warnings(sorted({r.asf for r in rows.values()}))
+        report.warnings = self._skeleton_warnings(sorted({r.asf for r in rows.values() if not is_bvh(r.path)}))
         report.notes = list(self.notes)
         if report.cancelled:
             report.clips = len(rows)
@@ -641,7 +685,7 @@ class LibraryIndex:
 
     def query(self, spec):
         """A :class:`Query` from a library clip id ``"35_01"`` or ``"35_01:1-240"`` (1-based
-        inclusive), a path to an AMC file, a :class:`MotionData` or a :class:`Query`."""
+        inclusive), a path to an AMC or BVH file, a :class:`MotionData` or a :class:`Query`."""
         if isinstance(spec, Query):
             return spec
         if isinstance(spec, MotionData):
@@ -650,26 +694,40 @@ class LibraryIndex:
         if not spec.strip():
             raise ParameterError("the query is empty: give a clip id (35_01), a range (35_01:1-240) or an "
                                  ".amc path")
-        if spec.lower().endswith(".amc") and os.path.isfile(spec):
-            clip = load_clip(spec, own_asf(spec))
+        if spec.lower().endswith((".amc", ".bvh")) and os.path.isfile(spec):
             real = os.path.realpath(spec)
             own = next((c.clip for c in self.clips().values() if os.path.realpath(c.path) == real), "")
+            if is_bvh(spec):
+                canon, data = load_bvh_data(spec, self.fps)
+                return Query(data, clip=own, start=1, end=canon.file_frames, label=spec)
+            clip = load_clip(spec, own_asf(spec))
             return Query(motion_data(clip, self.fps), clip=own, start=1, end=clip.frame_count, label=spec)
         m = re.fullmatch(r"(.+?)(?::(\d+)-(\d+))?", spec.strip())
         clip_id, start, end = m.group(1), m.group(2), m.group(3)
         f = self.clip_path(clip_id)
-        clip = load_clip(f.path, f.asf)
-        start = int(start) if start else 1
-        end = int(end) if end else clip.frame_count
-        if not 1 <= start <= end <= clip.frame_count:
-            raise LibraryError(f"frame range {start}-{end} is outside clip {clip_id} (1-{clip.frame_count})")
-        return Query(motion_data(clip, self.fps, start, end), clip=clip_id, start=start, end=end, label=spec)
+        if is_bvh(f.path):
+            canon = canonical_motion(read_bvh(f.path))
+            total, first = canon.file_frames, int(canon.frame_map[0])
+        else:
+            clip = load_clip(f.path, f.asf)
+            total, first = clip.frame_count, 1
+        start = int(start) if start else first
+        end = int(end) if end else total
+        if not 1 <= start <= end <= total:
+            raise LibraryError(f"frame range {start}-{end} is outside clip {clip_id} (1-{total})")
+        if is_bvh(f.path):
+            data = canonical_data(canon, self.fps, start, end)
+        else:
+            data = motion_data(clip, self.fps, start, end)
+        return Query(data, clip=clip_id, start=start, end=end, label=spec)
 
     def motion(self, entry, start, end, fps=None):
         """:class:`MotionData` of frames ``start``..``end`` (1-based, of the file) of a library
         clip, read with the library's own skeleton for it: the motion source techniques get
         through :meth:`prepare` (fusion's feedback seeds)."""
         f = self.clip_path(entry.clip)
+        if is_bvh(f.path):
+            return load_bvh_data(f.path, fps or self.fps, start, end)[1]
         return motion_data(load_clip(f.path, f.asf), fps or self.fps, start, end)
 
     def prepare(self, technique, entries, joints=None):
@@ -726,8 +784,9 @@ def _unreadable(f, e):
 
 def _too_big(f, size, asf_size):
     """A Skip when the motion or skeleton file is over the size its reader accepts, else None."""
-    for path, n, limit, what in ((f.path, size, MAX_AMC_BYTES, "an AMC file"),
-                                 (f.asf, asf_size, MAX_ASF_BYTES, "an ASF file")):
+    files = ((f.path, size, MAX_BVH_BYTES, "a BVH file"),) if is_bvh(f.path) else (
+        (f.path, size, MAX_AMC_BYTES, "an AMC file"), (f.asf, asf_size, MAX_ASF_BYTES, "an ASF file"))
+    for path, n, limit, what in files:
         if n > limit:
             return Skip(path, None, f"file is {n / 2**20:.0f} MB, more than the {limit / 2**20:.0f} MB {what} may have")
     return None

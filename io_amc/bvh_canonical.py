@@ -1,0 +1,344 @@
+"""A BVH motion on the canonical body (:mod:`io_amc.canonical`): CMU joint positions and rotations.
+
+``canonical_motion(read_bvh(path))`` maps the skeleton's joints through the name table, computes
+positions of the 31 CMU joints (each the END of its CMU bone, as for AMC clips) in meters in
+Blender's Z-up world, and rotations that mean the same as an AMC clip's:
+
+* world rotation of joint X = (world rotation of the BVH joint that carries X) x A_X, where A_X
+  turns the CMU rest pose of X into the BVH rest pose of X (found by walking down the canonical
+  hierarchy: the pelvis and chest frames from their child directions, every other bone by the
+  smallest turn from its parent's frame). So a pose has the same rotation whatever the rest pose.
+* dof rotation ("local") M = C^-1 (W_parent^-1 W) C with the CMU rest axes C of the table.
+
+Joints a skeleton lacks are placed on the line between the nearest joints it has, at the CMU
+length ratios, and turn with the joint above them. The length unit is the one (m, cm, mm, inch)
+that gives an adult's size; a T-pose first frame (a frame that jumps to the next far more than the
+motion moves) is left out. BVH files are taken as Y-up (as Blender's importer does by default).
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import canonical as cn
+from .bvh import end_points, forward_kinematics
+from .errors import AcclaimError
+from .rotations import euler_matrix, make_continuous, matrix_to_quat
+from .skeleton import Y_UP_TO_Z_UP
+
+UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}
+BODY_M = 1.44  # femur + tibia + spine-to-head-top of CMU subject 07, meters (what units are judged by)
+
+# chains of the canonical body: (anchor joint whose point starts the chain, joints outward)
+CHAINS = [("root", ["lowerback", "upperback", "thorax", "lowerneck", "upperneck", "head"])] + [
+    c for s in "lr" for c in (
+        ("root", [f"{s}hipjoint", f"{s}femur", f"{s}tibia", f"{s}foot", f"{s}toes"]),
+        ("thorax", [f"{s}clavicle", f"{s}humerus", f"{s}radius", f"{s}wrist", f"{s}hand", f"{s}fingers"]),
+        (f"{s}wrist", [f"{s}thumb"]))]
+_INDEX = {n: i for i, n in enumerate(cn.JOINTS)}
+
+
+@dataclass
+class Mapping:
+    """``joints`` {canonical joint: BVH joint index}; ``ignored`` BVH joint names without a slot."""
+
+    joints: dict
+    ignored: list = field(default_factory=list)
+
+    def describe(self, bvh):
+        return ", ".join(f"{bvh.joints[j].name}->{c}" for c, j in self.joints.items())
+
+
+def _depths(bvh):
+    d = []
+    for j in bvh.joints:
+        d.append(0 if j.parent < 0 else d[j.parent] + 1)
+    return d
+
+
+def _ancestors(bvh, j):
+    out = []
+    while j >= 0:
+        out.append(j)
+        j = bvh.joints[j].parent
+    return out
+
+
+def map_skeleton(bvh):
+    """:class:`Mapping` of a BVH skeleton onto the canonical joints; AcclaimError when joints the
+    techniques need cannot be found (the message lists what was and was not matched)."""
+    classes = [cn.classify(j.name) for j in bvh.joints]
+    depth = _depths(bvh)
+    found = {}
+    for j, (cls, side) in enumerate(classes):
+        if cls is not None:
+            found.setdefault((cls, side), []).append(j)
+    joints = {}
+    for (cls, side), js in found.items():
+        if cls in ("torso", "chest", "neck"):
+            continue  # the spine is placed by structure below
+        slots = cn.TABLE[cls][0]
+        for slot, j in zip(slots, sorted(js, key=lambda k: (depth[k], k))):
+            joints[slot.format(s=side)] = j
+    # the chest is where the arms branch: the deepest common ancestor of the two arms
+    arms = [joints.get(f"{s}{b}") for s in "lr" for b in ("clavicle", "humerus")]
+    left = next((a for a in arms[:2] if a is not None), None)
+    right = next((a for a in arms[2:] if a is not None), None)
+    spine = {j for (cls, _), js in found.items() if cls in ("torso", "chest", "neck") for j in js}
+    root = joints.get("root")
+    if left is not None and right is not None and root is not None:
+        common = [a for a in _ancestors(bvh, bvh.joints[left].parent) if a in set(_ancestors(bvh, right))]
+        chest = common[0] if common else None
+        if chest is not None and chest != root and chest not in joints.values():
+            joints["thorax"] = chest
+            below = [a for a in reversed(_ancestors(bvh, chest)) if a in spine and a != chest]
+            for slot, j in zip(["lowerback", "upperback"], below):
+                joints[slot] = j
+            head = joints.get("head")
+            if head is not None:
+                above = [a for a in reversed(_ancestors(bvh, bvh.joints[head].parent))
+                         if a in spine and depth[a] > depth[chest]]
+                for slot, j in zip(["lowerneck", "upperneck"], above):
+                    joints[slot] = j
+    missing = [c for c in cn.REQUIRED if c not in joints]
+    if missing:
+        got = ", ".join(f"{bvh.joints[j].name}->{c}" for c, j in joints.items()) or "nothing"
+        unmatched = [bvh.joints[j].name for j in range(len(bvh.joints)) if j not in joints.values()]
+        raise AcclaimError(bvh.path, None, f"unknown skeleton: no joint found for {', '.join(missing)}; "
+                                           f"matched {got}; could not map {', '.join(unmatched) or 'nothing'} "
+                                           "(see docs/bvh.md for the name table)")
+    used = set(joints.values())
+    return Mapping(dict(sorted(joints.items(), key=lambda kv: _INDEX[kv[0]])),
+                   [j.name for k, j in enumerate(bvh.joints) if k not in used])
+
+
+def _tip(bvh, j, heads, ends):
+    """Where joint j's own segment ends: its End Site, else the mean of its children's heads,
+    else its pivot (a zero-length bone)."""
+    joint = bvh.joints[j]
+    if joint.end_site is not None:
+        return ends[:, j]
+    if joint.children:
+        return heads[:, joint.children].mean(axis=1)
+    return heads[:, j]
+
+
+def _rest_lengths():
+    return {n: e[2] for n, e in cn.REST.items()}
+
+
+def canonical_points(bvh, mapping, heads, ends):
+    """(positions, carriers): canonical joint end points (F, 31, 3) in file units and axes, and per
+    canonical joint the BVH joint whose rotation carries it."""
+    frames = heads.shape[0]
+    m = mapping.joints
+    lengths = _rest_lengths()
+    pos = np.full((frames, len(cn.JOINTS), 3), np.nan)
+    carrier = {"root": m["root"]}
+    pos[:, 0] = heads[:, m["root"]]
+    start = {}  # head point of each canonical joint
+    for anchor, chain in CHAINS:
+        k = len(chain)
+        pts = [None] * (k + 1)  # pts[i] = head of chain[i]; pts[k] = tip of the chain
+        for i, name in enumerate(chain):
+            if name in m:
+                pts[i] = heads[:, m[name]]
+        if pts[0] is None:
+            pts[0] = pos[:, _INDEX[anchor]]  # the CMU bone starts where its parent ends
+        last = max(i for i in range(k) if pts[i] is not None)
+        owner = m.get(chain[last], carrier.get(anchor))
+        pts[k] = _tip(bvh, owner, heads, ends) if chain[last] in m else pts[last]
+        w = np.array([lengths[n] for n in chain])
+        known = [i for i in range(k + 1) if pts[i] is not None]
+        for a, b in zip(known[:-1], known[1:]):
+            total = w[a:b].sum()
+            for i in range(a + 1, b):
+                f = w[a:i].sum() / total if total > 0 else 0.0
+                pts[i] = pts[a] + f * (pts[b] - pts[a])
+        current = carrier.get(anchor, m["root"])
+        for i, name in enumerate(chain):
+            current = m.get(name, current)
+            carrier[name] = current
+            start[name] = pts[i]
+            pos[:, _INDEX[name]] = pts[i + 1]
+    return pos, start, carrier
+
+
+def cmu_rest_points():
+    """Tails (31, 3) and heads of the CMU rest pose of the table, CMU units, Y-up."""
+    tails = np.zeros((len(cn.JOINTS), 3))
+    heads = np.zeros_like(tails)
+    for n in cn.JOINTS[1:]:
+        parent, d, length, _ = cn.REST[n]
+        heads[_INDEX[n]] = tails[_INDEX[parent]]
+        tails[_INDEX[n]] = heads[_INDEX[n]] + length * np.asarray(d) / np.linalg.norm(d)
+    return tails, heads
+
+
+def _kabsch(a, b):
+    """Rotation R (3, 3) with R a_i ~ b_i for rows a, b (N, 3)."""
+    u, _, vt = np.linalg.svd(b.T @ a)
+    d = np.sign(np.linalg.det(u @ vt)) or 1.0
+    return u @ np.diag([1.0, 1.0, d]) @ vt
+
+
+def _swing(a, b):
+    """Smallest rotation (3, 3) turning direction a to direction b (identity if either is zero)."""
+    na, nb = np.linalg.norm(a), np.linalg.norm(b)
+    if na < 1e-9 or nb < 1e-9:
+        return np.eye(3)
+    a, b = a / na, b / nb
+    v, c = np.cross(a, b), float(a @ b)
+    if c < -1 + 1e-9:  # opposite: half turn about any axis perpendicular to a
+        p = np.cross(a, [1.0, 0, 0]) if abs(a[0]) < 0.9 else np.cross(a, [0, 1.0, 0])
+        p /= np.linalg.norm(p)
+        return 2 * np.outer(p, p) - np.eye(3)
+    vx = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]])
+    return np.eye(3) + vx + vx @ vx / (1 + c)
+
+
+def rest_alignment(rest_pos, rest_start):
+    """A_X (31, 3, 3): turns the CMU rest pose of each canonical joint into the skeleton's rest."""
+    q_tail, q_head = cmu_rest_points()
+    i = _INDEX
+    A = np.empty((len(cn.JOINTS), 3, 3))
+
+    def pts(names, origin):
+        q = np.array([q_tail[i[n]] - q_head[i[origin]] for n in names])
+        b = np.array([rest_pos[i[n]] - rest_start[origin] for n in names])
+        return q, b
+
+    root_q = np.array([q_tail[i[n]] for n in ("lhipjoint", "rhipjoint", "thorax")])
+    root_b = np.array([rest_pos[i[n]] - rest_pos[0] for n in ("lhipjoint", "rhipjoint", "thorax")])
+    A[0] = _kabsch(root_q, root_b)
+    for n in cn.JOINTS[1:]:
+        parent = cn.REST[n][0]
+        if n == "thorax":
+            q, b = pts(["thorax", "lclavicle", "rclavicle"], "thorax")
+            A[i[n]] = _kabsch(q, b)
+            continue
+        qd = q_tail[i[n]] - q_head[i[n]]
+        bd = rest_pos[i[n]] - rest_start[n]
+        Ap = A[i[parent]]
+        A[i[n]] = _swing(Ap @ qd, bd) @ Ap
+    return A
+
+
+def cmu_axes():
+    """C (31, 3, 3): the CMU rest axes of the table (ASF ``axis``, XYZ, degrees)."""
+    return np.stack([euler_matrix(np.radians(cn.REST[n][3]), "XYZ") for n in cn.JOINTS])
+
+
+def detect_unit(pos):
+    """(unit name, meters per file unit): the unit that makes femur + tibia + spine an adult's."""
+    i = _INDEX
+
+    def seg(a, b):
+        return np.linalg.norm(pos[:, i[a]] - pos[:, i[b]], axis=-1)
+
+    legs = 0.5 * (seg("lhipjoint", "lfemur") + seg("lfemur", "ltibia") + seg("rhipjoint", "rfemur")
+                  + seg("rfemur", "rtibia"))
+    spine = seg("root", "lowerback") + sum(seg(a, b) for a, b in zip(
+        ["lowerback", "upperback", "thorax", "lowerneck", "upperneck"],
+        ["upperback", "thorax", "lowerneck", "upperneck", "head"]))
+    size = float(np.median(legs + spine))
+    if not size > 0:
+        raise ValueError("zero-size skeleton")
+    name = min(UNITS, key=lambda u: abs(np.log(size * UNITS[u] / BODY_M)))
+    return name, UNITS[name], size
+
+
+def tpose_first_frame(pos, size):
+    """True when frame 1 jumps to frame 2 far more than the motion moves (a T-pose or bind pose
+    written before the motion, as cgspeed's conversions do)."""
+    if len(pos) < 3:
+        return False
+    rel = pos - pos[:, :1]
+    step = np.linalg.norm(np.diff(rel, axis=0), axis=-1).max(axis=1)
+    typical = float(np.median(step[1:]))
+    return bool(step[0] > max(10 * typical, 0.05 * size))
+
+
+@dataclass
+class CanonicalMotion:
+    """The canonical form of a BVH clip: ``positions`` (F, 31, 3) meters, Blender Z-up; ``world``
+    and ``local`` (F, 31, 4) quaternions as an AMC clip's MotionData has them; ``frame_map`` (F,)
+    1-based file frames; ``rest_offsets`` (31, 3) bone vectors, meters, Blender axes."""
+
+    name: str
+    path: str
+    fps: float
+    positions: np.ndarray
+    world: np.ndarray
+    local: np.ndarray
+    frame_map: np.ndarray
+    rest_offsets: np.ndarray
+    file_frames: int
+    unit: str
+    scale: float
+    dropped_first: bool
+    mapping: Mapping
+    complete: bool = True
+    joint_names: list = field(default_factory=lambda: list(cn.JOINTS))
+
+    @property
+    def parents(self):
+        """Each canonical joint's parent index (-1 for the root): the CMU hierarchy."""
+        return tuple(-1 if cn.REST[n][0] is None else cn.JOINTS.index(cn.REST[n][0]) for n in self.joint_names)
+
+
+def _rest_bvh(bvh):
+    """Rest heads and end points (1, J, 3): offsets only, no motion."""
+    heads = np.zeros((1, len(bvh.joints), 3))
+    for j, joint in enumerate(bvh.joints):
+        heads[0, j] = joint.offset + (heads[0, joint.parent] if joint.parent >= 0 else 0)
+    world = np.broadcast_to(np.eye(3), (1, len(bvh.joints), 3, 3))
+    return heads, end_points(bvh, world, heads)
+
+
+def canonical_motion(bvh, name=None, unit=None, drop_tpose=None):
+    """:class:`CanonicalMotion` of a parsed BVH (``unit`` forces m/cm/mm/inch; ``drop_tpose``
+    forces leaving frame 1 out or in)."""
+    import os
+    mapping = map_skeleton(bvh)
+    if bvh.frame_count == 0:
+        raise AcclaimError(bvh.path, None, "the file has no frames")
+    world_b, heads = forward_kinematics(bvh)
+    ends = end_points(bvh, world_b, heads)
+    pos, start, carrier = canonical_points(bvh, mapping, heads, ends)
+    rest_heads, rest_ends = _rest_bvh(bvh)
+    rpos, rstart, _ = canonical_points(bvh, mapping, rest_heads, rest_ends)
+    A = rest_alignment(rpos[0], {k: v[0] for k, v in rstart.items()})
+    if unit is None:
+        unit, scale, size = detect_unit(pos)
+    else:
+        scale = UNITS[unit]
+        size = detect_unit(pos)[2]
+    drop = tpose_first_frame(pos, size) if drop_tpose is None else bool(drop_tpose)
+    keep = slice(1, None) if drop and bvh.frame_count > 1 else slice(None)
+    frame_map = np.arange(1, bvh.frame_count + 1)[keep]
+    pos = pos[keep]
+    owners = np.array([carrier[n] for n in cn.JOINTS])
+    W = world_b[keep][:, owners] @ A[None]  # (F, 31, 3, 3) file axes
+    parents = np.array([_INDEX[cn.REST[n][0]] if cn.REST[n][0] else 0 for n in cn.JOINTS])
+    L = np.swapaxes(W[:, parents], -1, -2) @ W
+    L[:, 0] = W[:, 0]
+    C = cmu_axes()
+    M = np.swapaxes(C, -1, -2)[None] @ L @ C[None]
+    G = Y_UP_TO_Z_UP
+    world = make_continuous(matrix_to_quat(G @ W @ G.T))
+    local = make_continuous(matrix_to_quat(M))
+    # bone vectors: the CMU rest directions with this skeleton's (median posed) lengths, measured from
+    # the point the CMU bone starts at (so shoulder and hip widths mean what they mean on CMU)
+    q_tail, q_head = cmu_rest_points()
+    parent_tail = pos[:, parents]
+    lengths = np.median(np.linalg.norm(pos - parent_tail, axis=-1), axis=0)
+    dirs = q_tail - q_head
+    norms = np.linalg.norm(dirs, axis=1, keepdims=True)
+    dirs = np.where(norms > 0, dirs / np.where(norms > 0, norms, 1), 0.0)
+    rest_offsets = scale * ((lengths[:, None] * dirs) @ G.T)
+    rest_offsets[0] = 0.0
+    name = name or os.path.splitext(os.path.basename(bvh.path))[0]
+    return CanonicalMotion(name, bvh.path, bvh.fps, scale * (pos @ G.T), world, local, frame_map,
+                           rest_offsets, bvh.frame_count, unit, scale, bool(drop and bvh.frame_count > 1),
+                           mapping, bvh.complete)

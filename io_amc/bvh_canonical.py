@@ -12,8 +12,8 @@ Blender's Z-up world, and rotations that mean the same as an AMC clip's:
 
 Joints a skeleton lacks are placed on the line between the nearest joints it has, at the CMU
 length ratios, and turn with the joint above them. The length unit is the one (m, cm, mm, inch)
-that gives an adult's size; a T-pose first frame (a frame that jumps to the next far more than the
-motion moves) is left out. BVH files are taken as Y-up (as Blender's importer does by default).
+that gives an adult's size; a T-pose first frame (every joint within 15 degrees of its rest rotation) is left
+out. BVH files are taken as Y-up (as Blender's importer does by default).
 """
 
 from dataclasses import dataclass, field
@@ -74,7 +74,7 @@ def map_skeleton(bvh):
         if cls is not None:
             found.setdefault((cls, side), []).append(j)
     joints = {}
-    for (cls, side), js in found.items():
+    for (cls, side), js in sorted(found.items(), key=lambda kv: kv[0][0] == "upperarm"):
         if cls in ("torso", "chest", "neck"):
             continue  # the spine is placed by structure below
         slots = cn.TABLE[cls][0]
@@ -101,11 +101,13 @@ def map_skeleton(bvh):
                 for slot, j in zip(["lowerneck", "upperneck"], above):
                     joints[slot] = j
     missing = [c for c in cn.REQUIRED if c not in joints]
+    if sum(c in joints for c in ("lfemur", "rfemur", "thorax")) < 2:
+        missing += [c for c in ("lfemur", "rfemur", "thorax") if c not in joints and c not in missing]
     if missing:
         got = ", ".join(f"{bvh.joints[j].name}->{c}" for c, j in joints.items()) or "nothing"
         unmatched = [bvh.joints[j].name for j in range(len(bvh.joints)) if j not in joints.values()]
         raise AcclaimError(bvh.path, None, f"unknown skeleton: no joint found for {', '.join(missing)}; "
-                                           f"matched {got}; could not map {', '.join(unmatched) or 'nothing'} "
+                                           f"matched {got}; no match for {', '.join(unmatched) or 'no other joint'} "
                                            "(see docs/bvh.md for the name table)")
     used = set(joints.values())
     return Mapping(dict(sorted(joints.items(), key=lambda kv: _INDEX[kv[0]])),
@@ -137,8 +139,15 @@ def canonical_points(bvh, mapping, heads, ends):
     carrier = {"root": m["root"]}
     pos[:, 0] = heads[:, m["root"]]
     start = {}  # head point of each canonical joint
+    absent = []  # chains the skeleton lacks entirely: placed by :func:`fill_absent`
     for anchor, chain in CHAINS:
         k = len(chain)
+        if not any(n in m for n in chain):
+            absent.append((anchor, chain))
+            for name in chain:
+                carrier[name] = carrier.get(anchor, m["root"])
+                start[name] = np.full((frames, 3), np.nan)
+            continue
         pts = [None] * (k + 1)  # pts[i] = head of chain[i]; pts[k] = tip of the chain
         for i, name in enumerate(chain):
             if name in m:
@@ -161,7 +170,37 @@ def canonical_points(bvh, mapping, heads, ends):
             carrier[name] = current
             start[name] = pts[i]
             pos[:, _INDEX[name]] = pts[i + 1]
-    return pos, start, carrier
+    return pos, start, carrier, absent
+
+
+def size_ratio(rest_pos, rest_start, absent):
+    """File units per CMU unit, from the bones the skeleton has (for placing the ones it lacks)."""
+    lengths = _rest_lengths()
+    skip = {n for _, chain in absent for n in chain}
+    have = [n for n in cn.JOINTS[1:] if n not in skip]
+    mine = sum(float(np.linalg.norm(rest_pos[_INDEX[n]] - rest_start[n])) for n in have)
+    cmu = sum(lengths[n] for n in have)
+    return mine / cmu if cmu > 0 and mine > 0 else 1.0
+
+
+def fill_absent(pos, start, absent, rotation, ratio):
+    """Place the chains a skeleton lacks (e.g. the upper body of a legs-only file) in the CMU rest
+    pose, scaled by ``ratio`` and turned by ``rotation`` (F, 3, 3): rigid with the pelvis."""
+    q_tail, q_head = cmu_rest_points()
+    for anchor, chain in absent:
+        origin = pos[:, _INDEX[anchor]]
+        base = q_tail[_INDEX[anchor]]
+        for name in chain:
+            start[name] = origin + ratio * np.einsum("fab,b->fa", rotation, q_head[_INDEX[name]] - base)
+            pos[:, _INDEX[name]] = origin + ratio * np.einsum("fab,b->fa", rotation, q_tail[_INDEX[name]] - base)
+
+
+def root_alignment(rest_pos):
+    """A_root from the pelvis-to-hip and pelvis-to-chest directions the skeleton has (two suffice)."""
+    q_tail, _ = cmu_rest_points()
+    names = [n for n in ("lhipjoint", "rhipjoint", "thorax") if np.all(np.isfinite(rest_pos[_INDEX[n]]))]
+    return _kabsch(np.array([q_tail[_INDEX[n]] for n in names]),
+                   np.array([rest_pos[_INDEX[n]] - rest_pos[0] for n in names]))
 
 
 def cmu_rest_points():
@@ -248,15 +287,20 @@ def detect_unit(pos):
     return name, UNITS[name], size
 
 
-def tpose_first_frame(pos, size):
-    """True when frame 1 jumps to frame 2 far more than the motion moves (a T-pose or bind pose
-    written before the motion, as cgspeed's conversions do)."""
-    if len(pos) < 3:
+REST_LIKE_DEG = 15.0
+
+
+def tpose_first_frame(bvh):
+    """True when frame 1 is the skeleton's rest (T or bind) pose: every joint but the root within
+    REST_LIKE_DEG of its rest rotation, as cgspeed's conversions write before the motion (their first
+    frame deviates by at most 10.3 degrees; a motion frame of ../shared/cmu deviates by 100 or more)."""
+    if bvh.frame_count < 2 or len(bvh.joints) < 2:
         return False
-    rel = pos - pos[:, :1]
-    step = np.linalg.norm(np.diff(rel, axis=0), axis=-1).max(axis=1)
-    typical = float(np.median(step[1:]))
-    return bool(step[0] > max(10 * typical, 0.05 * size))
+    from .bvh import local_transforms
+    first = type(bvh)(bvh.path, bvh.joints, bvh.frame_time, bvh.motion[:1], bvh.complete)
+    rot, _ = local_transforms(first)
+    cos = (np.trace(rot[0, 1:], axis1=-2, axis2=-1) - 1) / 2
+    return bool(np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < REST_LIKE_DEG)
 
 
 @dataclass
@@ -305,16 +349,21 @@ def canonical_motion(bvh, name=None, unit=None, drop_tpose=None):
         raise AcclaimError(bvh.path, None, "the file has no frames")
     world_b, heads = forward_kinematics(bvh)
     ends = end_points(bvh, world_b, heads)
-    pos, start, carrier = canonical_points(bvh, mapping, heads, ends)
+    pos, start, carrier, absent = canonical_points(bvh, mapping, heads, ends)
     rest_heads, rest_ends = _rest_bvh(bvh)
-    rpos, rstart, _ = canonical_points(bvh, mapping, rest_heads, rest_ends)
+    rpos, rstart, _, _ = canonical_points(bvh, mapping, rest_heads, rest_ends)
+    if absent:
+        rs = {k: v[0] for k, v in rstart.items()}
+        ratio = size_ratio(rpos[0], rs, absent)
+        fill_absent(rpos, rstart, absent, root_alignment(rpos[0])[None], ratio)
     A = rest_alignment(rpos[0], {k: v[0] for k, v in rstart.items()})
+    if absent:
+        fill_absent(pos, start, absent, world_b[:, mapping.joints["root"]] @ A[0], ratio)
     if unit is None:
-        unit, scale, size = detect_unit(pos)
+        unit, scale, _ = detect_unit(pos)
     else:
         scale = UNITS[unit]
-        size = detect_unit(pos)[2]
-    drop = tpose_first_frame(pos, size) if drop_tpose is None else bool(drop_tpose)
+    drop = tpose_first_frame(bvh) if drop_tpose is None else bool(drop_tpose)
     keep = slice(1, None) if drop and bvh.frame_count > 1 else slice(None)
     frame_map = np.arange(1, bvh.frame_count + 1)[keep]
     pos = pos[keep]

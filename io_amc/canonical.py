@@ -43,7 +43,8 @@ TABLE = {
     "shin": (["{s}tibia"], ["tibia", "shin", "leg", "lowerleg", "lowleg", "knee", "calf", "leg2"]),
     "foot": (["{s}foot"], ["foot", "ankle"]),
     "toe": (["{s}toes"], ["toes", "toe", "toebase", "toe0", "toes0", "ball", "foottoes"]),
-    "collar": (["{s}clavicle"], ["clavicle", "collar", "shoulder"]),
+    # a collar followed by a shoulder (LeftCollar, LeftShoulder, LeftElbow ...): the shoulder is the arm
+    "collar": (["{s}clavicle", "{s}humerus"], ["clavicle", "collar", "shoulder"]),
     "upperarm": (["{s}humerus"], ["humerus", "shldr", "upperarm", "uparm", "arm"]),
     "forearm": (["{s}radius"], ["radius", "forearm", "lowerarm", "lowarm", "elbow"]),
     "hand": (["{s}wrist", "{s}hand"], ["wrist", "hand", "fingerbase", "handbase"]),
@@ -89,8 +90,7 @@ JOINTS = ["root", "lhipjoint", "lfemur", "ltibia", "lfoot", "ltoes", "rhipjoint"
           "lradius", "lwrist", "lhand", "lfingers", "lthumb", "rclavicle", "rhumerus", "rradius", "rwrist",
           "rhand", "rfingers", "rthumb"]
 # joints a skeleton must have for the techniques to mean anything
-REQUIRED = ["root", "lfemur", "ltibia", "lfoot", "rfemur", "rtibia", "rfoot", "thorax", "head",
-            "lhumerus", "lradius", "rhumerus", "rradius"]
+REQUIRED = ["root"]  # and two of lfemur, rfemur, thorax (the pelvis frame); see bvh_canonical.map_skeleton
 
 _UNSIDED = {"pelvis", "torso", "chest", "neck", "head"}
 _SIDE_WORDS = {"l": "l", "left": "l", "r": "r", "right": "r"}

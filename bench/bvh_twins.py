@@ -1,0 +1,51 @@
+"""BVH queries against an AMC library: rank of each BVH file's AMC twin, per technique.
+
+    python bench/bvh_twins.py [--library ../shared/cmu/asfamc] [--bvh ../shared/cmu/bvh] [--cache DIR]
+
+The library is the AMC folder; each ``NN_TT.bvh`` (and ``16_15_*.bvh``) is searched as a query path
+(whole clip) and the rank of clip ``NN_TT`` is printed, then the count ranked first per technique.
+"""
+
+import argparse
+import glob
+import os
+import sys
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__)))))
+
+from motion_index.indexers import load_all, technique  # noqa: E402
+from motion_index.indexers.library.index import LibraryIndex  # noqa: E402
+
+TECHNIQUES = ["pca_svd", "ppca", "features", "dtw_quat", "dtw_3d", "fusion"]
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--library", default="../shared/cmu/asfamc")
+    ap.add_argument("--bvh", default="../shared/cmu/bvh")
+    ap.add_argument("--cache", default=None)
+    ap.add_argument("--workers", type=int, default=2)
+    args = ap.parse_args(argv)
+    load_all()
+    index = LibraryIndex(args.library, cache=args.cache)
+    files = sorted(glob.glob(os.path.join(args.bvh, "*.bvh")))
+    firsts = {t: 0 for t in TECHNIQUES}
+    print("query", *TECHNIQUES, sep="\t")
+    for path in files:
+        twin = os.path.basename(path)[:5]
+        if twin not in index.clips():
+            continue
+        ranks = []
+        for name in TECHNIQUES:
+            tech = technique(name)
+            matches = index.search(path, tech, top=None, workers=args.workers)
+            clips = [m.clip for m in matches]
+            r = clips.index(twin) + 1 if twin in clips else None
+            firsts[name] += r == 1
+            ranks.append(str(r))
+        print(os.path.basename(path), *ranks, sep="\t")
+    print("ranked first", *[firsts[t] for t in TECHNIQUES], sep="\t")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,270 @@
+"""BVH reader, canonical body, units, T-pose frame, library scanning of BVH files.
+
+References: Blender's own BVH importer (bone heads after frame_set), scipy's Euler conversion (in
+the flavour writer), the AMC twins of ../shared/cmu/bvh, and hand-written expectations of which
+canonical joint each flavour's joint is.
+"""
+
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from motion_index.io_amc.bvh import read_bvh, parse_bvh, forward_kinematics
+from motion_index.io_amc.bvh_canonical import canonical_motion, map_skeleton
+from motion_index.io_amc.errors import AcclaimError
+from motion_index.io_amc import canonical as cn
+from motion_index.io_amc.skeleton import Y_UP_TO_Z_UP
+
+
+
+def _flavours():
+    """tests/bvh_flavours.py, loaded by path (tests is not a package)."""
+    import importlib.util
+    import pathlib
+    import sys
+    name = "motion_index_test_bvh_flavours"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, pathlib.Path(__file__).with_name("bvh_flavours.py"))
+        sys.modules[name] = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(sys.modules[name])
+    return sys.modules[name]
+
+
+FLAVOURS, ROLE_CANONICAL, write = _flavours().FLAVOURS, _flavours().ROLE_CANONICAL, _flavours().write
+
+DATA = os.environ.get("MOTION_INDEX_DATA") or os.path.join(os.path.dirname(__file__), "..", "..", "shared", "cmu")
+needs_data = pytest.mark.skipif(not os.path.isdir(os.path.join(DATA, "bvh")),
+                                reason=f"real BVH files not found at {DATA}/bvh (set MOTION_INDEX_DATA)")
+# joint end points every flavour has (daz has no toe joint, so its foot ends on the line to the toe tip)
+LIMB = [f"{s}{b}" for s in "lr" for b in ("femur", "tibia", "humerus", "radius", "wrist")]
+
+SMALL = """HIERARCHY\r\nROOT hip\r\n{\r\n\tOFFSET 0 0 0\r\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation\r\n\tJOINT a\r\n\t{\r\n\t\tOFFSET 0 10 0\r\n\t\tCHANNELS 3 Zrotation Xrotation Yrotation\r\n\t\tEnd Site\r\n\t\t{\r\n\t\t\tOFFSET 0 5 0\r\n\t\t}\r\n\t}\r\n}\r\nMOTION\r\nFrames: 2\r\nFrame Time: 0.0083333\r\n"""
+
+
+def small(rows):
+    return SMALL + "".join(r + "\r\n" for r in rows)
+
+
+# --- reader -------------------------------------------------------------------------------
+
+def test_reader_line_ends_tabs_and_values():
+    for nl in ("\r\n", "\n", "\r"):
+        text = small(["0 1 2 90 0 0 0 0 0", "1 1 1 0 0 0 0 0 90"]).replace("\r\n", nl)
+        b = parse_bvh(text, "x.bvh")
+        assert b.names == ["hip", "a"] and b.frame_count == 2 and b.fps == 120.0
+        assert b.motion[0, 3] == 90 and b.joints[1].rotation_order == "ZXY"
+        np.testing.assert_allclose(b.joints[1].end_site, [0, 5, 0])
+        w, h = forward_kinematics(b)
+        np.testing.assert_allclose(h[0, 1], [0 - 10, 1, 2], atol=1e-9)  # Z 90 turns +Y into -X
+
+
+@pytest.mark.parametrize("rows,line,words", [
+    (["0 1 2 90 0 0 0 0 0", "1 1 nan 0 0 0 0 0 0"], 20, "NaN"),
+    (["0 1 2 90 0 0 0 0 inf", "1 1 1 0 0 0 0 0 0"], 19, "NaN or infinite"),
+    (["0 1 2 90 0 0 0 0", "1 1 1 0 0 0 0 0 0"], 19, "has 8 values"),
+    (["0 1 2 90 0 0 0 0 0", "1 1 1 0 0"], 20, "last complete frame is 1"),
+    (["0 1 2 90 0 0 0 0 0"], 19, "Frames says 2, the file holds 1"),
+    (["0 1 2 90 0 0 0 0 0", "1 1 x 0 0 0 0 0 0"], 20, "not a number"),
+    (["0 1 2 90 0 0 0 0 0", "1 1 1 0 0 0 0 0 0", "1 1 1 0 0 0 0 0 0"], 21, "more frames"),
+])
+def test_reader_bad_motion_names_file_and_line(rows, line, words):
+    with pytest.raises(AcclaimError, match=words) as e:
+        parse_bvh(small(rows), "bad.bvh")
+    assert e.value.path == "bad.bvh" and e.value.line == line
+
+
+def test_reader_keep_complete_and_bad_hierarchy(tmp_path):
+    b = parse_bvh(small(["0 1 2 90 0 0 0 0 0", "1 1 1 0"]), "t.bvh", keep_complete=True)
+    assert b.frame_count == 1 and not b.complete
+    for text, words in [(SMALL.replace("CHANNELS 3 Zrotation", "CHANNELS 3 Qrotation"), "unknown channel"),
+                        (SMALL.replace("OFFSET 0 10 0", "OFFSET 0 10"), "OFFSET needs 3"),
+                        (SMALL.replace("\t}\r\n}\r\nMOTION", "\t}\r\nMOTION"), "missing '}'"),
+                        (SMALL.split("MOTION")[0], "no MOTION"), ("hello", "HIERARCHY expected")]:
+        with pytest.raises(AcclaimError, match=words):
+            parse_bvh(text, "h.bvh")
+
+
+def test_reader_bounded_and_regular_files_only(tmp_path):
+    p = tmp_path / "a.bvh"
+    p.write_text(small(["0 1 2 90 0 0 0 0 0", "1 1 1 0 0 0 0 0 0"]))
+    with pytest.raises(AcclaimError, match="larger than"):
+        read_bvh(p, max_bytes=100)
+    with pytest.raises(AcclaimError, match="not a regular file"):
+        read_bvh(tmp_path)
+    fifo = tmp_path / "f.bvh"
+    os.mkfifo(fifo)
+    with pytest.raises(AcclaimError, match="not a regular file"):  # must not block on open
+        read_bvh(fifo)
+    with pytest.raises(AcclaimError, match="cannot read"):
+        read_bvh(tmp_path / "missing.bvh")
+
+
+# --- name table, flavours -------------------------------------------------------------------
+
+@pytest.mark.parametrize("flavour", sorted(FLAVOURS))
+def test_each_flavour_maps_to_the_expected_canonical_joints(tmp_path, flavour):
+    joints = write(flavour, tmp_path / f"{flavour}.bvh")
+    b = read_bvh(tmp_path / f"{flavour}.bvh")
+    mapping = map_skeleton(b)
+    for k, (name, _, _, role, side) in enumerate(joints):
+        want = ROLE_CANONICAL[role].format(s=side)
+        assert mapping.joints.get(want) == k, f"{flavour}: {name} should be {want}; got {mapping.describe(b)}"
+
+
+def test_flavours_agree_on_canonical_limb_positions(tmp_path):
+    """Same body and same rotations under six naming, channel and order conventions."""
+    got = {}
+    for flavour in FLAVOURS:
+        write(flavour, tmp_path / f"{flavour}.bvh", newline="\r\n" if flavour == "daz" else "\n")
+        cm = canonical_motion(read_bvh(tmp_path / f"{flavour}.bvh"))
+        assert cm.unit == "cm" and not cm.dropped_first
+        got[flavour] = cm
+    idx = [cn.JOINTS.index(j) for j in ["root"] + LIMB]
+    ref = got["cmu"].positions[:, idx]
+    for flavour, cm in got.items():
+        assert np.abs(cm.positions[:, idx] - ref).max() < 1e-5, flavour
+        # rotations of the carried limbs agree as well (same rest pose: rest alignment identical)
+        lim = [cn.JOINTS.index(j) for j in LIMB]
+        dots = np.abs(np.sum(cm.world[:, lim] * got["cmu"].world[:, lim], axis=-1))
+        assert dots.min() > 1 - 1e-8, flavour
+
+
+def test_unknown_skeleton_lists_what_it_could_not_map(tmp_path):
+    text = SMALL.replace("ROOT hip", "ROOT Blob").replace("JOINT a", "JOINT Tentacle")
+    b = parse_bvh(small(["0 1 2 90 0 0 0 0 0", "1 1 1 0 0 0 0 0 0"]).replace("ROOT hip", "ROOT Blob")
+                  .replace("JOINT a", "JOINT Tentacle"), "alien.bvh")
+    with pytest.raises(AcclaimError, match="unknown skeleton.*root.*Blob, Tentacle") as e:
+        map_skeleton(b)
+    assert e.value.path == "alien.bvh" and text
+
+
+def test_units_and_tpose_frame(tmp_path):
+    for scale, unit in [(1.0, "cm"), (0.01, "m"), (1 / 2.54, "inch"), (10.0, "mm")]:
+        write("daz", tmp_path / "u.bvh", scale=scale)
+        cm = canonical_motion(read_bvh(tmp_path / "u.bvh"))
+        assert cm.unit == unit
+    write("daz", tmp_path / "u.bvh")
+    a = canonical_motion(read_bvh(tmp_path / "u.bvh"))
+    write("daz", tmp_path / "t.bvh", tpose=True)
+    t = canonical_motion(read_bvh(tmp_path / "t.bvh"))
+    assert t.dropped_first and t.frame_map[0] == 2 and t.file_frames == a.file_frames + 1
+    np.testing.assert_allclose(t.positions, a.positions, atol=1e-6)
+
+
+# --- Blender's importer as the reference ----------------------------------------------------
+
+def _blender_heads(path, frames, scale):
+    bpy = pytest.importorskip("bpy")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.import_anim.bvh(filepath=str(path), global_scale=scale, rotate_mode="NATIVE")
+    ob = bpy.context.active_object
+    out = {}
+    for f in frames:
+        bpy.context.scene.frame_set(f)
+        out[f] = {pb.name: np.array(ob.matrix_world @ pb.head) for pb in ob.pose.bones}
+    return out
+
+
+@pytest.mark.parametrize("flavour", sorted(FLAVOURS))
+def test_fk_matches_blenders_bvh_importer(tmp_path, flavour):
+    path = tmp_path / f"{flavour}.bvh"
+    write(flavour, path, frames=12)
+    b = read_bvh(path)
+    _, heads = forward_kinematics(b)
+    mine = 0.01 * heads @ Y_UP_TO_Z_UP.T
+    ref = _blender_heads(path, [1, 5, 12], 0.01)
+    for f, bones in ref.items():
+        for j, joint in enumerate(b.joints):
+            got = bones[joint.name.replace(" ", "_")]
+            assert np.abs(got - mine[f - 1, j]).max() < 1e-3, (flavour, joint.name, f)
+
+
+@needs_data
+@pytest.mark.parametrize("name", ["07_01.bvh", "16_15_imusim-mb75.bvh"])
+def test_fk_matches_blender_on_real_files(name):
+    path = os.path.join(DATA, "bvh", name)
+    b = read_bvh(path)
+    _, heads = forward_kinematics(b)
+    mine = 0.01 * heads @ Y_UP_TO_Z_UP.T
+    ref = _blender_heads(path, [1, 2, b.frame_count], 0.01)
+    for f, bones in ref.items():
+        err = max(np.abs(bones[j.name] - mine[f - 1, k]).max() for k, j in enumerate(b.joints))
+        assert err < 1e-3
+
+
+# --- real files: agreement with the AMC twins -------------------------------------------------
+
+@needs_data
+def test_mb75_canonical_positions_agree_with_the_amc_clip():
+    """16_15_imusim-mb75.bvh has the subject's own skeleton (in cm): canonical joint positions must
+    match the AMC clip's within 5 mm (measured: 1.2 mm mean after fitting one scale)."""
+    from motion_index.io_amc.clip import load_clip
+    from motion_index.indexers.motion_data import motion_data
+    cm = canonical_motion(read_bvh(os.path.join(DATA, "bvh", "16_15_imusim-mb75.bvh")))
+    amc = motion_data(load_clip(os.path.join(DATA, "asfamc", "16", "16_15.amc")), fps=120)
+    assert cm.unit == "cm" and not cm.dropped_first and len(cm.positions) == amc.frame_count
+    idx = [amc.joint_names.index(j) for j in cn.JOINTS]
+    p, q = cm.positions - cm.positions[:, :1], amc.positions[:, idx] - amc.positions[:, idx][:, :1]
+    s = np.linalg.norm(q, axis=-1).mean() / np.linalg.norm(p, axis=-1).mean()
+    assert abs(s - 1) < 0.01  # 2.54 / 0.45 cm per CMU unit and the cm unit found
+    assert np.linalg.norm(p * s - q, axis=-1).mean() < 0.005
+
+
+@needs_data
+def test_cgspeed_bvh_bone_directions_agree_with_amc_after_the_tpose_frame():
+    """NN_TT.bvh uses one generic skeleton: compare bone directions (skeleton-free) and the root path."""
+    from motion_index.io_amc.clip import load_clip
+    from motion_index.indexers.motion_data import motion_data
+    J = cn.JOINTS
+    for clip in ["07_01", "07_05", "02_01"]:
+        cm = canonical_motion(read_bvh(os.path.join(DATA, "bvh", clip + ".bvh")))
+        assert cm.dropped_first and cm.frame_map[0] == 2 and cm.unit == "cm"
+        amc = motion_data(load_clip(os.path.join(DATA, "asfamc", clip[:2], clip + ".amc")), fps=120)
+        idx = [amc.joint_names.index(j) for j in J]
+        n = min(len(cm.positions), amc.frame_count)
+        p, q = cm.positions[10:n], amc.positions[10:n][:, idx]  # the file blends out of its T-pose
+        for a, b in [("lfemur", "ltibia"), ("rfemur", "rtibia"), ("root", "thorax"), ("lclavicle", "lhumerus")]:
+            u, v = p[:, J.index(b)] - p[:, J.index(a)], q[:, J.index(b)] - q[:, J.index(a)]
+            cos = np.sum(u * v, -1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1)
+            assert np.degrees(np.median(np.arccos(np.clip(cos, -1, 1)))) < 10, (clip, a, b)
+        walk = np.linalg.norm(np.diff(q[:, 0, :2], axis=0), axis=-1).sum()
+        walk_b = np.linalg.norm(np.diff(p[:, 0, :2], axis=0), axis=-1).sum()
+        assert abs(walk_b / walk - 1) < 0.15, clip
+
+
+# --- library ------------------------------------------------------------------------------------
+
+@needs_data
+def test_mixed_library_scans_bvh_beside_amc_and_qualifies_clashing_stems(tmp_path):
+    from motion_index.indexers.library.index import LibraryIndex, scan
+    lib = tmp_path / "lib"
+    (lib / "amc").mkdir(parents=True)
+    (lib / "bvh").mkdir()
+    for f in ("07.asf", "07_01.amc", "07_02.amc"):
+        shutil.copy(os.path.join(DATA, "asfamc", "07", f), lib / "amc" / f)
+    shutil.copy(os.path.join(DATA, "bvh", "07_01.bvh"), lib / "bvh" / "07_01.bvh")
+    shutil.copy(os.path.join(DATA, "bvh", "07_01.bvh"), lib / "amc" / "07_01.bvh")
+    write("bandai", lib / "bvh" / "synthetic_bandai.bvh")
+    clips, skipped = scan(str(lib))
+    ids = sorted(c.clip for c in clips)
+    assert ids == ["07_01", "07_02", "amc/07_01", "bvh/07_01", "synthetic_bandai"] and not skipped
+    from motion_index.indexers import technique, load_all
+    load_all()
+    index = LibraryIndex(str(lib), cache=str(tmp_path / "cache"))
+    report = index.update([technique("dtw_3d")], workers=1)
+    assert report.clips == 5 and not report.skipped
+    # a BVH path as the query: its AMC twin ranks first among the AMC clips
+    matches = index.search(os.path.join(DATA, "bvh", "07_01.bvh"), technique("dtw_3d"), top=None, workers=1)
+    amc_only = [m.clip for m in matches if m.clip in ("07_01", "07_02")]
+    assert amc_only[0] == "07_01"
+    # the reader/table version is part of a BVH clip's content hash: bumping it recomputes BVH clips only
+    import motion_index.indexers.library.index as ix
+    old = ix.BVH_READER_VERSION
+    try:
+        ix.BVH_READER_VERSION = old + 1
+        again = LibraryIndex(str(lib), cache=str(tmp_path / "cache")).update([technique("dtw_3d")], workers=1)
+    finally:
+        ix.BVH_READER_VERSION = old
+    assert sorted(again.computed) == ["amc/07_01", "bvh/07_01", "synthetic_bandai"]

@@ -343,11 +343,18 @@ def _rest_bvh(bvh):
 def canonical_motion(bvh, name=None, unit=None, drop_tpose=None):
     """:class:`CanonicalMotion` of a parsed BVH (``unit`` forces m/cm/mm/inch; ``drop_tpose``
     forces leaving frame 1 out or in)."""
-    import os
     mapping = map_skeleton(bvh)
     if bvh.frame_count == 0:
         raise AcclaimError(bvh.path, None, "the file has no frames")
     world_b, heads = forward_kinematics(bvh)
+    drop = tpose_first_frame(bvh) if drop_tpose is None else bool(drop_tpose)
+    return canonical_from_pose(bvh, mapping, world_b, heads, name, unit, drop)
+
+
+def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop=False):
+    """:class:`CanonicalMotion` from a skeleton's posed world rotations (F, J, 3, 3) and heads
+    (F, J, 3) in file units and axes (a parsed file's FK, or an armature sampled in Blender)."""
+    import os
     ends = end_points(bvh, world_b, heads)
     pos, start, carrier, absent = canonical_points(bvh, mapping, heads, ends)
     rest_heads, rest_ends = _rest_bvh(bvh)
@@ -363,9 +370,9 @@ def canonical_motion(bvh, name=None, unit=None, drop_tpose=None):
         unit, scale, _ = detect_unit(pos)
     else:
         scale = UNITS[unit]
-    drop = tpose_first_frame(bvh) if drop_tpose is None else bool(drop_tpose)
-    keep = slice(1, None) if drop and bvh.frame_count > 1 else slice(None)
-    frame_map = np.arange(1, bvh.frame_count + 1)[keep]
+    frames = len(heads)
+    keep = slice(1, None) if drop and frames > 1 else slice(None)
+    frame_map = np.arange(1, frames + 1)[keep]
     pos = pos[keep]
     owners = np.array([carrier[n] for n in cn.JOINTS])
     W = world_b[keep][:, owners] @ A[None]  # (F, 31, 3, 3) file axes
@@ -389,5 +396,4 @@ def canonical_motion(bvh, name=None, unit=None, drop_tpose=None):
     rest_offsets[0] = 0.0
     name = name or os.path.splitext(os.path.basename(bvh.path))[0]
     return CanonicalMotion(name, bvh.path, bvh.fps, scale * (pos @ G.T), world, local, frame_map,
-                           rest_offsets, bvh.frame_count, unit, scale, bool(drop and bvh.frame_count > 1),
-                           mapping, bvh.complete)
+                           rest_offsets, frames, unit, scale, bool(drop and frames > 1), mapping, bvh.complete)

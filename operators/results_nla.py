@@ -5,6 +5,10 @@ property and the ``motion_index_result`` mark, so an action the user imported an
 mistaken for the library clip) and placed as a strip cut to its matched range, all strips starting
 at the query's frame, so the NLA editor shows the whole ranked list and a result is previewed by
 soloing its track.
+
+BVH results (:mod:`bvh_blender`) are imported with Blender's own BVH importer and placed the same
+way, on one results armature per BVH skeleton (the results armature of an AMC result is built
+from its ASF): a strip only moves bones of its own skeleton.
 """
 
 import os
@@ -13,6 +17,7 @@ import bpy
 
 from ..io_amc.symlinks import own_asf
 from . import anim_compat as ac
+from . import bvh_blender
 from . import preview
 from .results_shared import ResultOperator, action_frame
 from .state import USER_ERRORS, SceneError, report_error, settings_of
@@ -20,6 +25,11 @@ from .state import USER_ERRORS, SceneError, report_error, settings_of
 RESULTS_NAME = "Motion Index Results"
 RESULT_MARK = "motion_index_result"  # custom property on actions imported for results
 RESULTS_MARK = "motion_index_results"  # custom property on the results armature
+BVH_RESULTS_NAME = "Motion Index Results BVH"
+
+
+def is_bvh(path):
+    return str(path).lower().endswith(".bvh")
 
 
 def _real(path):
@@ -62,8 +72,11 @@ def cached_action(path, fps):
 def results_armature(context, settings, path):
     """The results armature (created from this clip's skeleton on first use, without an action)."""
     from .importer import import_clips
+    if is_bvh(path):
+        return bvh_results_armature(context, path), None
     obj = settings.results_object
-    if obj is not None and obj.name in context.scene.objects and obj.type == "ARMATURE":
+    if (obj is not None and obj.name in context.scene.objects and obj.type == "ARMATURE"
+            and not bvh_blender.armature_signature(obj)):
         return obj, None
     active, selected = _keep_selection(context)
     try:
@@ -75,6 +88,25 @@ def results_armature(context, settings, path):
     return obj, None
 
 
+def bvh_results_armature(context, path):
+    """The results armature of a BVH file's skeleton: found by its signature, else imported from
+    the file (its own action is kept as this result's cached action)."""
+    sig = bvh_blender.signature(bvh_blender.read_bvh(path))
+    for obj in context.scene.objects:
+        if obj.type == "ARMATURE" and obj.get(RESULTS_MARK) and bvh_blender.armature_signature(obj) == sig:
+            return obj
+    active, selected = _keep_selection(context)
+    try:
+        obj, action, _ = bvh_blender.import_bvh(context, path)
+    finally:
+        _restore_selection(context, active, selected)
+    obj.name = BVH_RESULTS_NAME
+    obj[RESULTS_MARK] = True
+    action[RESULT_MARK] = True
+    obj.animation_data.action = None
+    return obj
+
+
 def import_result_action(context, obj, path):
     """The action of a clip file for the results armature, at the scene's frame rate so results
     play in step with the scene (imported once per rate, then reused)."""
@@ -82,6 +114,18 @@ def import_result_action(context, obj, path):
     fps = scene_fps(context.scene)
     action = cached_action(path, fps)
     if action is not None:
+        return action
+    if is_bvh(path):
+        if bvh_blender.armature_signature(obj) != bvh_blender.signature(bvh_blender.read_bvh(path)):
+            raise SceneError(f"{obj.name!r} is not of the skeleton of {path}")
+        active, selected = _keep_selection(context)
+        try:
+            action, _ = bvh_blender.action_of_file(context, path)
+        except USER_ERRORS as e:
+            raise SceneError(str(e)) from None
+        finally:
+            _restore_selection(context, active, selected)
+        action[RESULT_MARK] = True
         return action
     active, selected = _keep_selection(context)
     adt = obj.animation_data
@@ -96,6 +140,11 @@ def import_result_action(context, obj, path):
     action[RESULT_MARK] = True
     obj.animation_data.action = before
     return action
+
+
+def results_armatures(context):
+    """Every results armature in the scene (the ASF one and one per BVH skeleton)."""
+    return [o for o in context.scene.objects if o.type == "ARMATURE" and o.get(RESULTS_MARK)]
 
 
 def clear_tracks(obj):
@@ -160,7 +209,8 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
         settings.results_index = -1
         if obj is None:
             return settings.results_object, warnings
-        clear_tracks(obj)
+        for other in results_armatures(context):
+            clear_tracks(other)
         adt = obj.animation_data or obj.animation_data_create()
         adt.action = None
         placed = []
@@ -177,16 +227,18 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
                 item.description = labels[m.clip].description
                 item.classes = ", ".join(labels[m.clip].classes)
             try:
-                placed.append((rank - 1, import_result_action(context, obj, m.path)))
-            except SceneError as e:
+                target = obj if rank == 1 else results_armature(context, settings, m.path)[0]
+                placed.append((rank - 1, target, import_result_action(context, target, m.path)))
+            except USER_ERRORS as e:
                 warnings.append(f"{m.clip}: not placed on the NLA: {e}")
         # rows are looked up again by index: adding to a collection moves its items in memory
-        for i, action in reversed(placed):  # each new track goes on top: rank 1 ends up highest
+        for i, target, action in reversed(placed):  # each new track goes on top: rank 1 ends up highest
             item = settings.results[i]
             a0, a1 = matched_range(action, item.start, item.end, whole)
-            track, _ = place_strip(obj, action, f"{item.rank:02d} {item.clip}", query_frame, a0, a1)
+            track, _ = place_strip(target, action, f"{item.rank:02d} {item.clip}", query_frame, a0, a1)
             item.action_name = action.name
             item.track_name = track.name
+            item.armature_name = target.name
     finally:
         settings.lock_updates = False
     return obj, warnings
@@ -201,6 +253,14 @@ def forget_results(context, settings, delete_armature=True):
         settings.results_index = -1
     finally:
         settings.lock_updates = False
+    for other in results_armatures(context):
+        if other != settings.results_object:
+            clear_tracks(other)
+            if delete_armature:
+                data = other.data
+                bpy.data.objects.remove(other, do_unlink=True)
+                if data is not None and data.users == 0:
+                    bpy.data.armatures.remove(data)
     obj = settings.results_object
     if obj is None:
         return
@@ -251,7 +311,11 @@ class MOTIONINDEX_OT_import_result(ResultOperator, bpy.types.Operator):
             return {"CANCELLED"}
         item = settings.results[index]
         try:
-            obj, actions = import_clips(context, own_asf(item.path), [item.path], name=item.clip)
+            if is_bvh(item.path):
+                obj, action, _ = bvh_blender.import_bvh(context, item.path)
+                obj.name, actions = item.clip, [action]
+            else:
+                obj, actions = import_clips(context, own_asf(item.path), [item.path], name=item.clip)
         except Exception as e:
             return report_error(self, e, f"Cannot import {item.clip}: ")
         self.report({"INFO"}, f"Imported {item.clip} as {obj.name} with action {actions[0].name}")

@@ -43,7 +43,7 @@ def result_track(settings, index):
     if not (0 <= index < len(settings.results)):
         raise SceneError(f"No result number {index + 1} (there are {len(settings.results)})")
     item = settings.results[index]
-    obj = settings.results_object
+    obj = bpy.data.objects.get(item.armature_name) if item.armature_name else settings.results_object
     if obj is None or obj.animation_data is None:
         raise SceneError("The results armature is gone: search again")
     track = obj.animation_data.nla_tracks.get(item.track_name) if item.track_name else None

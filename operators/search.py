@@ -13,11 +13,11 @@ import numpy as np
 
 from ..indexers.base import Query
 from ..indexers.library.cache import CATALOGUE
-from ..indexers.motion_data import INDEX_FPS, motion_data
+from ..indexers.motion_data import INDEX_FPS, canonical_data, motion_data
 from ..io_amc import AcclaimError, read_asf
 from ..io_amc.symlinks import own_asf
 from . import anim_compat as ac
-from . import build_index, results_nla, root_motion
+from . import build_index, bvh_blender, results_nla, root_motion
 from .results_shared import source_frame
 from .state import SceneError, report_error, settings_of
 
@@ -34,8 +34,9 @@ def skeleton_for(obj, action):
         except AcclaimError:
             path = None
     if not path:
-        raise SceneError(f"Armature {obj.name!r} was not imported from an ASF skeleton "
-                         "(File > Import > Acclaim): its bones cannot be read as CMU joints")
+        raise SceneError(f"Armature {obj.name!r} was not imported from an ASF skeleton (File > Import > "
+                         "Acclaim) and its bone names are not in the BVH name table (docs/bvh.md): "
+                         "its bones cannot be read as CMU joints")
     try:
         mtime = os.stat(path).st_mtime_ns
     except OSError:
@@ -85,6 +86,25 @@ def library_clip_of(index, action):
     return ""
 
 
+def query_data(context, obj, action, slot, a0, a1):
+    """MotionData (at the index rate) of action frames a0..a1 on ``obj``: through its ASF skeleton
+    for an armature imported from ASF/AMC, else through the canonical name table (an armature made
+    by Blender's BVH importer)."""
+    # an action keyed by hand has no frame_rate property: it plays at the scene's rate
+    render = context.scene.render
+    fps = float(action.get("frame_rate") or render.fps / render.fps_base)
+    if not obj.get("asf_path") and bvh_blender.is_bvh_armature(obj):
+        canon = bvh_blender.canonical_from_armature(obj, action, a0, a1, slot, fps=fps)
+        return canonical_data(canon, INDEX_FPS)
+    skeleton = skeleton_for(obj, action)
+    if not animated_cmu_bones(action, skeleton, slot):
+        raise SceneError(f"Action {action.name!r} animates none of the CMU bones of {obj.name!r} "
+                         "(nothing to compare)")
+    from .importer import clip_from_action
+    clip = clip_from_action(action, obj, skeleton, a0, a1, fps=fps)
+    return motion_data(clip, INDEX_FPS)
+
+
 def armature_query(context, settings, index):
     """A Query from the active armature's selected strip or active action, and where it is."""
     obj = active_armature(context)
@@ -107,19 +127,10 @@ def armature_query(context, settings, index):
         a0, a1 = action.frame_range
         frame = a0
         where = f"action {action.name!r}"
-    skeleton = skeleton_for(obj, action)
-    if not animated_cmu_bones(action, skeleton, slot):
-        raise SceneError(f"Action {action.name!r} animates none of the CMU bones of {obj.name!r} "
-                         "(nothing to compare)")
     a0, a1 = int(round(a0)), int(round(a1))
     if a1 - a0 < 2:
         raise SceneError(f"The {where} is too short to search ({a1 - a0 + 1} frames)")
-    from .importer import clip_from_action
-    # an action keyed by hand has no frame_rate property: it plays at the scene's rate
-    render = context.scene.render
-    fps = float(action.get("frame_rate") or render.fps / render.fps_base)
-    clip = clip_from_action(action, obj, skeleton, a0, a1, fps=fps)
-    data = motion_data(clip, INDEX_FPS)
+    data = query_data(context, obj, action, slot, a0, a1)
     own = library_clip_of(index, action)
     s0, s1 = source_frame(action, a0), source_frame(action, a1)
     query = Query(data, clip=own, start=s0, end=s1, label=f"{obj.name}: {where} frames {a0}-{a1}")

@@ -14,6 +14,7 @@ import bpy
 
 from ..indexers.body_parts import PARTS
 from . import anim_compat as ac
+from . import bvh_blender
 from . import root_motion
 from . import preview
 from .results_nla import RESULT_MARK, place_strip
@@ -30,6 +31,23 @@ def target_armature(context, settings):
     if obj == settings.results_object:
         raise SceneError("The target is the results armature: choose the armature you animate")
     return obj
+
+
+def same_skeleton(source_obj, target, clip):
+    """SceneError unless ``target`` has the skeleton of the result's armature: a BVH result splices
+    only onto an armature of the same BVH skeleton (same joints and offsets: its keys are relative to
+    that skeleton's rest bones), an ASF/AMC result only onto an ASF-built armature."""
+    src, dst = bvh_blender.armature_signature(source_obj), bvh_blender.armature_signature(target)
+    if src == dst:
+        return
+    if src and dst:
+        raise SceneError(f"{clip} is a BVH clip of another skeleton than {target.name!r} (different joints or "
+                         "offsets): splice needs the same skeleton; use Import Result to get it on its own armature")
+    if src:
+        raise SceneError(f"{clip} is a BVH clip and {target.name!r} is not an armature of its skeleton "
+                         f"(it was not imported from a BVH file with the same joints): splice needs the same skeleton")
+    raise SceneError(f"{clip} is an ASF/AMC clip and {target.name!r} is a BVH armature: splice needs the same "
+                     "skeleton (an armature imported from ASF)")
 
 
 def part_bones(part):
@@ -131,12 +149,13 @@ def push_down(obj):
 
 def splice(context, settings, index, frame=None):
     """Do the splice; returns (track, strip, sentence). Raises SceneError before changing anything."""
-    _, _, source_strip = result_track(settings, index)
+    source_obj, _, source_strip = result_track(settings, index)
     item = settings.results[index]
     target = target_armature(context, settings)
     source = source_strip.action
     bones = {root_motion.bone_of(fc.data_path) for fc in ac.fcurves(source)}
     bones.discard(None)
+    same_skeleton(source_obj, target, item.clip)
     if not bones & set(target.data.bones.keys()):
         raise SceneError(f"{target.name!r} has none of the bones {source.name!r} animates")
     part = settings.splice_part

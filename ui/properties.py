@@ -87,6 +87,7 @@ class MotionIndexResult(PropertyGroup):
     classes: StringProperty(name="Classes", description="Action classes from labels.tsv")
     action_name: StringProperty(name="Action", description="The imported action of this clip")
     track_name: StringProperty(name="Track", description="Its NLA track on the results armature")
+    armature_name: StringProperty(name="Armature", description="The results armature holding its track")
 
 
 def _param_changed(self, context):

@@ -1,0 +1,172 @@
+"""BVH clips in Blender, headless through bpy.ops: a mixed AMC + BVH library, Find Similar from an
+armature Blender's own BVH importer made, BVH results on the NLA (imported by Blender's importer),
+preview, splice between armatures of the same skeleton and a clear refusal otherwise.
+
+References: Blender's own BVH importer and NLA evaluation (pose bone heads after frame_set), and
+the file read by io_amc.bvh (independent of the armature read back through the F-curves).
+"""
+
+import shutil
+
+import numpy as np
+import pytest
+
+bpy = pytest.importorskip("bpy")
+
+pytestmark = pytest.mark.blender
+
+
+@pytest.fixture(scope="module")
+def library(cmu, tmp_path_factory):
+    lib = tmp_path_factory.mktemp("bvh_lib")
+    (lib / "07").mkdir()
+    (lib / "bvh").mkdir()
+    for f in ("07.asf", "07_01.amc", "07_02.amc"):
+        shutil.copy(cmu / "asfamc" / "07" / f, lib / "07" / f)
+    for f in ("02_01.bvh", "07_03.bvh", "09_06.bvh"):
+        shutil.copy(cmu / "bvh" / f, lib / "bvh" / f)
+    return lib
+
+
+def fresh_scene(library, tmp_path):
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    settings = bpy.context.scene.motion_index
+    settings.library_path = str(library)
+    settings.cache_path = str(tmp_path / "cache")
+    settings.technique = "dtw_3d"
+    return settings
+
+
+def import_bvh_by_hand(path, scale=0.01):
+    """What a user does: File > Import > BVH (Blender's own importer, its own options)."""
+    before = set(bpy.data.objects)
+    assert bpy.ops.import_anim.bvh(filepath=str(path), global_scale=scale) == {"FINISHED"}
+    (obj,) = [o for o in bpy.data.objects if o not in before]
+    return obj
+
+
+def as_strip(obj):
+    adt = obj.animation_data
+    action = adt.action
+    track = adt.nla_tracks.new()
+    strip = track.strips.new(action.name, int(action.frame_range[0]), action)
+    adt.action = None
+    strip.select = True
+    return strip
+
+
+def test_armature_read_back_equals_the_file(cmu, registered):
+    """Find Similar's reading of a BVH armature (F-curves through the rest matrices) gives the
+    canonical positions of the file itself, within 1 mm."""
+    from motion_index.io_amc.bvh import read_bvh
+    from motion_index.io_amc.bvh_canonical import canonical_motion
+    from motion_index.operators import bvh_blender
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    for name in ("07_03.bvh", "16_15_imusim-mb75.bvh"):
+        path = cmu / "bvh" / name
+        obj = import_bvh_by_hand(path, scale=0.01)
+        action = obj.animation_data.action
+        canon = canonical_motion(read_bvh(path), drop_tpose=False)
+        got = bvh_blender.canonical_from_armature(obj, action, 1, 40)
+        assert got.unit == "m"  # armature units: the file's cm at scale 0.01
+        assert np.abs(got.positions - canon.positions[:40]).max() < 1e-3, name
+
+
+def test_bvh_library_in_blender(library, registered, tmp_path):
+    from motion_index.operators import bvh_blender
+    settings = fresh_scene(library, tmp_path)
+    bpy.context.scene.render.fps = 120  # the files' rate: one action frame per file frame
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    assert settings.index_clips == 5
+
+    # Find Similar from a strip of an armature Blender's BVH importer made
+    user = import_bvh_by_hand(library / "bvh" / "07_03.bvh")
+    strip = as_strip(user)
+    bpy.context.view_layer.objects.active = user
+    settings.query_source = "STRIP"
+    settings.top_k = 5
+    settings.include_self = True
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    results = list(settings.results)
+    clips = [r.clip for r in results]
+    assert clips[0] == "07_03" and set(clips) == {"07_01", "07_02", "07_03", "02_01", "09_06"}
+    assert all(r.track_name for r in results)
+
+    # BVH results sit on a results armature of their skeleton, imported by Blender's importer
+    bvh_rows = [r for r in results if r.path.endswith(".bvh")]
+    amc_rows = [r for r in results if r.path.endswith(".amc")]
+    bvh_arm = bpy.data.objects[bvh_rows[0].armature_name]
+    assert {r.armature_name for r in bvh_rows} == {bvh_arm.name} and bvh_arm.get(bvh_blender.BVH_SIGNATURE)
+    assert {r.armature_name for r in amc_rows} == {settings.results_object.name}
+
+    # preview solos the BVH result's track; Blender's evaluation puts the hip where the file says
+    i = clips.index("09_06")
+    assert bpy.ops.motion_index.preview(index=i) == {"FINISHED"}
+    item = settings.results[i]
+    track = bvh_arm.animation_data.nla_tracks[item.track_name]
+    assert track.is_solo
+    from motion_index.io_amc.bvh import read_bvh, forward_kinematics
+    from motion_index.io_amc.skeleton import Y_UP_TO_Z_UP
+    b = read_bvh(library / "bvh" / "09_06.bvh")
+    _, heads = forward_kinematics(b)
+    s = track.strips[0]
+    scene = bpy.context.scene
+    frame = int(s.frame_start) + 3
+    source = int(round(s.action_frame_start)) + 3  # file frame (1 action frame per file frame here)
+    scene.frame_set(frame)
+    hip = np.array(bvh_arm.matrix_world @ bvh_arm.pose.bones["hip"].head)
+    want = np.array(bvh_arm.matrix_world.to_3x3()) @ (bvh_arm["bvh_scale"] * Y_UP_TO_Z_UP @ heads[source - 1, 0])
+    want += np.array(bvh_arm.matrix_world.translation)
+    assert np.abs(hip - want).max() < 1e-3
+    assert bpy.ops.motion_index.stop_preview() == {"FINISHED"}
+
+    # splice: a BVH result onto the CMU-skeleton armature is refused, saying why; onto an armature of
+    # its own skeleton it works
+    before = len(user.animation_data.nla_tracks)
+    amc_arm = settings.results_object
+    settings.splice_target = None
+    bpy.context.view_layer.objects.active = amc_arm
+    other = import_bvh_by_hand(library / "bvh" / "02_01.bvh")
+    cmu_user = bpy.data.objects.new("cmu copy", amc_arm.data)
+    bpy.context.scene.collection.objects.link(cmu_user)
+    settings.splice_target = cmu_user
+    with pytest.raises(RuntimeError, match="09_06 is a BVH clip .* splice needs the same skeleton"):
+        bpy.ops.motion_index.splice(index=i)
+    assert cmu_user.animation_data is None or not len(cmu_user.animation_data.nla_tracks)
+    other[bvh_blender.BVH_SIGNATURE] = bvh_arm[bvh_blender.BVH_SIGNATURE]  # made by us from the same skeleton
+    settings.splice_target = other
+    assert bpy.ops.motion_index.splice(index=i) == {"FINISHED"}
+    assert len(other.animation_data.nla_tracks) >= 1
+    assert len(user.animation_data.nla_tracks) == before
+
+    # Import Result brings the BVH clip in through Blender's importer at the file's unit
+    assert bpy.ops.motion_index.import_result(index=i) == {"FINISHED"}
+    imported = bpy.data.objects["09_06"]
+    assert imported.get(bvh_blender.BVH_PATH, "").endswith("09_06.bvh") and abs(imported["bvh_scale"] - 0.01) < 1e-12
+
+    # clearing the results removes every results armature
+    assert bpy.ops.motion_index.clear_results() == {"FINISHED"}
+    assert not [o for o in bpy.data.objects if o.get("motion_index_results")]
+
+
+def test_find_similar_on_an_unknown_armature_says_why(library, registered, tmp_path):
+    settings = fresh_scene(library, tmp_path)
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    arm = bpy.data.armatures.new("blob")
+    obj = bpy.data.objects.new("blob", arm)
+    bpy.context.scene.collection.objects.link(obj)
+    bpy.context.view_layer.objects.active = obj
+    bpy.ops.object.mode_set(mode="EDIT")
+    b = arm.edit_bones.new("Tentacle")
+    b.head, b.tail = (0, 0, 0), (0, 0, 1)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    obj.animation_data_create()
+    action = bpy.data.actions.new("wiggle")
+    obj.animation_data.action = action
+    obj.keyframe_insert('pose.bones["Tentacle"].location', frame=1)
+    obj.keyframe_insert('pose.bones["Tentacle"].location', frame=20)
+    settings.query_source = "ACTION"
+    from motion_index.operators.search import run_search
+    from motion_index.operators.state import SceneError
+    with pytest.raises(SceneError, match="name table"):
+        run_search(bpy.context, settings)

@@ -263,6 +263,94 @@ def rest_alignment(rest_pos, rest_start):
     return A
 
 
+# bone: (hinge plane from (bone, next bone), sign): in CMU clips the normal d_bone x d_next of the knee
+# (femur, tibia) and elbow (humerus, radius) planes is +x of the bone's ASF axes, of the ankle plane
+# (tibia, foot) -x of the foot's (measured on 07_01, 02_01, 16_15, 09_06: |cos| > 0.84 on every frame
+# with the joint bent more than 17 degrees; median 0.99 to 1.000)
+HINGES = {f"{s}{b}": (pair, sign) for s in "lr" for b, pair, sign in (
+    ("femur", (f"{s}femur", f"{s}tibia"), 1.0), ("tibia", (f"{s}femur", f"{s}tibia"), 1.0),
+    ("foot", (f"{s}tibia", f"{s}foot"), -1.0),
+    ("humerus", (f"{s}humerus", f"{s}radius"), 1.0), ("radius", (f"{s}humerus", f"{s}radius"), 1.0))}
+MIN_BEND = 0.3  # sine of the bend a frame needs to count for the twist
+
+
+def _constant_twist(W, ix, rest_dir, rest_ref, target, weight):
+    """W with bone ix turned about its rest axis by the one angle that best brings W rest_ref onto
+    ``target`` (F, 3) over the frames (weighted circular mean; ``weight`` 0 leaves a frame out)."""
+    rest_dir = rest_dir / np.linalg.norm(rest_dir)
+    u = np.einsum("fab,b->fa", W[:, ix], rest_dir)
+    x = np.einsum("fab,b->fa", W[:, ix], rest_ref)
+
+    def flat(v):
+        return v - np.sum(v * u, axis=1, keepdims=True) * u
+
+    x, t = flat(x), flat(target)
+    angle = np.arctan2(np.sum(u * np.cross(x, t), axis=1), np.sum(x * t, axis=1))
+    weight = weight * np.linalg.norm(x, axis=1) * np.linalg.norm(t, axis=1)
+    if not np.any(weight > 0):
+        return W
+    delta = float(np.arctan2(np.sum(weight * np.sin(angle)), np.sum(weight * np.cos(angle))))
+    k = np.array([[0, -rest_dir[2], rest_dir[1]], [rest_dir[2], 0, -rest_dir[0]], [-rest_dir[1], rest_dir[0], 0]])
+    W[:, ix] = W[:, ix] @ (np.eye(3) + np.sin(delta) * k + (1 - np.cos(delta)) * (k @ k))
+    return W
+
+
+def hinge_twist(W, pos, C):
+    """World rotations (F, 31, 3, 3) with each limb bone's turn about its own axis set from the
+    skeleton's geometry: one constant twist per bone (a converter's bone-roll convention is a
+    constant). Limb bones: the weighted circular mean over the frames where the knee, elbow or
+    ankle is bent, so that the bone's ASF x axis lies along the hinge plane's normal as in CMU clips.
+    Bones whose hinge is never bent keep the rest-pose alignment. (Wrists and hands are left as the
+    rest alignment makes them: a thumb as the reference made them worse on 16_15_imusim-mb75.)"""
+    W = W.copy()
+    q_tail, q_head = cmu_rest_points()
+    for bone, ((a, b), sign) in HINGES.items():
+        ia, ib, ix = _INDEX[a], _INDEX[b], _INDEX[bone]
+        d1 = pos[:, ia] - pos[:, _INDEX[cn.REST[a][0]]]
+        d2 = pos[:, ib] - pos[:, ia]
+        n = np.cross(d1, d2)
+        size = np.linalg.norm(d1, axis=1) * np.linalg.norm(d2, axis=1)
+        w = np.linalg.norm(n, axis=1) / np.where(size > 0, size, 1.0)
+        W = _constant_twist(W, ix, q_tail[ix] - q_head[ix], C[ix][:, 0], sign * n, np.where(w > MIN_BEND, 1.0, 0.0))
+    return W
+
+
+NO_DOF = ["lhipjoint", "rhipjoint"]  # fixed to their parent in every CMU ASF
+NO_TWIST = ["lclavicle", "rclavicle", "ltoes", "rtoes"]  # dofs that cannot turn the bone about itself
+
+
+def _swing_many(a, b):
+    """Smallest rotations (F, 3, 3) turning directions a (3,) into b (F, 3)."""
+    a = a / np.linalg.norm(a)
+    b = b / np.maximum(np.linalg.norm(b, axis=1, keepdims=True), 1e-12)
+    v = np.cross(a[None], b)
+    c = np.sum(a[None] * b, axis=1)
+    vx = np.zeros((len(b), 3, 3))
+    vx[:, 0, 1], vx[:, 0, 2], vx[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    vx[:, 1, 0], vx[:, 2, 0], vx[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    f = 1.0 / np.maximum(1.0 + c, 1e-9)
+    return np.eye(3)[None] + vx + (vx @ vx) * f[:, None, None]
+
+
+def cmu_dof_semantics(W, pos, start):
+    """Rotations that mean what the CMU dofs allow: the hip joints turn with the pelvis (no dof in
+    CMU), the clavicles and toes turn from their parent by the smallest turn that points them where
+    they point (no turn about themselves, as their CMU dofs cannot make one)."""
+    W = W.copy()
+    q_tail, q_head = cmu_rest_points()
+    for n in NO_DOF:
+        W[:, _INDEX[n]] = W[:, _INDEX[cn.REST[n][0]]]
+    for n in NO_TWIST:
+        i, p = _INDEX[n], _INDEX[cn.REST[n][0]]
+        d = pos[:, i] - start[n]
+        ok = np.linalg.norm(d, axis=1) > 1e-9
+        if not ok.all():
+            continue  # a zero-length bone keeps the rotation it has
+        local = _swing_many(q_tail[i] - q_head[i], np.einsum("fba,fb->fa", W[:, p], d))
+        W[:, i] = W[:, p] @ local
+    return W
+
+
 def cmu_axes():
     """C (31, 3, 3): the CMU rest axes of the table (ASF ``axis``, XYZ, degrees)."""
     return np.stack([euler_matrix(np.radians(cn.REST[n][3]), "XYZ") for n in cn.JOINTS])
@@ -376,6 +464,9 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
     pos = pos[keep]
     owners = np.array([carrier[n] for n in cn.JOINTS])
     W = world_b[keep][:, owners] @ A[None]  # (F, 31, 3, 3) file axes
+    start = {n: v[keep] for n, v in start.items()}
+    W = hinge_twist(W, pos, cmu_axes())
+    W = cmu_dof_semantics(W, pos, start)
     parents = np.array([_INDEX[cn.REST[n][0]] if cn.REST[n][0] else 0 for n in cn.JOINTS])
     L = np.swapaxes(W[:, parents], -1, -2) @ W
     L[:, 0] = W[:, 0]

@@ -1,6 +1,7 @@
 """BVH queries against an AMC library: rank of each BVH file's AMC twin, per technique.
 
     python bench/bvh_twins.py [--library ../shared/cmu/asfamc] [--bvh ../shared/cmu/bvh] [--cache DIR]
+                              [--techniques pca_svd,ppca] [--joints legs]
 
 The library is the AMC folder; each ``NN_TT.bvh`` (and ``16_15_*.bvh``) is searched as a query path
 (whole clip) and the rank of clip ``NN_TT`` is printed, then the count ranked first per technique.
@@ -25,26 +26,29 @@ def main(argv=None):
     ap.add_argument("--bvh", default="../shared/cmu/bvh")
     ap.add_argument("--cache", default=None)
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--techniques", default=",".join(TECHNIQUES))
+    ap.add_argument("--joints", default=None, help="body part or bone list searched (default: all)")
     args = ap.parse_args(argv)
     load_all()
     index = LibraryIndex(args.library, cache=args.cache)
     files = sorted(glob.glob(os.path.join(args.bvh, "*.bvh")))
-    firsts = {t: 0 for t in TECHNIQUES}
-    print("query", *TECHNIQUES, sep="\t")
+    techniques = args.techniques.split(",")
+    firsts = {t: 0 for t in techniques}
+    print("query", *techniques, sep="\t")
     for path in files:
         twin = os.path.basename(path)[:5]
         if twin not in index.clips():
             continue
         ranks = []
-        for name in TECHNIQUES:
+        for name in techniques:
             tech = technique(name)
-            matches = index.search(path, tech, top=None, workers=args.workers)
+            matches = index.search(path, tech, top=None, joints=args.joints, workers=args.workers)
             clips = [m.clip for m in matches]
             r = clips.index(twin) + 1 if twin in clips else None
             firsts[name] += r == 1
             ranks.append(str(r))
         print(os.path.basename(path), *ranks, sep="\t")
-    print("ranked first", *[firsts[t] for t in TECHNIQUES], sep="\t")
+    print("ranked first", *[firsts[t] for t in techniques], sep="\t")
 
 
 if __name__ == "__main__":

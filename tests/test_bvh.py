@@ -210,6 +210,13 @@ def test_mb75_canonical_positions_agree_with_the_amc_clip():
     s = np.linalg.norm(q, axis=-1).mean() / np.linalg.norm(p, axis=-1).mean()
     assert abs(s - 1) < 0.01  # 2.54 / 0.45 cm per CMU unit and the cm unit found
     assert np.linalg.norm(p * s - q, axis=-1).mean() < 0.005
+    # world rotations of the limb bones: the same pose gives the same rotation (median 0.2 degrees
+    # measured; 129 degrees for the arms with the rest-pose alignment alone: MotionBuilder rolls them)
+    from motion_index.io_amc.rotations import quat_angle
+    limbs = [cn.JOINTS.index(j) for j in ("lfemur", "rfemur", "ltibia", "rtibia", "lhumerus", "rhumerus",
+                                          "lradius", "rradius")]
+    ang = np.degrees(quat_angle(cm.world[:, limbs], amc.world[:, idx][:, limbs]))
+    assert np.median(ang) < 2
 
 
 @needs_data
@@ -225,13 +232,24 @@ def test_cgspeed_bvh_bone_directions_agree_with_amc_after_the_tpose_frame():
         idx = [amc.joint_names.index(j) for j in J]
         n = min(len(cm.positions), amc.frame_count)
         p, q = cm.positions[10:n], amc.positions[10:n][:, idx]  # the file blends out of its T-pose
+        # row k is file frame k + 2 = AMC frame k + 1 (frame 1 was the T-pose)
         for a, b in [("lfemur", "ltibia"), ("rfemur", "rtibia"), ("root", "thorax"), ("lclavicle", "lhumerus")]:
             u, v = p[:, J.index(b)] - p[:, J.index(a)], q[:, J.index(b)] - q[:, J.index(a)]
             cos = np.sum(u * v, -1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1)
             assert np.degrees(np.median(np.arccos(np.clip(cos, -1, 1)))) < 10, (clip, a, b)
+        # the root path: within 5 cm of the AMC's once the constant pelvis offset of the generic
+        # skeleton is removed (measured 1.9-2.2 cm median), path length within 5 % (measured 1 %)
+        d = p[:, 0] - q[:, 0]
+        assert np.median(np.linalg.norm(d - d.mean(axis=0), axis=-1)) < 0.05, clip
         walk = np.linalg.norm(np.diff(q[:, 0, :2], axis=0), axis=-1).sum()
         walk_b = np.linalg.norm(np.diff(p[:, 0, :2], axis=0), axis=-1).sum()
-        assert abs(walk_b / walk - 1) < 0.15, clip
+        assert abs(walk_b / walk - 1) < 0.05, clip
+        # world rotations of the limb bones (same pose, other skeleton): median within 12 degrees
+        # (measured 6.4-7.1); before the hinge-plane twist the femur was 33 degrees off
+        from motion_index.io_amc.rotations import quat_angle
+        limbs = [J.index(j) for j in ("lfemur", "rfemur", "ltibia", "rtibia", "lhumerus", "rhumerus")]
+        ang = np.degrees(quat_angle(cm.world[10:n][:, limbs], amc.world[10:n][:, idx][:, limbs]))
+        assert np.median(ang) < 12, clip
 
 
 # --- library ------------------------------------------------------------------------------------

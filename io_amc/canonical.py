@@ -24,7 +24,7 @@ the length ratios used to place joints a skeleton lacks.
 
 import re
 
-VERSION = 3
+VERSION = 4
 
 # class: (canonical joints filled in chain order ("{s}" is the side, l or r), names)
 TABLE = {
@@ -48,8 +48,8 @@ TABLE = {
     "upperarm": (["{s}humerus"], ["humerus", "shldr", "upperarm", "uparm", "arm"]),
     "forearm": (["{s}radius"], ["radius", "forearm", "lowerarm", "lowarm", "elbow"]),
     "hand": (["{s}wrist", "{s}hand"], ["wrist", "hand", "fingerbase", "handbase"]),
-    "fingers": (["{s}fingers"], ["fingers", "handindex1", "handmiddle1", "finger0", "finger1"]),
-    "thumb": (["{s}thumb"], ["thumb", "thumb1", "handthumb1", "finger0thumb"]),
+    "fingers": (["{s}fingers"], ["fingers", "handindex1", "handmiddle1", "finger1"]),
+    "thumb": (["{s}thumb"], ["thumb", "thumb1", "handthumb1", "finger0"]),  # 3ds Max Biped: Finger0 is the thumb
 }
 
 # CMU rest pose: joint: (parent, direction, length (CMU units), axis (degrees XYZ)); right = mirror of left

@@ -186,7 +186,7 @@ def _parser():
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp, technique_default=None):
-        sp.add_argument("--library", required=True, help="folder of ASF/AMC clips (searched recursively)")
+        sp.add_argument("--library", required=True, help="folder of ASF/AMC and BVH clips (searched recursively)")
         sp.add_argument("--technique", required=technique_default is None, default=technique_default,
                         help=f"{', '.join(names())} or all"
                              + (f" (default: {technique_default})" if technique_default else ""))
@@ -202,7 +202,7 @@ def _parser():
 
     sp = sub.add_parser("search", help="rank the library's clips against a query")
     common(sp, DEFAULT_TECHNIQUE)
-    sp.add_argument("--query", required=True, help="CLIP, CLIP:START-END (1-based inclusive) or an .amc path")
+    sp.add_argument("--query", required=True, help="CLIP, CLIP:START-END (1-based inclusive) or an .amc or .bvh path")
     sp.add_argument("--top", type=int, default=10, help="number of matches (0: all)")
     sp.add_argument("--joints", default=None, help="body part (upper, lower, arms, legs, ...) or bone list")
     sp.add_argument("--json", action="store_true", help="print JSON")

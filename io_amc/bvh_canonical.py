@@ -16,12 +16,13 @@ that gives an adult's size; a T-pose first frame (every joint within 15 degrees 
 out. BVH files are taken as Y-up (as Blender's importer does by default).
 """
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import canonical as cn
-from .bvh import end_points, forward_kinematics
+from .bvh import end_points, forward_kinematics, local_transforms
 from .errors import AcclaimError
 from .rotations import euler_matrix, make_continuous, matrix_to_quat
 from .skeleton import Y_UP_TO_Z_UP
@@ -130,8 +131,9 @@ def _rest_lengths():
 
 
 def canonical_points(bvh, mapping, heads, ends):
-    """(positions, carriers): canonical joint end points (F, 31, 3) in file units and axes, and per
-    canonical joint the BVH joint whose rotation carries it."""
+    """(positions, starts, carriers, absent): canonical joint end points (F, 31, 3) in file units and
+    axes (NaN for chains the skeleton lacks), each canonical joint's start point {joint: (F, 3)}, the
+    BVH joint whose rotation carries each canonical joint, and the chains the skeleton lacks."""
     frames = heads.shape[0]
     m = mapping.joints
     lengths = _rest_lengths()
@@ -384,7 +386,6 @@ def tpose_first_frame(bvh):
     frame deviates by at most 10.3 degrees; a motion frame of ../shared/cmu deviates by 100 or more)."""
     if bvh.frame_count < 2 or len(bvh.joints) < 2:
         return False
-    from .bvh import local_transforms
     first = type(bvh)(bvh.path, bvh.joints, bvh.frame_time, bvh.motion[:1], bvh.complete)
     rot, _ = local_transforms(first)
     cos = (np.trace(rot[0, 1:], axis1=-2, axis2=-1) - 1) / 2
@@ -442,7 +443,6 @@ def canonical_motion(bvh, name=None, unit=None, drop_tpose=None):
 def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop=False):
     """:class:`CanonicalMotion` from a skeleton's posed world rotations (F, J, 3, 3) and heads
     (F, J, 3) in file units and axes (a parsed file's FK, or an armature sampled in Blender)."""
-    import os
     ends = end_points(bvh, world_b, heads)
     pos, start, carrier, absent = canonical_points(bvh, mapping, heads, ends)
     rest_heads, rest_ends = _rest_bvh(bvh)

@@ -78,8 +78,6 @@ def skeleton(flavour):
     for role, parent, off in BODY:
         where[(role, None)] = len(joints)
         joints.append((_name(f[role], "l"), where.get((parent, None), -1), np.array(off), role, None))
-        if role == "chest" or role == "pelvis":
-            pass
     for side in "lr":
         sign = 1.0 if side == "l" else -1.0
         for role, parent, off in SIDED:
@@ -128,7 +126,6 @@ def write(flavour, path, frames=40, seed=0, newline="\n", indent="\t", scale=1.0
         root = np.concatenate([root[:1], root], axis=0)
     lines = ["HIERARCHY"]
     cols = []
-    depth = {-1: -1}
     kids = {}
     for i, j in enumerate(joints):
         kids.setdefault(j[1], []).append(i)

@@ -286,3 +286,19 @@ def test_mixed_library_scans_bvh_beside_amc_and_qualifies_clashing_stems(tmp_pat
     finally:
         ix.BVH_READER_VERSION = old
     assert sorted(again.computed) == ["amc/07_01", "bvh/07_01", "synthetic_bandai"]
+
+
+def test_zero_channel_joint_and_blender(tmp_path):
+    """A joint with ``CHANNELS 0`` (a fixed joint, like CMU's hip joints) sits at its OFFSET."""
+    text = SMALL.replace("\tJOINT a\r\n\t{\r\n\t\tOFFSET 0 10 0\r\n\t\tCHANNELS 3 Zrotation Xrotation Yrotation",
+                         "\tJOINT a\r\n\t{\r\n\t\tOFFSET 0 10 0\r\n\t\tCHANNELS 0")
+    path = tmp_path / "fixed.bvh"
+    path.write_text(text + "0 1 2 90 0 0\r\n1 1 1 0 0 30\r\n", newline="")
+    b = read_bvh(path)
+    assert b.joints[1].channels == () and b.motion.shape == (2, 6)
+    _, heads = forward_kinematics(b)
+    np.testing.assert_allclose(heads[0, 1], [-10, 1, 2], atol=1e-9)
+    ref = _blender_heads(path, [1, 2], 1.0)
+    mine = heads @ Y_UP_TO_Z_UP.T
+    for f in (1, 2):
+        assert np.abs(ref[f]["a"] - mine[f - 1, 1]).max() < 1e-4

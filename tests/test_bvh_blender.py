@@ -81,7 +81,7 @@ def test_bvh_library_in_blender(library, registered, tmp_path):
 
     # Find Similar from a strip of an armature Blender's BVH importer made
     user = import_bvh_by_hand(library / "bvh" / "07_03.bvh")
-    strip = as_strip(user)
+    as_strip(user)
     bpy.context.view_layer.objects.active = user
     settings.query_source = "STRIP"
     settings.top_k = 5

@@ -255,12 +255,15 @@ def _parse_header(lines, i, path):
 
 
 def _line_token_counts(block):
-    """Values on each line of ``block`` (bytes), vectorised: token starts per newline-separated line."""
+    """Values on each line of ``block`` (bytes), vectorised: token starts counted per line (memory:
+    a few bytes per byte of the block, one integer per value and per line)."""
     b = np.frombuffer(block, dtype=np.uint8)
     space = (b == 32) | (b == 9) | (b == 10) | (b == 11) | (b == 12)
-    starts = ~space & np.concatenate([[True], space[:-1]])
-    line_of = np.concatenate([[0], np.cumsum(b == 10)[:-1]])
-    return np.bincount(line_of[starts], minlength=int((b == 10).sum()) + 1)
+    starts = np.flatnonzero(~space[1:] & space[:-1]) + 1
+    if len(b) and not space[0]:
+        starts = np.concatenate([[0], starts])
+    newlines = np.flatnonzero(b == 10)
+    return np.bincount(np.searchsorted(newlines, starts), minlength=len(newlines) + 1)
 
 
 def _parse_motion(lines, first, frames, channels, path, keep_complete):

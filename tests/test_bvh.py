@@ -302,3 +302,53 @@ def test_zero_channel_joint_and_blender(tmp_path):
     mine = heads @ Y_UP_TO_Z_UP.T
     for f in (1, 2):
         assert np.abs(ref[f]["a"] - mine[f - 1, 1]).max() < 1e-4
+
+
+def _names_only(pairs):
+    """A skeleton from (name, parent name) pairs (offsets do not matter for the mapping)."""
+    from motion_index.io_amc.bvh import Bvh, BvhJoint
+    index, joints = {}, []
+    for name, parent in pairs:
+        p = index[parent] if parent else -1
+        joints.append(BvhJoint(name, p, np.array([0.0, 1.0, 0.0]), ()))
+        if p >= 0:
+            joints[p].children.append(len(joints) - 1)
+        index[name] = len(joints) - 1
+    return Bvh("names.bvh", joints, 1 / 120, np.zeros((0, 0)))
+
+
+def _chain(*names, parent=None):
+    out = []
+    for n in names:
+        out.append((n, parent))
+        parent = n
+    return out
+
+
+@pytest.mark.parametrize("pairs,want", [
+    # cgspeed's MotionBuilder-friendly CMU conversion
+    (_chain("Hips") + _chain("LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase", parent="Hips")
+     + _chain("RHipJoint", "RightUpLeg", "RightLeg", "RightFoot", "RightToeBase", parent="Hips")
+     + _chain("LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head", parent="Hips")
+     + _chain("LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand", "LeftFingerBase", "LeftHandIndex1", parent="Spine1")
+     + _chain("LThumb", parent="LeftHand")
+     + _chain("RightShoulder", "RightArm", "RightForeArm", "RightHand", parent="Spine1"),
+     {"root": "Hips", "lhipjoint": "LHipJoint", "lfemur": "LeftUpLeg", "ltibia": "LeftLeg", "lfoot": "LeftFoot",
+      "ltoes": "LeftToeBase", "lowerback": "LowerBack", "upperback": "Spine", "thorax": "Spine1",
+      "lowerneck": "Neck", "upperneck": "Neck1", "head": "Head", "lclavicle": "LeftShoulder",
+      "lhumerus": "LeftArm", "lradius": "LeftForeArm", "lwrist": "LeftHand", "lhand": "LeftFingerBase",
+      "lfingers": "LeftHandIndex1", "lthumb": "LThumb", "rwrist": "RightHand"}),
+    # LAFAN1 / Mixamo-like without a namespace: three spine joints, the arms on the last
+    (_chain("Hips") + _chain("LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToe", parent="Hips")
+     + _chain("RightUpLeg", "RightLeg", "RightFoot", "RightToe", parent="Hips")
+     + _chain("Spine", "Spine1", "Spine2", "Neck", "Head", parent="Hips")
+     + _chain("LeftShoulder", "LeftArm", "LeftForeArm", "LeftHand", parent="Spine2")
+     + _chain("RightShoulder", "RightArm", "RightForeArm", "RightHand", parent="Spine2"),
+     {"root": "Hips", "lfemur": "LeftUpLeg", "ltoes": "LeftToe", "lowerback": "Spine", "upperback": "Spine1",
+      "thorax": "Spine2", "lowerneck": "Neck", "head": "Head", "lclavicle": "LeftShoulder", "rhumerus": "RightArm"}),
+])
+def test_name_table_structure(pairs, want):
+    b = _names_only(pairs)
+    got = {c: b.joints[j].name for c, j in map_skeleton(b).joints.items()}
+    for c, name in want.items():
+        assert got.get(c) == name, (c, got)

@@ -180,6 +180,21 @@ def canonical_from_armature(obj, action, frame_start, frame_end, slot=None, fps=
     return canonical_from_pose(bvh, mapping, world, heads, name=obj.name)
 
 
+def canonical_bones(obj):
+    """{bone name: canonical joint} of a BVH armature: a mapped bone's own joint, an unmapped bone
+    the joint of its nearest mapped ancestor (a finger goes with the hand); unmapped bones above
+    every mapped one (Bandai's floor-level root) go with the pelvis."""
+    bones, bvh = skeleton_of(obj, float(obj.get(BVH_SCALE, 1.0) or 1.0))
+    by_joint = {j: c for c, j in map_skeleton(bvh).joints.items()}
+    out = {}
+    for j, b in enumerate(bones):
+        k = j
+        while k >= 0 and k not in by_joint:
+            k = bvh.joints[k].parent
+        out[b.name] = by_joint.get(k, "root")
+    return out
+
+
 def is_bvh_armature(obj):
     """True for an armature Blender's BVH importer made through us, or whose bones the table maps."""
     if obj is None or obj.type != "ARMATURE":

@@ -50,17 +50,23 @@ def same_skeleton(source_obj, target, clip):
                      "skeleton (an armature imported from ASF)")
 
 
-def part_bones(part):
+def part_bones(part, obj=None):
+    """The bone names of a body part on ``obj``: CMU bone names, or for a BVH armature its bones
+    mapped (through the name table) to the part's CMU joints, with the unmapped bones below them."""
     if part in (None, "", "all"):
         return None
     if part not in PARTS:
         raise SceneError(f"Unknown body part {part!r}; parts: {', '.join(PARTS)}")
-    return set(PARTS[part])
+    names = set(PARTS[part])
+    if obj is None or not bvh_blender.armature_signature(obj):
+        return names
+    return {b for b, joint in bvh_blender.canonical_bones(obj).items() if joint in names}
 
 
-def derived_action(source, part, name):
-    """A copy of ``source`` keeping only the F-curves of ``part``'s bones (all when part is None)."""
-    bones = part_bones(part)
+def derived_action(source, part, name, obj=None):
+    """A copy of ``source`` keeping only the F-curves of ``part``'s bones on ``obj`` (all when part
+    is None)."""
+    bones = part_bones(part, obj)
     action = source.copy()
     action.name = name
     for key in (RESULT_MARK,):
@@ -165,7 +171,7 @@ def splice(context, settings, index, frame=None):
     notes = []
     if part != "all" or settings.align_root:
         tag = part if part != "all" else "aligned"
-        action = derived_action(source, None if part == "all" else part, f"{source.name} {tag}")
+        action = derived_action(source, None if part == "all" else part, f"{source.name} {tag}", source_obj)
     else:
         action = source
     adt = target.animation_data or target.animation_data_create()

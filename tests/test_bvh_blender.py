@@ -138,6 +138,14 @@ def test_bvh_library_in_blender(library, registered, tmp_path):
     assert bpy.ops.motion_index.splice(index=i) == {"FINISHED"}
     assert len(other.animation_data.nla_tracks) >= 1
     assert len(user.animation_data.nla_tracks) == before
+    # a body part of a BVH result: its bones found through the name table (Daz's leg bones)
+    settings.splice_part = "legs"
+    assert bpy.ops.motion_index.splice(index=i) == {"FINISHED"}
+    from motion_index.operators import anim_compat as ac, root_motion
+    legs = other.animation_data.nla_tracks[-1].strips[0].action
+    animated = {root_motion.bone_of(fc.data_path) for fc in ac.fcurves(legs)}
+    assert animated == {"lThigh", "lShin", "lFoot", "rThigh", "rShin", "rFoot"}
+    settings.splice_part = "all"
 
     # Import Result brings the BVH clip in through Blender's importer at the file's unit
     assert bpy.ops.motion_index.import_result(index=i) == {"FINISHED"}

@@ -106,6 +106,8 @@ def parse_bvh(data, path="<text>", keep_complete=False):
     """Parse BVH bytes or text; see :func:`read_bvh`."""
     if isinstance(data, str):
         data = data.encode("utf-8", "surrogateescape")
+    if data.startswith(b"\xef\xbb\xbf"):  # a UTF-8 byte order mark (some Windows tools write one)
+        data = data[3:]
     if b"\0" in data[:4096]:
         raise AcclaimError(path, None, "binary data, not a BVH text file")
     data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")

@@ -58,6 +58,8 @@ def test_reader_line_ends_tabs_and_values():
         np.testing.assert_allclose(b.joints[1].end_site, [0, 5, 0])
         w, h = forward_kinematics(b)
         np.testing.assert_allclose(h[0, 1], [0 - 10, 1, 2], atol=1e-9)  # Z 90 turns +Y into -X
+    bom = parse_bvh(b"\xef\xbb\xbf" + small(["0 1 2 90 0 0 0 0 0", "1 1 1 0 0 0 0 0 90"]).encode(), "bom.bvh")
+    assert bom.names == ["hip", "a"]
 
 
 @pytest.mark.parametrize("rows,line,words", [

@@ -317,8 +317,16 @@ def hinge_twist(W, pos, C):
     return W
 
 
-NO_DOF = ["lhipjoint", "rhipjoint"]  # fixed to their parent in every CMU ASF
-NO_TWIST = ["lclavicle", "rclavicle", "ltoes", "rtoes"]  # dofs that cannot turn the bone about itself
+# fixed to their parent in CMU clips: the hip joints have no dof in any CMU ASF; the clavicles have
+# two, but they are 0 on every frame of all 95 clips of ../shared/cmu (so a BVH clavicle that moves
+# would only make the clip look unlike every AMC clip)
+NO_DOF = ["lhipjoint", "rhipjoint", "lclavicle", "rclavicle"]
+# the hand's joints turn with the forearm: their roll is a converter's convention no skeleton
+# geometry pins down (MotionBuilder's wrists are 111 degrees off CMU's on 16_15), so any value
+# would be a guess; the rest pose is the guess that is the same for every skeleton (cost: BVH
+# clips carry no wrist motion in their rotations; positions keep it)
+HAND = [f"{s}{b}" for s in "lr" for b in ("wrist", "hand", "fingers", "thumb")]
+NO_TWIST = ["ltoes", "rtoes"]  # a hinge dof: no turn of the bone about itself
 
 
 def _swing_many(a, b):
@@ -335,12 +343,12 @@ def _swing_many(a, b):
 
 
 def cmu_dof_semantics(W, pos, start):
-    """Rotations that mean what the CMU dofs allow: the hip joints turn with the pelvis (no dof in
-    CMU), the clavicles and toes turn from their parent by the smallest turn that points them where
-    they point (no turn about themselves, as their CMU dofs cannot make one)."""
+    """Rotations that mean what the CMU clips hold: the hip joints, clavicles and the hand's joints
+    turn with their parent (see NO_DOF, HAND), the toes turn from the foot by the smallest turn that points them where
+    they point (no turn about themselves, as their CMU dof cannot make one)."""
     W = W.copy()
     q_tail, q_head = cmu_rest_points()
-    for n in NO_DOF:
+    for n in NO_DOF + HAND:  # parents come first in HAND (wrist, hand, fingers; thumb on the wrist)
         W[:, _INDEX[n]] = W[:, _INDEX[cn.REST[n][0]]]
     for n in NO_TWIST:
         i, p = _INDEX[n], _INDEX[cn.REST[n][0]]

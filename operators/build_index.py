@@ -56,7 +56,7 @@ def library_folder(settings):
     """The library folder as an absolute path; SceneError when unset or missing."""
     raw = settings.library_path.strip()
     if not raw:
-        raise SceneError("Set the library folder first (a folder of ASF/AMC clips)")
+        raise SceneError("Set the library folder first (a folder of ASF/AMC or BVH clips)")
     path = os.path.abspath(bpy.path.abspath(raw))
     if not os.path.isdir(path):
         raise SceneError(f"Library folder not found: {path}")
@@ -179,7 +179,7 @@ def _precheck(library):
     """Scan before opening the cache so an empty or broken folder leaves no cache behind."""
     files, skipped = scan(library)
     if not files and not skipped:
-        raise SceneError(f"No .amc files found under {library}")
+        raise SceneError(f"No .amc or .bvh files found under {library}")
     if not files:
         reasons = "; ".join(str(s) for s in skipped[:3])
         raise SceneError(f"No clip in {library} can be read ({len(skipped)} file(s)): {reasons}")

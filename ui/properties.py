@@ -154,7 +154,7 @@ class MotionIndexSettings(PropertyGroup):
     """``scene.motion_index``: library, technique, search options, results and index state."""
 
     library_path: StringProperty(name="Library", subtype="DIR_PATH", update=_library_changed,
-                                 description="Folder of ASF/AMC clips (searched recursively)")
+                                 description="Folder of ASF/AMC and BVH clips (searched recursively)")
     cache_path: StringProperty(name="Cache", subtype="DIR_PATH",
                                description="Where index caches are stored (empty: the extension's "
                                            "user folder, or a user cache folder)")

@@ -87,7 +87,7 @@ def test_library_folder_empty_or_unset(registered, tmp_path):
     (empty / "sub").mkdir(parents=True)
     (empty / "notes.txt").write_text("no motions here")
     settings = fresh(empty, tmp_path / "cache")
-    fails(bpy.ops.motion_index.build_index, r"No \.amc files found under .*empty")
+    fails(bpy.ops.motion_index.build_index, r"No \.amc or \.bvh files found under .*empty")
     assert not (tmp_path / "cache").exists()  # nothing written for an empty folder
     settings.library_path = ""
     assert not bpy.ops.motion_index.build_index.poll()

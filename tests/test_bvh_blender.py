@@ -178,3 +178,17 @@ def test_find_similar_on_an_unknown_armature_says_why(library, registered, tmp_p
     from motion_index.operators.state import SceneError
     with pytest.raises(SceneError, match="name table"):
         run_search(bpy.context, settings)
+
+
+def test_a_bad_bvh_leaves_the_scene_as_it_was(cmu, registered, tmp_path):
+    from motion_index.io_amc.errors import AcclaimError
+    from motion_index.operators import bvh_blender
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    text = (cmu / "bvh" / "09_06.bvh").read_bytes()
+    bad = tmp_path / "cut.bvh"
+    bad.write_bytes(text[: len(text) - 500])  # the last frame cut mid-way
+    before = (set(bpy.data.objects), set(bpy.data.actions), set(bpy.data.armatures))
+    with pytest.raises(AcclaimError, match=r"truncated file: frame \d+ has \d+ of 132 values") as e:
+        bvh_blender.import_bvh(bpy.context, bad)
+    assert e.value.path.endswith("cut.bvh") and e.value.line
+    assert (set(bpy.data.objects), set(bpy.data.actions), set(bpy.data.armatures)) == before

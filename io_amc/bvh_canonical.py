@@ -238,8 +238,24 @@ def _swing(a, b):
     return np.eye(3) + vx + vx @ vx / (1 + c)
 
 
-def rest_alignment(rest_pos, rest_start):
-    """A_X (31, 3, 3): turns the CMU rest pose of each canonical joint into the skeleton's rest."""
+# Rest differences up to this are left in the rotations of the pelvis, spine, neck and head: a
+# converter that copied CMU rotations onto a T-pose skeleton of other proportions kept them (on
+# 16_15_imusim-mb75, whose rest is subject 16's, aligning to the table's subject-07 rest put those
+# joints 6-7 degrees off; any tolerance of 7 degrees or more makes them exact; on the NN_TT files
+# 20 to 45 degrees give the same). Larger differences (Bandai's rest, with the spine along x) are
+# aligned. Limb bones are always aligned: the hinge-plane twist needs their true rest direction.
+REST_TOLERANCE_DEG = 20.0
+
+
+def _angle(R):
+    return float(np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1))))
+
+
+def rest_alignment(rest_pos, rest_start, tolerance=None):
+    """A_X (31, 3, 3): turns the CMU rest pose of each canonical joint into the skeleton's rest.
+    A bone whose rest differs from the CMU rest (after its parent's alignment) by no more than
+    ``tolerance`` degrees keeps its parent's alignment (see REST_TOLERANCE_DEG), except limb bones."""
+    tolerance = REST_TOLERANCE_DEG if tolerance is None else tolerance
     q_tail, q_head = cmu_rest_points()
     i = _INDEX
     A = np.empty((len(cn.JOINTS), 3, 3))
@@ -252,16 +268,20 @@ def rest_alignment(rest_pos, rest_start):
     root_q = np.array([q_tail[i[n]] for n in ("lhipjoint", "rhipjoint", "thorax")])
     root_b = np.array([rest_pos[i[n]] - rest_pos[0] for n in ("lhipjoint", "rhipjoint", "thorax")])
     A[0] = _kabsch(root_q, root_b)
+    if _angle(A[0]) <= tolerance:
+        A[0] = np.eye(3)
     for n in cn.JOINTS[1:]:
         parent = cn.REST[n][0]
+        Ap = A[i[parent]]
         if n == "thorax":
             q, b = pts(["thorax", "lclavicle", "rclavicle"], "thorax")
             A[i[n]] = _kabsch(q, b)
-            continue
-        qd = q_tail[i[n]] - q_head[i[n]]
-        bd = rest_pos[i[n]] - rest_start[n]
-        Ap = A[i[parent]]
-        A[i[n]] = _swing(Ap @ qd, bd) @ Ap
+        else:
+            qd = q_tail[i[n]] - q_head[i[n]]
+            bd = rest_pos[i[n]] - rest_start[n]
+            A[i[n]] = _swing(Ap @ qd, bd) @ Ap
+        if n not in HINGES and _angle(Ap.T @ A[i[n]]) <= tolerance:
+            A[i[n]] = Ap
     return A
 
 

@@ -24,7 +24,7 @@ the length ratios used to place joints a skeleton lacks.
 
 import re
 
-VERSION = 6
+VERSION = 7
 
 # class: (canonical joints filled in chain order ("{s}" is the side, l or r), names)
 TABLE = {

@@ -219,6 +219,9 @@ def test_mb75_canonical_positions_agree_with_the_amc_clip():
                                           "lradius", "rradius")]
     ang = np.degrees(quat_angle(cm.world[:, limbs], amc.world[:, idx][:, limbs]))
     assert np.median(ang) < 2
+    # dof rotations of every joint but the hands (what pca_svd and ppca model): median 0.0 measured
+    body = [cn.JOINTS.index(j) for j in cn.JOINTS[1:] if not any(k in j for k in ("wrist", "hand", "fing", "thumb"))]
+    assert np.median(np.degrees(quat_angle(cm.local[:, body], amc.local[:, idx][:, body]))) < 1
 
 
 @needs_data

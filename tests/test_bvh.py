@@ -272,7 +272,9 @@ def test_mixed_library_scans_bvh_beside_amc_and_qualifies_clashing_stems(tmp_pat
     write("bandai", lib / "bvh" / "synthetic_bandai.bvh")
     clips, skipped = scan(str(lib))
     ids = sorted(c.clip for c in clips)
-    assert ids == ["07_01", "07_02", "amc/07_01", "bvh/07_01", "synthetic_bandai"] and not skipped
+    # a stem used by several files: each gets its relative path, with the extension when an .amc and
+    # a .bvh share folder and stem
+    assert ids == ["07_02", "amc/07_01.amc", "amc/07_01.bvh", "bvh/07_01", "synthetic_bandai"] and not skipped
     from motion_index.indexers import technique, load_all
     load_all()
     index = LibraryIndex(str(lib), cache=str(tmp_path / "cache"))
@@ -280,8 +282,8 @@ def test_mixed_library_scans_bvh_beside_amc_and_qualifies_clashing_stems(tmp_pat
     assert report.clips == 5 and not report.skipped
     # a BVH path as the query: its AMC twin ranks first among the AMC clips
     matches = index.search(os.path.join(DATA, "bvh", "07_01.bvh"), technique("dtw_3d"), top=None, workers=1)
-    amc_only = [m.clip for m in matches if m.clip in ("07_01", "07_02")]
-    assert amc_only[0] == "07_01"
+    amc_only = [m.clip for m in matches if m.clip in ("amc/07_01.amc", "07_02")]
+    assert amc_only[0] == "amc/07_01.amc"
     # the reader/table version is part of a BVH clip's content hash: bumping it recomputes BVH clips only
     import motion_index.indexers.library.index as ix
     old = ix.BVH_READER_VERSION
@@ -290,7 +292,7 @@ def test_mixed_library_scans_bvh_beside_amc_and_qualifies_clashing_stems(tmp_pat
         again = LibraryIndex(str(lib), cache=str(tmp_path / "cache")).update([technique("dtw_3d")], workers=1)
     finally:
         ix.BVH_READER_VERSION = old
-    assert sorted(again.computed) == ["amc/07_01", "bvh/07_01", "synthetic_bandai"]
+    assert sorted(again.computed) == ["amc/07_01.bvh", "bvh/07_01", "synthetic_bandai"]
 
 
 def test_zero_channel_joint_and_blender(tmp_path):

@@ -23,6 +23,7 @@ from .errors import AcclaimError
 from .rotations import euler_matrix
 
 MAX_BYTES = 2_000_000_000
+MAX_VALUE = 1e9  # larger offsets, positions or angles are no motion (and overflow the kinematics)
 _CHANNELS = {"xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation"}
 
 
@@ -135,6 +136,8 @@ def _floats(words, n, path, line, what):
         raise AcclaimError(path, line, f"{what}: not a number in {' '.join(words)!r}") from None
     if not np.all(np.isfinite(v)):
         raise AcclaimError(path, line, f"{what}: NaN or infinite value")
+    if np.any(np.abs(v) > MAX_VALUE):
+        raise AcclaimError(path, line, f"{what}: value out of range (more than {MAX_VALUE:g})")
     return v
 
 
@@ -321,6 +324,10 @@ def _parse_motion(lines, first, frames, channels, path, keep_complete):
     if not finite.all():
         k = int(np.nonzero(~finite.all(axis=1))[0][0])
         raise AcclaimError(path, int(line_no[k]), f"frame {k + 1}: NaN or infinite value")
+    big = np.abs(motion) > MAX_VALUE
+    if big.any():
+        k = int(np.nonzero(big.any(axis=1))[0][0])
+        raise AcclaimError(path, int(line_no[k]), f"frame {k + 1}: value out of range (more than {MAX_VALUE:g})")
     return motion, complete
 
 

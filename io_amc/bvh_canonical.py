@@ -514,5 +514,7 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
     rest_offsets = scale * ((lengths[:, None] * dirs) @ G.T)
     rest_offsets[0] = 0.0
     name = name or os.path.splitext(os.path.basename(bvh.path))[0]
+    if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(world)) and np.all(np.isfinite(local))):
+        raise AcclaimError(bvh.path, None, "the skeleton's joints cannot be placed (degenerate offsets or values)")
     return CanonicalMotion(name, bvh.path, bvh.fps, scale * (pos @ G.T), world, local, frame_map,
                            rest_offsets, frames, unit, scale, bool(drop and frames > 1), mapping, bvh.complete)

@@ -65,6 +65,7 @@ def test_reader_line_ends_tabs_and_values():
 @pytest.mark.parametrize("rows,line,words", [
     (["0 1 2 90 0 0 0 0 0", "1 1 nan 0 0 0 0 0 0"], 20, "NaN"),
     (["0 1 2 90 0 0 0 0 inf", "1 1 1 0 0 0 0 0 0"], 19, "NaN or infinite"),
+    (["0 1 2 90 0 0 0 0 1e12", "1 1 1 0 0 0 0 0 0"], 19, "out of range"),
     (["0 1 2 90 0 0 0 0", "1 1 1 0 0 0 0 0 0"], 19, "has 8 values"),
     (["0 1 2 90 0 0 0 0 0", "1 1 1 0 0"], 20, "last complete frame is 1"),
     (["0 1 2 90 0 0 0 0 0"], 19, "Frames says 2, the file holds 1"),

@@ -78,27 +78,15 @@ def _linked_library(cmu, lib, clips):
     return lib
 
 
-def _load_toy_technique():
-    """tests/toy_technique.py as module ``motion_index_test_toy`` (tests import it by that name)."""
-    name = "motion_index_test_toy"
+def _load_test_module(name, filename):
+    """tests/<filename> as module ``name`` (tests import these helpers by that name: the suite runs
+    with --import-mode=importlib, where tests/ is not on sys.path)."""
     if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, pathlib.Path(__file__).with_name("toy_technique.py"))
+        spec = importlib.util.spec_from_file_location(name, pathlib.Path(__file__).with_name(filename))
         module = importlib.util.module_from_spec(spec)
         sys.modules[name] = module
         spec.loader.exec_module(module)
 
 
-_load_toy_technique()
-
-
-def _load_variants():
-    """tests/acclaim_variants.py as module ``motion_index_test_variants`` (the format tests' rewriters)."""
-    name = "motion_index_test_variants"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, pathlib.Path(__file__).with_name("acclaim_variants.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-
-
-_load_variants()
+_load_test_module("motion_index_test_toy", "toy_technique.py")            # a toy technique
+_load_test_module("motion_index_test_variants", "acclaim_variants.py")    # the format tests' rewriters

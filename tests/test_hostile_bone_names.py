@@ -1,8 +1,6 @@
 """Issue 11 item 9: any bone name Blender can hold animates (data paths escape ``"`` and ``\\``),
 in quaternion and Euler mode, and the F-curves map back to their bones."""
 
-import shutil
-
 import numpy as np
 import pytest
 

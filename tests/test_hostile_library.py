@@ -19,7 +19,7 @@ import pytest
 
 from motion_index.indexers.entries import entries_from_paths
 from motion_index.indexers.library import cache as cache_mod
-from motion_index.indexers.library.cache import MARKER, CacheError, FeatureStore
+from motion_index.indexers.library.cache import MARKER, CacheError
 from motion_index.indexers.library.index import LibraryError, LibraryIndex, scan
 from motion_index.io_amc.errors import ParameterError
 
@@ -28,18 +28,8 @@ import motion_index_test_toy as toy  # noqa: E402  (loaded by conftest.py)
 TESTS = pathlib.Path(__file__).resolve().parent
 TOY_CLI = ("import sys; sys.path.insert(0, sys.argv.pop(1)); import toy_technique; toy_technique.register_toy(); "
            "from motion_index.cli import main; sys.exit(main(sys.argv[1:]))")
-SMALL = {"07": ["07_09", "07_10", "07_11"], "09": ["09_06"], "02": ["02_02"]}
+from motion_index_test_library import SMALL, make_library  # noqa: E402  (tests/library_copies.py)
 ALL = sorted(sum(SMALL.values(), []))
-
-
-def make_library(cmu, root, clips=SMALL):
-    for subject, names in clips.items():
-        folder = root / subject
-        folder.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(cmu / "asfamc" / subject / f"{subject}.asf", folder / f"{subject}.asf")
-        for n in names:
-            shutil.copyfile(cmu / "asfamc" / subject / f"{n}.amc", folder / f"{n}.amc")
-    return root
 
 
 @pytest.fixture

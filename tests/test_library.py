@@ -19,18 +19,7 @@ from motion_index.io_amc.clip import load_clip
 
 import motion_index_test_toy as toy  # noqa: E402  (loaded by conftest.py)
 
-SMALL = {"07": ["07_09", "07_10", "07_11"], "09": ["09_06"], "02": ["02_02"]}
-
-
-def make_library(cmu, root, clips=SMALL):
-    """A copy of a few short shared clips in CMU layout (writable copies, not links)."""
-    for subject, names in clips.items():
-        folder = root / subject
-        folder.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(cmu / "asfamc" / subject / f"{subject}.asf", folder / f"{subject}.asf")
-        for n in names:
-            shutil.copyfile(cmu / "asfamc" / subject / f"{n}.amc", folder / f"{n}.amc")
-    return root
+from motion_index_test_library import SMALL, make_library  # noqa: E402  (tests/library_copies.py)
 
 
 @pytest.fixture

@@ -91,3 +91,5 @@ def _load_test_module(name, filename):
 _load_test_module("motion_index_test_toy", "toy_technique.py")            # a toy technique
 _load_test_module("motion_index_test_variants", "acclaim_variants.py")    # the format tests' rewriters
 _load_test_module("motion_index_test_library", "library_copies.py")       # small writable libraries
+if importlib.util.find_spec("hypothesis") is not None:
+    _load_test_module("motion_index_test_fuzz", "fuzz_edits.py")          # the fuzz tests' shared edits

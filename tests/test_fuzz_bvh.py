@@ -8,9 +8,7 @@ family naming the file; never another exception, never a hang. A fixed seed keep
 """
 
 import os
-import signal
 import warnings
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -21,6 +19,8 @@ from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E
 from motion_index.io_amc.bvh import parse_bvh  # noqa: E402
 from motion_index.io_amc.bvh_canonical import canonical_motion  # noqa: E402
 from motion_index.io_amc.errors import MotionIndexError  # noqa: E402
+
+from motion_index_test_fuzz import edit_lines, time_limit, with_bom_or_cut  # noqa: E402  (tests/fuzz_edits.py)
 
 DATA = os.environ.get("MOTION_INDEX_DATA") or os.path.join(os.path.dirname(__file__), "..", "..", "shared", "cmu")
 FILES = [os.path.join(DATA, "bvh", "09_06.bvh"),
@@ -45,19 +45,6 @@ def _lines(path, frames=30):
 SOURCES = [_lines(f) for f in FILES] if all(os.path.isfile(f) for f in FILES) else [["HIERARCHY"]]
 
 
-@contextmanager
-def time_limit(seconds=5.0):
-    def expire(signum, frame):
-        raise TimeoutError(f"ran longer than {seconds} s")
-    old = signal.signal(signal.SIGALRM, expire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
-
-
 @st.composite
 def mutated(draw):
     lines = list(draw(st.sampled_from(SOURCES)))
@@ -71,23 +58,9 @@ def mutated(draw):
             tokens = lines[i].split() or [""]
             tokens[draw(st.integers(0, len(tokens) - 1))] = draw(st.sampled_from(HOSTILE))
             lines[i] = " ".join(tokens)
-        elif op == "drop":
-            del lines[i]
-        elif op == "repeat":
-            lines.insert(i, lines[i])
-        elif op == "insert":
-            lines.insert(i, " ".join(draw(st.lists(st.sampled_from(HOSTILE), max_size=4))))
-        elif op == "cut":
-            lines = lines[:i]
         else:
-            j = draw(st.integers(0, len(lines) - 1))
-            lines[i], lines[j] = lines[j], lines[i]
-    data = draw(st.sampled_from(["\n", "\r\n", "\r"])).join(lines).encode("utf-8", "replace")
-    if draw(st.booleans()):
-        data = b"\xef\xbb\xbf" + data
-    if draw(st.integers(0, 9)) == 0:
-        data = data[:draw(st.integers(0, len(data)))]
-    return data
+            lines = edit_lines(draw, lines, i, op, HOSTILE, max_insert=4)
+    return with_bom_or_cut(draw, draw(st.sampled_from(["\n", "\r\n", "\r"])).join(lines).encode("utf-8", "replace"))
 
 
 @FUZZ

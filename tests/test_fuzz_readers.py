@@ -10,10 +10,8 @@ two seconds per reader. Every failure found became a named regression test at th
 
 import math
 import os
-import signal
 import tempfile
 import warnings
-from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -25,6 +23,8 @@ from motion_index.indexers.library.labels import LabelsError, read_labels, read_
 from motion_index.io_amc.amc import parse_amc  # noqa: E402
 from motion_index.io_amc.asf import parse_asf  # noqa: E402
 from motion_index.io_amc.errors import MotionIndexError  # noqa: E402
+
+from motion_index_test_fuzz import edit_lines, time_limit, with_bom_or_cut  # noqa: E402  (tests/fuzz_edits.py)
 
 
 settings.register_profile("motion_index", derandomize=True, max_examples=250, deadline=None, database=None,
@@ -38,20 +38,6 @@ HOSTILE = ["nan", "NaN", "inf", "-inf", "1e308", "-1e308", "1e-320", "1e999", "0
            "\u00b2", "\u0663", "1_000", "0x10", "", " ", "\t", '"', '"]', "\\", "(", ")", "((", "#", ":", ":root",
            ":bonedata", ":hierarchy", "begin", "end", "root", "limits", "dof", "rx", "l", "\ufeff", "\u00e9",
            "\x00", "\r", "x" * 70, "\u00e9" * 40, "-", "1e6", "1000001", "3.5", "-7"]
-
-
-@contextmanager
-def time_limit(seconds=EXAMPLE_SECONDS):
-    """Fail an example that runs longer than ``seconds`` (a hang), on the main thread's timer."""
-    def expire(signum, frame):
-        raise TimeoutError(f"reader ran longer than {seconds} s")
-    old = signal.signal(signal.SIGALRM, expire)
-    signal.setitimer(signal.ITIMER_REAL, seconds)
-    try:
-        yield
-    finally:
-        signal.setitimer(signal.ITIMER_REAL, 0)
-        signal.signal(signal.SIGALRM, old)
 
 
 NUMBERS = ["nan", "-nan", "inf", "-inf", "1e308", "-1e308", "1e-320", "1e999", "0", "-0", "-1", "1e6", "1e7",
@@ -96,31 +82,27 @@ def mutated(draw, lines, max_ops=6):
                 i = draw(st.sampled_from(heads))
                 n = int(lines[i])
                 lines[i] = draw(st.sampled_from(NUMBERS + [str(n + 2), str(n - 1), str(n + 10**12), "0"]))
-        elif op == "drop":
-            del lines[i]
-        elif op == "repeat":
-            lines.insert(i, lines[i])
-        elif op == "insert":
-            lines.insert(i, " ".join(draw(st.lists(st.sampled_from(HOSTILE), max_size=5))))
-        elif op == "cut":
-            lines = lines[:i]
         else:
-            j = draw(st.integers(0, len(lines) - 1))
-            lines[i], lines[j] = lines[j], lines[i]
+            lines = edit_lines(draw, lines, i, op, HOSTILE, max_insert=5)
     text = draw(st.sampled_from(["\n", "\r\n"])).join(lines)
-    data = text.encode(draw(st.sampled_from(["utf-8", "latin-1"])), "replace")
-    if draw(st.booleans()):
-        data = b"\xef\xbb\xbf" + data
-    if draw(st.integers(0, 9)) == 0:
-        data = data[:draw(st.integers(0, len(data)))]  # cut inside a line, or inside a UTF-8 sequence
-    return data
+    return with_bom_or_cut(draw, text.encode(draw(st.sampled_from(["utf-8", "latin-1"])), "replace"))
 
 
 def quietly(call):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the Latin-1 fallback warns; that is not a failure
-        with time_limit():
+        with time_limit(EXAMPLE_SECONDS):
             return call()
+
+
+def read_or_refused(call, path, with_line=False):
+    """What a reader makes of fuzzed text: its result, or None when it refused it with the
+    project's error naming ``path`` (and a line, ``with_line``): never another exception or a hang."""
+    try:
+        return quietly(call)
+    except MotionIndexError as e:
+        assert e.path == path and (e.line is not None or not with_line)
+        return None
 
 
 def check_skeleton(skel):
@@ -153,12 +135,9 @@ def test_fuzz_asf(asf_lines):
     @FUZZ
     @given(mutated(asf_lines))
     def run(data):
-        try:
-            skel = quietly(lambda: parse_asf(data, "fuzz.asf"))
-        except MotionIndexError as e:
-            assert e.path == "fuzz.asf"
-            return
-        check_skeleton(skel)
+        skel = read_or_refused(lambda: parse_asf(data, "fuzz.asf"), "fuzz.asf")
+        if skel is not None:
+            check_skeleton(skel)
     run()
 
 
@@ -168,10 +147,9 @@ def test_fuzz_asf(asf_lines):
                                            "\n", "\n", "\n"]), max_size=60))
 def test_fuzz_asf_vocabulary(tokens):
     text = " ".join(tokens)
-    try:
-        check_skeleton(quietly(lambda: parse_asf(text, "fuzz.asf")))
-    except MotionIndexError as e:
-        assert e.path == "fuzz.asf"
+    skel = read_or_refused(lambda: parse_asf(text, "fuzz.asf"), "fuzz.asf")
+    if skel is not None:
+        check_skeleton(skel)
 
 
 # ---------------------------------------------------------------- AMC
@@ -195,12 +173,9 @@ def test_fuzz_amc(amc_lines, skeleton):
     @FUZZ
     @given(mutated(amc_lines), st.booleans())
     def run(data, keep_complete):
-        try:
-            motion = quietly(lambda: parse_amc(data, skeleton, "fuzz.amc", keep_complete))
-        except MotionIndexError as e:
-            assert e.path == "fuzz.amc"
-            return
-        check_motion(motion, skeleton)
+        motion = read_or_refused(lambda: parse_amc(data, skeleton, "fuzz.amc", keep_complete), "fuzz.amc")
+        if motion is not None:
+            check_motion(motion, skeleton)
     run()
 
 
@@ -220,12 +195,9 @@ def test_fuzz_amc_frame_numbers(amc_lines, skeleton):
     @FUZZ
     @given(frame_edits(amc_lines))
     def run(data):
-        try:
-            motion = quietly(lambda: parse_amc(data, skeleton, "fuzz.amc"))
-        except MotionIndexError as e:
-            assert e.path == "fuzz.amc" and e.line is not None
-            return
-        check_motion(motion, skeleton)
+        motion = read_or_refused(lambda: parse_amc(data, skeleton, "fuzz.amc"), "fuzz.amc", with_line=True)
+        if motion is not None:
+            check_motion(motion, skeleton)
     run()
 
 
@@ -246,12 +218,9 @@ def test_fuzz_asf_numbers(asf_lines):
     @FUZZ
     @given(number_edits(asf_lines))
     def run(data):
-        try:
-            skel = quietly(lambda: parse_asf(data, "fuzz.asf"))
-        except MotionIndexError as e:
-            assert e.path == "fuzz.asf" and e.line is not None
-            return
-        check_skeleton(skel)
+        skel = read_or_refused(lambda: parse_asf(data, "fuzz.asf"), "fuzz.asf", with_line=True)
+        if skel is not None:
+            check_skeleton(skel)
     run()
 
 
@@ -259,12 +228,9 @@ def test_fuzz_amc_numbers(amc_lines, skeleton):
     @FUZZ
     @given(number_edits(amc_lines))
     def run(data):
-        try:
-            motion = quietly(lambda: parse_amc(data, skeleton, "fuzz.amc"))
-        except MotionIndexError as e:
-            assert e.path == "fuzz.amc" and e.line is not None
-            return
-        check_motion(motion, skeleton)
+        motion = read_or_refused(lambda: parse_amc(data, skeleton, "fuzz.amc"), "fuzz.amc", with_line=True)
+        if motion is not None:
+            check_motion(motion, skeleton)
     run()
 
 

@@ -15,14 +15,22 @@ from ..operators import state
 from ..operators.state import PARAM_GROUPS, settings_of
 from ..indexers.registry import DEFAULT_TECHNIQUE
 
-def technique_items():
-    """The Technique menu: every registered technique (registry order) with its title and summary."""
+
+def registered_techniques():
+    """``{name: class}`` of every technique module present, in registry order (empty when none loads)."""
     try:
         from ..indexers.registry import TECHNIQUES, names
-        return [(n, TECHNIQUES[n].title or n, TECHNIQUES[n].summary) for n in names()]
+        return {n: TECHNIQUES[n] for n in names()}
     except Exception as e:  # a broken technique module must not stop the panel from registering
         print(f"Motion Index: techniques not loaded: {e}")
-        return [("features", "Relational features", "")]
+        return {}
+
+
+def technique_items():
+    """The Technique menu: every registered technique with its title and summary (the default's
+    name alone when none loads, so the menu keeps a valid default)."""
+    items = [(n, cls.title or n, cls.summary) for n, cls in registered_techniques().items()]
+    return items or [(DEFAULT_TECHNIQUE, DEFAULT_TECHNIQUE, "")]
 
 
 TECHNIQUE_ITEMS = technique_items()
@@ -113,13 +121,7 @@ def _param_property(key, value):
 
 def technique_defaults():
     """``{name: defaults}`` of every technique module present (an empty dict when none loads)."""
-    try:
-        from ..indexers import TECHNIQUES, load_all
-        load_all()
-    except Exception as e:  # a broken technique module must not stop the panel from registering
-        print(f"Motion Index: techniques not loaded: {e}")
-        return {}
-    return {name: dict(cls.defaults) for name, cls in TECHNIQUES.items()}
+    return {name: dict(cls.defaults) for name, cls in registered_techniques().items()}
 
 
 def make_param_groups():

@@ -11,7 +11,8 @@ from .motion_data import motion_data, INDEX_FPS
 @dataclass
 class Entry:
     """``features`` is what ``Technique.features`` returned for the clip; ``frame_map`` maps
-    feature rows to 1-based frames of the clip's file; ``frames`` is the file's frame count."""
+    feature rows to 1-based frames of the clip's file; ``frames`` is the file's frame count;
+    ``content`` the digest of the file the features were made from ("" when not from a cache)."""
 
     clip: str
     path: str
@@ -20,6 +21,7 @@ class Entry:
     frames: int = 0
     description: str = ""
     classes: tuple = field(default_factory=tuple)
+    content: str = ""
 
 
 def frame_range(entry, first_row, last_row):

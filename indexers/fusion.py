@@ -216,4 +216,4 @@ class Fusion(Technique):
 def _view(entry, member):
     from .entries import Entry
     return Entry(entry.clip, entry.path, entry.features[member], entry.frame_map, entry.frames,
-                 entry.description, entry.classes)
+                 entry.description, entry.classes, entry.content)

@@ -29,6 +29,7 @@ class MotionData:
     rest_offsets: np.ndarray
     name: str = ""
     parents: tuple = None
+    absent: tuple = ()
 
     @property
     def frame_count(self):
@@ -46,7 +47,7 @@ class MotionData:
         idx = np.nonzero(keep)[0]
         sl = slice(idx[0], idx[-1] + 1)
         return MotionData(self.joint_names, self.positions[sl], self.world[sl], self.local[sl], self.fps,
-                          self.frame_map[sl], self.rest_offsets, self.name, self.parents)
+                          self.frame_map[sl], self.rest_offsets, self.name, self.parents, self.absent)
 
 
 def motion_data(clip, fps=INDEX_FPS, start=None, end=None):
@@ -96,4 +97,5 @@ def canonical_data(canon, fps=INDEX_FPS, start=None, end=None):
     else:
         fps = src
     return MotionData(list(canon.joint_names), pos, make_continuous(world), make_continuous(local), float(fps),
-                      np.asarray(fm, np.int64), canon.rest_offsets, canon.name, tuple(canon.parents))
+                      np.asarray(fm, np.int64), canon.rest_offsets, canon.name, tuple(canon.parents),
+                      tuple(getattr(canon, "absent", ())))

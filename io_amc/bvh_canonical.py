@@ -424,7 +424,8 @@ def tpose_first_frame(bvh):
 class CanonicalMotion:
     """The canonical form of a BVH clip: ``positions`` (F, 31, 3) meters, Blender Z-up; ``world``
     and ``local`` (F, 31, 4) quaternions as an AMC clip's MotionData has them; ``frame_map`` (F,)
-    1-based file frames; ``rest_offsets`` (31, 3) bone vectors, meters, Blender axes."""
+    1-based file frames; ``rest_offsets`` (31, 3) bone vectors, meters, Blender axes;
+    ``absent`` the canonical joints the skeleton lacks (placed at rest, not measured)."""
 
     name: str
     path: str
@@ -441,6 +442,7 @@ class CanonicalMotion:
     mapping: Mapping
     complete: bool = True
     joint_names: list = field(default_factory=lambda: list(cn.JOINTS))
+    absent: tuple = ()
 
     @property
     def parents(self):
@@ -517,4 +519,5 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
     if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(world)) and np.all(np.isfinite(local))):
         raise AcclaimError(bvh.path, None, "the skeleton's joints cannot be placed (degenerate offsets or values)")
     return CanonicalMotion(name, bvh.path, bvh.fps, scale * (pos @ G.T), world, local, frame_map,
-                           rest_offsets, frames, unit, scale, bool(drop and frames > 1), mapping, bvh.complete)
+                           rest_offsets, frames, unit, scale, bool(drop and frames > 1), mapping, bvh.complete,
+                           absent=tuple(n for _, chain in absent for n in chain))

@@ -360,3 +360,34 @@ def test_name_table_structure(pairs, want):
     got = {c: b.joints[j].name for c, j in map_skeleton(b).joints.items()}
     for c, name in want.items():
         assert got.get(c) == name, (c, got)
+
+
+@needs_data
+@pytest.mark.parametrize("name", ["dtw_3d", "dtw_quat"])
+def test_lower_body_bvh_query_is_searched_on_the_joints_it_has(tmp_path, name):
+    """16_15_imusim-legs-only.bvh has no upper body (placed at rest, ``MotionData.absent``): a DTW
+    search without a body part uses the default joints it has, and finds its AMC twin, where the
+    whole-body search put it at rank 41 (bench/bvh_twins.py before the change)."""
+    from motion_index.indexers import technique
+    from motion_index.indexers.library.index import LibraryIndex
+    lib = tmp_path / "lib"
+    for clip in ("16_15", "35_01", "35_16", "07_01", "09_06"):
+        d = lib / clip[:2]
+        d.mkdir(parents=True, exist_ok=True)
+        os.symlink(os.path.join(DATA, "asfamc", clip[:2], f"{clip}.amc"), d / f"{clip}.amc")
+        if not (d / f"{clip[:2]}.asf").exists():
+            os.symlink(os.path.join(DATA, "asfamc", clip[:2], f"{clip[:2]}.asf"), d / f"{clip[:2]}.asf")
+    index = LibraryIndex(str(lib), cache=str(tmp_path / "cache"))
+    query = index.query(os.path.join(DATA, "bvh", "16_15_imusim-legs-only.bvh"))
+    assert {"thorax", "lhumerus", "head"} <= set(query.data.absent)
+    assert not {"lfemur", "rtibia", "root"} & set(query.data.absent)
+    tech = technique(name)
+    got = index.search(query, tech, top=None)
+    assert got[0].clip == "16_15"
+    legs = [j for j in tech.default_joints if j not in query.data.absent]
+    same = index.search(query, tech, top=None, joints=legs)
+    assert [(m.clip, m.score) for m in got] == [(m.clip, m.score) for m in same]
+    # an AMC query has every joint measured: nothing is dropped
+    amc = index.query("35_01")
+    assert amc.data.absent == ()
+    index.close()

@@ -79,7 +79,9 @@ def test_technique_contract(library, name):
     one = [e for e in entries if e.clip == "35_01"]
     got = tech.search(queries[0], index.prepare(tech, one), top=10)
     assert [m.clip for m in got] == ["35_01"]
-    if name != "fusion":  # a clip's score does not depend on the other clips (fusion's ranks do)
+    # a clip's score does not depend on the other clips (fusion's ranks do, and dtw_3d's two-way
+    # scores are standardised against the library's reference clips)
+    if name != "fusion" and not float(tech.params.get("two_way") or 0):
         full = {m.clip: m.score for m in tech.search(queries[0], prepared, top=None)}
         assert got[0].score == pytest.approx(full["35_01"], rel=1e-9)
     # no per-library or per-search state on the technique

@@ -175,7 +175,8 @@ def real_entries(amc_path):
 @pytest.mark.parametrize("tname", ["dtw_3d", "dtw_quat"])
 def test_planted_query_found_at_its_frames(real_entries, tname):
     (techs, clips) = real_entries
-    tech, entries = techs[tname]
+    _, entries = techs[tname]
+    tech = technique(tname, two_way=0)                # the forward cost (two-way: test_two_way.py)
     clip = clips["60_01"]
     start, end = 1 + 4 * 150, 4 * 150 + 240          # rows of the 30 frames/s library align
     qd = motion_data(clip, 30, start, end)
@@ -385,13 +386,13 @@ def test_long_query_searched_by_its_active_part(real_entries, amc_path, tname):
     long = dataclasses.replace(walk, positions=parts(walk.positions), world=parts(walk.world),
                                local=parts(walk.local), frame_map=np.arange(1, rows + 1), name="stand+walk+stand")
     entries = real_entries[0][tname][1]
-    t = technique(tname, max_query_seconds=n / 30.0)
+    t = technique(tname, max_query_seconds=n / 30.0, two_way=0)   # two-way: the reverse sees the whole query
     got = t.search(Query(long), entries, top=3)
     window = long.segment(181, 180 + n)
-    want = technique(tname).search(Query(window), entries, top=3)
+    want = technique(tname, two_way=0).search(Query(window), entries, top=3)
     assert [(m.clip, m.start, m.end) for m in got] == [(m.clip, m.start, m.end) for m in want]
     assert [m.score for m in got] == pytest.approx([m.score for m in want])
-    whole = technique(tname).search(Query(long), entries, top=3)
+    whole = technique(tname, two_way=0).search(Query(long), entries, top=3)
     assert [m.score for m in whole] != pytest.approx([m.score for m in want])
     with pytest.raises(ValueError):
         technique(tname, max_query_seconds=-1)

@@ -387,3 +387,15 @@ def whole_row(cost, path):
     v, h, p = warp_counts(path)
     n = path[-1][0] + 1
     return np.array([cost / p, v / p, h / p, p / n, 1.0])
+
+
+def most_active_window(positions, n):
+    """First row of the ``n``-row window with the largest summed joint speed (mean over joints
+    of the distance each joint moves from one row to the next; the first such window on ties)."""
+    p = np.asarray(positions, np.float64)
+    if len(p) <= n:
+        return 0
+    speed = np.linalg.norm(np.diff(p, axis=0), axis=2).mean(axis=1)  # row t -> t + 1
+    c = np.concatenate([[0.0], np.cumsum(speed)])
+    sums = c[n - 1:] - c[: len(c) - n + 1]  # steps inside rows a .. a + n - 1
+    return int(np.argmax(sums))

@@ -25,6 +25,17 @@ AP against rho=1, mirror=True, whole queries, and make a top-10 query at a milli
 frames 7x faster (bench/scale.py --library spliced) and every Find Similar on the shared clips
 take under a second (bench/find_similar.py). ``rho=1, mirror=True, max_query_seconds=0`` is the
 earlier default.
+
+Defaults for clips and skeletons nobody tuned on (docs/generalisation.md, docs/bvh.md):
+``proportions="limbs"`` re-draws the limb chains at the canonical body's lengths
+(indexers/proportions.py), so an actor's proportions and a BVH skeleton's do not decide;
+``two_way=0.5`` ranks by the forward and the reverse direction together (two_way.py), so a clip
+whose own action is not in the query falls behind. On held-out subjects: mean AP 0.763 and
+cross-subject AP 0.696, against 0.751 and 0.680 with one leg-length factor and one way; a BVH
+query ranks its AMC twin first 18 of 20 times, against 14. ``proportions="size", two_way=0``
+is the earlier behaviour; ``floor=True`` measures heights from the clip's floor (for libraries
+from labs or converters with another origin; it costs 0.03 cross-subject AP on the shared clips,
+where a raised platform goes with the climbing labels).
 """
 
 import numpy as np
@@ -34,6 +45,7 @@ from .technique import DTWTechnique
 from .dtw_quat import mirror_names
 from . import local_costs as lc
 from ...io_amc.errors import ParameterError
+from ..proportions import above_floor, body_scale, canonical_positions, limb_positions
 
 Z0 = 1.0          # meters subtracted from heights before the float32 products (see cloud_operands)
 
@@ -49,7 +61,8 @@ class DTW3D(DTWTechnique):
     summary = ("Dynamic time warping on joint point clouds (aligned, localises; the best on held-out "
                "subjects among the fast techniques)")
     defaults = {"mode": "subsequence", "band": None, "rho": 0, "window_step": 1, "mirror": False,
-                "normalise_size": True, "weighting": "motion", "max_query_seconds": 8.0}
+                "proportions": "limbs", "floor": False, "weighting": "motion", "max_query_seconds": 8.0,
+                "two_way": 0.5}
     default_joints = CLOUD_JOINTS
     # Global threshold on the normalised cost (mean RMS distance in meters per query frame), the
     # F1-best over all (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds),
@@ -59,7 +72,11 @@ class DTW3D(DTWTechnique):
                   ("none", True, 1): 0.0947, ("none", False, 1): 0.095,
                   ("motion", True, 6): 0.1812, ("motion", False, 6): 0.1408,
                   ("none", True, 6): 0.1173, ("none", False, 6): 0.1410}
-    threshold = THRESHOLDS[("motion", False, 1)]
+    # With the limb chains at canonical lengths (the default) the F1-best threshold over the pooled
+    # query sets of all 18 shared subjects (tsv, clips, windows; docs/generalisation.md);
+    # chosen on folds it gives held-out F1 0.68.
+    LIMBS_THRESHOLDS = {("motion", False, 1): 0.1040}
+    threshold = LIMBS_THRESHOLDS[("motion", False, 1)]
     # Whole-clip mode: the thesis's regression (section 4.1) fitted on the same pairs
     # (bench/dtw_ap.py dtw_3d --fit-whole), threshold (Y+ + Y-) / 2 as in the thesis.
     whole_coefficients = np.array([116.04494, 38.9434, 9.60839, 0.2427, 44.97548])
@@ -69,13 +86,17 @@ class DTW3D(DTWTechnique):
         super().__init__(**params)
         if int(self.params["window_step"]) < 1 or int(self.params["rho"]) < 0:
             raise ParameterError("dtw_3d: window_step must be at least 1 and rho at least 0")
+        if self.params["proportions"] not in PROPORTIONS:
+            raise ParameterError(f"dtw_3d: proportions must be one of {', '.join(PROPORTIONS)}, "
+                                 f"not {self.params['proportions']!r}")
         step = 1 if int(self.params["window_step"]) < 4 else 6
-        self.threshold = self.THRESHOLDS[(self.params["weighting"], bool(self.params["mirror"]), step)]
+        key = (self.params["weighting"], bool(self.params["mirror"]), step)
+        self.threshold = self.THRESHOLDS[key]
+        if self.params["proportions"] == "limbs" and key in self.LIMBS_THRESHOLDS:
+            self.threshold = self.LIMBS_THRESHOLDS[key]
 
     def features(self, data):
-        p = np.asarray(data.positions, np.float64)
-        if self.params["normalise_size"]:
-            p = p * body_scale(data)
+        p = self._positions(data)
         return {"positions": p.astype(np.float32), "joint_names": np.array(data.joint_names)}
 
     def joint_weights(self, names):
@@ -88,10 +109,15 @@ class DTW3D(DTWTechnique):
         return lc.window_clouds(np.asarray(positions, np.float64)[:, idx], self.params["rho"],
                                 int(self.params["window_step"]))
 
+    def _positions(self, data):
+        """Positions with the actor's proportions taken out as ``proportions`` says
+        (indexers/proportions.py): "limbs" (limb chains at canonical lengths), "canonical" (every
+        bone), "size" (one factor from the legs), or "none"."""
+        p = PROPORTIONS[self.params["proportions"]](data)
+        return above_floor(p, list(data.joint_names)) if self.params["floor"] else p
+
     def _query_positions(self, qdata, mirror):
-        p = np.asarray(qdata.positions, np.float64)
-        if self.params["normalise_size"]:
-            p = p * body_scale(qdata)
+        p = self._positions(qdata)
         if mirror:
             p = p[:, mirror_names(qdata.joint_names)] * np.array([-1.0, 1.0, 1.0])
         return p
@@ -141,6 +167,25 @@ class DTW3D(DTWTechnique):
         c = self._query_clouds(qdata, idx, False)
         return lc.cloud_pair_distance(c[a], c[b], lc.cloud_weights(w, self.params["rho"]))
 
+    # the two-way rescoring (two_way.py) compares feature dicts of clips and queries directly
+    def feature_points(self, features, idx):
+        return np.asarray(features["positions"])[:, idx]
+
+    def cost_side(self, features, idx, w):
+        """A feature dict's frames as operands for :meth:`side_cost` (both roles), in float64 so
+        that two-way scores keep the exact search's invariance to where the actor stands."""
+        cw = lc.cloud_weights(w, self.params["rho"])
+        hor, ver = lc.cloud_operands(self._clouds(features["positions"], idx), cw, Z0, np.float64)
+        return (hor, ver) + lc.cloud_query_operands(hor, ver)
+
+    def side_cost(self, a, b):
+        """Local costs (the closed form as matrix products) between the frames of two sides."""
+        return lc.cloud_distance_from_operands(a[2], a[3], b[0], b[1])
+
+    def feature_frame_costs(self, features, idx, w, a, b):
+        c = self._clouds(features["positions"], idx)
+        return lc.cloud_pair_distance(c[a], c[b], lc.cloud_weights(w, self.params["rho"]))
+
     def plain_cost(self, qdata, features, idx, w, mirror):
         """float64 closed-form costs for every pair (vectorised over pairs, not via BLAS)."""
         cw = lc.cloud_weights(w, self.params["rho"])
@@ -148,17 +193,9 @@ class DTW3D(DTWTechnique):
                                   self._clouds(features["positions"], idx), cw)
 
 
-REFERENCE_LEG = 0.85     # meters: thigh + shin of a typical CMU subject
-
-
-def body_scale(data):
-    """Factor that gives the actor legs (thigh + shin, mean of both sides) of REFERENCE_LEG
-    meters, so that tall and short actors compare by pose, not size (1 if the legs are missing)."""
-    try:
-        leg = np.mean([data.length(s + "femur") + data.length(s + "tibia") for s in "lr"])
-    except ValueError:
-        return 1.0
-    return REFERENCE_LEG / leg if leg > 0 else 1.0
+PROPORTIONS = {"canonical": canonical_positions, "limbs": limb_positions,
+               "size": lambda data: np.asarray(data.positions, np.float64) * body_scale(data),
+               "none": lambda data: np.asarray(data.positions, np.float64)}
 
 
 def cloud_distance_f64(ca, cb, w):

@@ -78,7 +78,7 @@ class DTWQuat(DTWTechnique):
     title = "DTW, quaternion distance"
     summary = "Dynamic time warping on joint rotations"
     defaults = {"mode": "subsequence", "band": None, "distance": "rms_chordal", "mirror": False,
-                "weighting": "motion", "max_query_seconds": 0.0}
+                "weighting": "motion", "max_query_seconds": 0.0, "two_way": 0.0}
     default_joints = QUAT_JOINTS
     # One global threshold per distance and weighting on the normalised cost (DTW cost / query
     # frames), the F1-best over all 7 x 94 (query, clip) pairs of the shared labels
@@ -161,7 +161,20 @@ class DTWQuat(DTWTechnique):
 
     def frame_costs(self, qdata, idx, w, a, b):
         """Local costs between the query's own frames a[t] and b[t] (for the motion weights)."""
-        q = self._query_quats(qdata, idx, False)
+        return self.feature_frame_costs({"quat": self._query_quats(qdata, idx, False)}, slice(None), w, a, b)
+
+    # the two-way rescoring (two_way.py) compares feature dicts of clips and queries directly
+    def feature_points(self, features, idx):
+        return np.asarray(features["quat"])[:, idx]
+
+    def cost_side(self, features, idx, w):
+        return np.asarray(features["quat"], np.float64)[:, idx], w
+
+    def side_cost(self, a, b):
+        return self._quat_cost(a[0], b[0], a[1])
+
+    def feature_frame_costs(self, features, idx, w, a, b):
+        q = np.asarray(features["quat"], np.float64)[:, idx]
         wn = lc.normalise_weights(w)
         dots = np.minimum(np.abs(np.einsum("tjk,tjk->tj", q[a], q[b])), 1.0)
         if self.params["distance"] == "geodesic":
@@ -171,7 +184,9 @@ class DTWQuat(DTWTechnique):
 
     def plain_cost(self, qdata, features, idx, w, mirror):
         q = self._query_quats(qdata, idx, mirror)
-        lib = np.asarray(features["quat"], np.float64)[:, idx]
+        return self._quat_cost(q, np.asarray(features["quat"], np.float64)[:, idx], w)
+
+    def _quat_cost(self, q, lib, w):
         if self.params["distance"] == "chordal":
             return lc.chordal_plain(q, lib, w)
         if self.params["distance"] == "rms_chordal":

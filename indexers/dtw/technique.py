@@ -1,12 +1,17 @@
 """The search shared by the two DTW techniques (``DTWTechnique``), over the kernels of ``_kernels``."""
 
+from dataclasses import replace
+
 import numpy as np
 
 from ..base import Match, Query, Technique, entries_of
 from ..entries import frame_range
 from ._kernels import (WEIGHTINGS, Blocks, _row_weighted, accumulate, backtrack, backtrack_banded, bound_query,
-                       clip_lower_bounds, dtw, motion_weights, projection_basis, subsequence_search, whole_row)
+                       clip_lower_bounds, dtw, most_active_window, motion_weights, projection_basis,
+                       subsequence_search, whole_row)
 from ...io_amc.errors import ParameterError
+from ..motion_data import INDEX_FPS
+from .two_way import TwoWayState
 
 
 class Selection(np.ndarray):
@@ -47,15 +52,20 @@ class DTWTechnique(Technique):
         super().__init__(**params)
         if self.params["mode"] not in ("subsequence", "whole"):
             raise ParameterError(f"{self.name}: mode must be 'subsequence' or 'whole', not {self.params['mode']!r}")
+        if not 0.0 <= float(self.params.get("two_way") or 0.0) <= 1.0:
+            raise ParameterError(f"{self.name}: two_way must be between 0 (one-way) and 1, "
+                                 f"not {self.params.get('two_way')!r}")
         if not float(self.params.get("max_query_seconds") or 0.0) >= 0:
             raise ParameterError(f"{self.name}: max_query_seconds must be >= 0 (0: the whole query)")
         if self.params.get("weighting", "none") not in WEIGHTINGS:
             raise ParameterError(f"{self.name}: weighting must be one of {', '.join(WEIGHTINGS)}, "
                              f"not {self.params['weighting']!r}")
 
+    SEARCH_ONLY = ("max_query_seconds", "two_way")
+
     def cache_key(self):
-        """Every parameter but ``max_query_seconds``, which only changes the query."""
-        return {k: self.params[k] for k in sorted(self.params) if k != "max_query_seconds"}
+        """Every parameter but ``max_query_seconds`` and ``two_way``, which only change the search."""
+        return {k: self.params[k] for k in sorted(self.params) if k not in self.SEARCH_ONLY}
 
     def active_part(self, query):
         """The query to search: with ``max_query_seconds`` > 0 (subsequence mode) a longer query
@@ -114,7 +124,68 @@ class DTWTechnique(Technique):
         basis = projection_basis(sample, self.bound_rank)
         blocks.attach_bounds(lambda ops: self.bound_features(ops, basis, w))
         blocks.basis, blocks.weights = basis, w
+        blocks.two_way = None
+        if self._two_way_weight() > 0 and len(entries) > 2:
+            blocks.two_way = TwoWayState(self, entries, idx, w, INDEX_FPS)
         return blocks
+
+    def measured_joints(self, qdata, joints):
+        """The joints to search: ``joints`` as given, but a query whose skeleton lacks joints
+        (``MotionData.absent``: a lower-body BVH) is searched on the default joints it has, not on
+        joints placed at rest."""
+        absent = set(getattr(qdata, "absent", ()) or ())
+        if joints is not None or not absent:
+            return joints
+        kept = [n for n in self.default_joints if n not in absent]
+        return kept or None
+
+    def _two_way_weight(self):
+        if self.params["mode"] != "subsequence":
+            return 0.0
+        return float(self.params.get("two_way") or 0.0)
+
+    def _candidates(self, top):
+        """How many forward matches the fast path keeps for the two-way rescoring."""
+        if top is None or self._two_way_weight() <= 0:
+            return top
+        return max(5 * top, self.TWO_WAY_CANDIDATES)
+
+    TWO_WAY_CANDIDATES = 50
+
+    def _two_way(self, query, whole, matches, prepared, joints, top):
+        """Forward matches rescored two ways (``two_way.py``), best first, the best ``top``; each
+        match's decision stays the forward cost's against the global threshold (standardised scores
+        rank well but do not tell a match from a near miss: held-out F1 0.30 against 0.68,
+        docs/generalisation.md).
+        ``query`` is what the forward search searched (the active part), ``whole`` the query as
+        given, in which the clips' active parts are searched. A query shorter than the clips'
+        active parts (``max_query_seconds``) cannot hold one of them whole: the reverse weight
+        shrinks in proportion."""
+        r = self._two_way_weight()
+        seconds = float(self.params.get("max_query_seconds") or 0.0)
+        if seconds > 0:
+            r *= min(1.0, whole.data.frame_count / (seconds * whole.data.fps))
+        if r <= 0 or not matches:
+            return matches if top is None else matches[:top]
+        p = self.prepared(prepared, joints)
+        state = p.state.two_way if p.state is not None else None
+        if state is None:  # two clips or fewer: nothing to standardise against
+            return matches if top is None else matches[:top]
+        entries = p.entries
+        idx, w = self._joints(self._names(entries[0]), joints)
+        q_side = self.cost_side(self.features(query.data), self.query_indices(query.data, idx), w)
+        rw = self.row_weights(query.data, idx, w)
+        mu_q, sd_q = state.query_spread(self, q_side, rw, query.clip, entries)
+        at = {e.clip: k for k, e in enumerate(entries)}
+        w_side = q_side if whole is query else self.cost_side(
+            self.features(whole.data), self.query_indices(whole.data, idx), w)
+        back = state.reverse(self, [at[m.clip] for m in matches], w_side)
+        out = []
+        for m, b in zip(matches, back):
+            s = (1 - r) * (m.score - mu_q) / sd_q + r * b
+            out.append(replace(m, score=float(s)))  # the decision stays the forward cost's
+        out.sort(key=lambda m: m.score)
+        return out if top is None else out[:top]
 
     def _names(self, entry):
         names = entry.features.get("joint_names")
@@ -126,6 +197,8 @@ class DTWTechnique(Technique):
         return len(next(iter(v for k, v in entry.features.items() if k != "joint_names")))
 
     def search(self, query, prepared, top=10, joints=None):
+        joints = self.measured_joints(query.data, joints)
+        whole = query
         query = self.active_part(query)
         if self.params["mode"] == "whole" or self.params["band"] is not None or top is None:
             entries = entries_of(prepared)
@@ -133,7 +206,11 @@ class DTWTechnique(Technique):
                 return []
             if self.params["mode"] == "whole":
                 return self._search_whole(query, entries, top, joints)
-            return self._search_plain(query, entries, top, joints)
+            return self._search_plain(query, prepared, top, joints, whole)
+        return self._two_way(query, whole, self._search_fast(query, prepared, self._candidates(top), joints),
+                             prepared, joints, top)
+
+    def _search_fast(self, query, prepared, top, joints):
         p = self.prepared(prepared, joints)
         entries, blocks = p.entries, p.state
         if not entries:
@@ -178,9 +255,14 @@ class DTWTechnique(Technique):
         cost, path = dtw(C, subsequence=True, band=self.params["band"])
         return cost, path
 
-    def _search_plain(self, query, entries, top, joints):
-        """Float64 local costs and DP clip by clip (the reference for the fast path; also the
-        path for a band and for ranking every clip)."""
+    def _search_plain(self, query, prepared, top, joints, whole=None):
+        """Float64 local costs and DP clip by clip, then the two-way rescoring of the same forward
+        candidates as the fast path's (the reference for the fast path; also the path for a band
+        and for ranking every clip). ``whole``: the query before its active part was cut."""
+        found = self._forward_plain(query, prepared, self._candidates(top), joints)
+        return self._two_way(query, whole or query, found, prepared, joints, top)
+
+    def _forward_plain(self, query, entries, top, joints):
         entries = entries_of(entries)
         if not entries:
             return []
@@ -239,15 +321,3 @@ class DTWTechnique(Technique):
                              *frame_range(e, path[0][1], path[-1][1]), e.path))
         out.sort(key=lambda m: m.score)
         return out[:top] if top is not None else out
-
-
-def most_active_window(positions, n):
-    """First row of the ``n``-row window with the largest summed joint speed (mean over joints
-    of the distance each joint moves from one row to the next; the first such window on ties)."""
-    p = np.asarray(positions, np.float64)
-    if len(p) <= n:
-        return 0
-    speed = np.linalg.norm(np.diff(p, axis=0), axis=2).mean(axis=1)  # row t -> t + 1
-    c = np.concatenate([[0.0], np.cumsum(speed)])
-    sums = c[n - 1:] - c[: len(c) - n + 1]  # steps inside rows a .. a + n - 1
-    return int(np.argmax(sums))

@@ -77,7 +77,8 @@ class Tables:
         show = None if self.progress is None else (lambda d, n: self.progress(label, set_name, d, n))
         # a query-only parameter at its off value is left out, so tables made before it existed
         # stay valid
-        search = {k: str(v) for k, v in tech.params.items() if not (k == "max_query_seconds" and not v)}
+        search = {k: str(v) for k, v in tech.params.items()
+                  if not (k in ("max_query_seconds", "two_way") and not v)}
         return cached_table(self.cache_dir, f"{label}-{set_name}", tech.cache_key() | {"_class": name,
                             "_search": search}, entries, segs,
                             lambda: rank_table(tech, entries, segs, self.query_data, label, show))

@@ -370,6 +370,16 @@ def _stored(techniques, fps):
     return out
 
 
+def _entries_signature(entries):
+    """What makes two entries lists the same library for :meth:`LibraryIndex.prepare` (clip ids,
+    files and the digests of their content, in order), or None when an entry has no digest (then
+    only the same list object is)."""
+    entries = list(entries)
+    if any(not getattr(e, "content", "") for e in entries):
+        return None
+    return tuple((e.clip, e.path, e.content, len(e.frame_map)) for e in entries)
+
+
 def _joined(names, lists):
     """Entries of the clips every member list has, features ``{member name: features}``."""
     by_clip = [{e.clip: e for e in entries} for entries in lists]
@@ -377,7 +387,7 @@ def _joined(names, lists):
     for e in lists[0]:
         if all(e.clip in d for d in by_clip):
             feats = {n: d[e.clip].features for n, d in zip(names, by_clip)}
-            out.append(Entry(e.clip, e.path, feats, e.frame_map, e.frames, e.description, e.classes))
+            out.append(Entry(e.clip, e.path, feats, e.frame_map, e.frames, e.description, e.classes, e.content))
     return out
 
 
@@ -659,7 +669,8 @@ class LibraryIndex:
                     continue
                 label = self.labels.get(clip) or self.labels.get(clip.rsplit("/", 1)[-1])
                 entries.append(Entry(clip, row.path, feats, frame_map, row.frames,
-                                     label.description if label else "", label.classes if label else ()))
+                                     label.description if label else "", label.classes if label else (),
+                                     row.content))
             if not bad or attempt:
                 return entries
             for clip in bad:
@@ -734,12 +745,14 @@ class LibraryIndex:
         """``technique.prepare`` of ``entries`` with this library's motion source, kept while the
         same entries list is searched with the same technique settings and joints."""
         key = technique.prepare_key(joints)
+        same = _entries_signature(entries)
         hit = self._prepared.get(key)
-        if hit is not None and hit[0] is entries:
+        if hit is not None and (hit[0] is entries or (same is not None and hit[2] == same)):
             return hit[1]
         prepared = technique.prepare(entries, joints, motion=self.motion)
-        self._prepared = {k: v for k, v in self._prepared.items() if v[0] is entries}
-        self._prepared[key] = (entries, prepared)
+        self._prepared = {k: v for k, v in self._prepared.items()
+                          if v[0] is entries or (same is not None and v[2] == same)}
+        self._prepared[key] = (entries, prepared, same)
         return prepared
 
     def search(self, query, technique, top=10, joints=None, update=True, workers=None, entries=None):

@@ -1,0 +1,178 @@
+"""Two-way scores: a clip matches a query when the query is found in the clip *and* the clip's own
+action is found in the query.
+
+The forward search (the query's best occurrence in a clip) alone ranks a long clip that contains
+a few steps of walking beside clips that are all walking, and a clip of the query's subject doing
+something else after the same standing start beside clips of the action. The reverse direction
+searches each candidate clip's most active part (``max_query_seconds``, else its whole length) in
+the query: a clip whose action is not in the query gets a high reverse cost.
+
+The two costs are on different scales for every query and every clip (a query or a clip that
+moves much costs more against anything), so each is standardised against one shared reference set
+before they are mixed: ``REFERENCE_CLIPS`` library clips chosen by a hash of their ids (so the set
+does not depend on the order of the library) and cut to their middle ``REFERENCE_SECONDS``:
+
+    score = (1 - r) * (forward - mu_q) / sd_q + r * (reverse - mu_c) / sd_c
+
+with mu_q, sd_q the query's forward costs over the reference pieces and mu_c, sd_c the clip's
+reverse (its active part) costs over the same pieces, computed once per library in
+:meth:`DTWTechnique.prepare` (``r`` is the ``two_way`` parameter; 0 is the one-way search).
+The score is lower-is-better, in standard deviations; matched frames stay the forward match's.
+"""
+
+import hashlib
+
+import numpy as np
+
+from ._kernels import _row, most_active_window, motion_weights
+
+REFERENCE_CLIPS = 16
+REFERENCE_SECONDS = 8.0
+MIN_SPREAD = 1e-6
+
+
+def slice_features(features, rows):
+    """A feature dict cut to ``rows`` (``joint_names`` kept)."""
+    return {k: (v if k == "joint_names" else v[rows]) for k, v in features.items()}
+
+
+def active_rows(tech, features, idx, w, fps):
+    """Rows of a clip's most active window (``max_query_seconds``, the whole clip when 0 or
+    shorter): the part of the clip that is searched in the query."""
+    n = len(tech.feature_points(features, idx))
+    seconds = float(tech.params.get("max_query_seconds") or 0.0)
+    m = int(round(seconds * fps))
+    if seconds <= 0 or n <= m:
+        return np.arange(n)
+    a = most_active_window(tech.feature_points(features, idx), m)
+    return np.arange(a, a + m)
+
+
+def middle_rows(n, fps, seconds=REFERENCE_SECONDS):
+    m = min(n, max(1, int(round(seconds * fps))))
+    a = (n - m) // 2
+    return np.arange(a, a + m)
+
+
+def reference_order(clips):
+    """Indices of ``clips`` ordered by a hash of the clip id (order-free, stable across runs)."""
+    return sorted(range(len(clips)), key=lambda k: hashlib.sha1(clips[k].encode()).hexdigest())
+
+
+PAD = 1e30   # local cost of the padding cells of a batch (finite: no inf - inf in the row method)
+
+
+def best_costs(matrices):
+    """Subsequence DTW cost divided by the row count of every local cost matrix in ``matrices``
+    (the search's normalised score), computed in one row loop over the padded batch.
+
+    Padding columns come after a matrix's own columns, so the row method's running minimum never
+    reaches back into them; padding rows come after its last row, where its cost is read."""
+    if not matrices:
+        return np.zeros(0)
+    rows = np.array([c.shape[0] for c in matrices])
+    cols = np.array([c.shape[1] for c in matrices])
+    k, n, m = len(matrices), int(rows.max()), int(cols.max())
+    C = np.full((k, n, m), PAD)
+    for b, c in enumerate(matrices):
+        C[b, : c.shape[0], : c.shape[1]] = c
+    valid = np.arange(m)[None, :] < cols[:, None]
+    out = np.empty(k)
+    D = C[:, 0].copy()
+    for i in range(n):
+        if i:
+            D = _row(D, C[:, i])
+        done = rows == i + 1
+        if done.any():
+            out[done] = np.where(valid[done], D[done], np.inf).min(axis=1)
+    return out / rows
+
+
+def _split(C, sizes, axis):
+    edges = np.cumsum([0] + list(sizes))
+    return [np.take(C, np.arange(a, b), axis=axis) for a, b in zip(edges[:-1], edges[1:])]
+
+
+def _concat(pieces):
+    keys = [k for k in pieces[0] if k != "joint_names"]
+    out = {k: np.concatenate([p[k] for p in pieces]) for k in keys}
+    out["joint_names"] = pieces[0]["joint_names"]
+    return out
+
+
+def _weighted(C, rw):
+    return C if rw is None else C * rw[:, None]
+
+
+def row_weights_of(tech, features, idx, w, fps):
+    if tech.params.get("weighting", "none") == "none":
+        return None
+    n = len(tech.feature_points(features, idx))
+    return motion_weights(lambda a, b: tech.feature_frame_costs(features, idx, w, a, b), n, fps)
+
+
+def _spread(costs):
+    c = np.asarray(costs, np.float64)
+    if len(c) == 0:
+        return 0.0, 1.0
+    return float(c.mean()), max(float(c.std()), MIN_SPREAD, 1e-3 * abs(float(c.mean())))
+
+
+CHUNK_CELLS = 4_000_000   # local costs per batch of best_costs (32 MB of float64)
+
+
+def _batched(matrices_of, count):
+    """best_costs over the matrices ``matrices_of(k)`` for k < count, batched by size."""
+    out, batch, cells = [], [], 0
+    for k in range(count):
+        mats = matrices_of(k)
+        batch.append(len(mats))
+        out.extend(mats)
+        cells += sum(m.size for m in mats)
+        if cells >= CHUNK_CELLS or k == count - 1:
+            costs = best_costs(out)
+            yield from np.split(costs, np.cumsum(batch)[:-1])
+            out, batch, cells = [], [], 0
+
+
+class TwoWayState:
+    """The reference pieces and every library clip's reverse statistics (``mu``, ``sd``), and
+    each clip's active part with its motion weights."""
+
+    def __init__(self, tech, entries, idx, w, fps):
+        clips = [e.clip for e in entries]
+        self.order = reference_order(clips)[:REFERENCE_CLIPS]
+        pieces = [slice_features(entries[k].features,
+                                 middle_rows(len(tech.feature_points(entries[k].features, idx)), fps))
+                  for k in self.order]
+        self.sizes = [len(tech.feature_points(p, idx)) for p in pieces]
+        self.reference = tech.cost_side(_concat(pieces), idx, w)
+        self.active = []
+        for e in entries:
+            part = slice_features(e.features, active_rows(tech, e.features, idx, w, fps))
+            self.active.append((tech.cost_side(part, idx, w), row_weights_of(tech, part, idx, w, fps)))
+        self.mu = np.zeros(len(entries))
+        self.sd = np.ones(len(entries))
+        order = np.array(self.order)
+        for k, costs in enumerate(_batched(lambda k: self._in_pieces(tech, *self.active[k]), len(entries))):
+            self.mu[k], self.sd[k] = _spread(costs[order != k])
+
+    def _in_pieces(self, tech, side, rw):
+        C = _weighted(tech.side_cost(side, self.reference), rw)
+        edges = np.cumsum([0] + self.sizes)
+        return [C[:, a:b] for a, b in zip(edges[:-1], edges[1:])]
+
+    def query_spread(self, tech, q_side, rw, own_clip=None, entries=None):
+        """(mu_q, sd_q): the query's forward costs over the reference pieces (its own clip's piece
+        left out)."""
+        costs = best_costs(self._in_pieces(tech, q_side, rw))
+        keep = np.array([entries is None or entries[k].clip != own_clip for k in self.order])
+        return _spread(costs[keep])
+
+    def reverse(self, tech, ks, q_side):
+        """Clips ``ks``' active parts searched in the query, standardised by each clip's statistics."""
+        ks = np.array(list(ks), int)
+        if not len(ks):
+            return np.zeros(0)
+        mats = [_weighted(tech.side_cost(self.active[k][0], q_side), self.active[k][1]) for k in ks]
+        return (best_costs(mats) - self.mu[ks]) / self.sd[ks]

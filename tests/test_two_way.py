@@ -1,0 +1,177 @@
+"""Two-way scores (indexers/dtw/two_way.py) against a reference written out from the formula in
+float64 with the textbook recurrence, on real clips; the batched kernel against the textbook DTW;
+the fast path against the complete ranking; ``two_way=0`` is the one-way search."""
+
+import hashlib
+
+import numpy as np
+import pytest
+
+from motion_index.indexers import Query, technique
+from motion_index.indexers.dtw import two_way as TW
+from motion_index.indexers.dtw import local_costs as lc
+from motion_index.indexers.dtw.dtw_3d import cloud_distance_f64
+from motion_index.indexers.dtw.technique import most_active_window
+from motion_index.indexers.dtw._kernels import accumulate, motion_weights
+from motion_index.indexers.entries import entries_from_paths
+from motion_index.indexers.motion_data import motion_data
+from motion_index.io_amc.clip import load_clip
+
+LIBRARY = ["35_01", "16_15", "05_04", "09_06", "60_01", "131_07", "07_01"]
+
+
+def textbook_cost(C):
+    """Open-begin, open-end DTW by the textbook double loop, divided by the row count."""
+    C = np.asarray(C, np.float64)
+    n, m = C.shape
+    acc = np.full((n, m), np.inf)
+    for i in range(n):
+        for j in range(m):
+            if i == 0:
+                acc[i, j] = C[i, j]
+                continue
+            best = acc[i - 1, j]
+            if j > 0:
+                best = min(best, acc[i - 1, j - 1], acc[i, j - 1])
+            acc[i, j] = C[i, j] + best
+    return acc[-1].min() / n
+
+
+def test_batched_costs_equal_the_textbook_recurrence():
+    rng = np.random.default_rng(3)
+    mats = [rng.random((rng.integers(1, 30), rng.integers(1, 40))) for _ in range(25)]
+    got = TW.best_costs(mats)
+    assert got == pytest.approx([textbook_cost(C) for C in mats], rel=1e-12)
+    assert len(TW.best_costs([])) == 0
+
+
+@pytest.fixture(scope="module")
+def library(amc_path):
+    tech = technique("dtw_3d", two_way=0.5)
+    entries = entries_from_paths(tech, [amc_path(n) for n in LIBRARY])
+    return tech, entries
+
+
+def reference(tech, entries, qd, r):
+    """Two-way scores by the formula of two_way.py, each cost from float64 point clouds and the
+    textbook recurrence."""
+    fps = qd.fps
+    names = [str(s) for s in entries[0].features["joint_names"]]
+    idx = [names.index(j) for j in tech.default_joints]
+    w = np.full(len(idx), 1.0 / len(idx))
+    seconds = tech.params["max_query_seconds"]
+
+    def clouds(pos, cols):
+        return lc.window_clouds(np.asarray(pos, np.float64)[:, cols], 0, 1)
+
+    def weights(c):
+        return motion_weights(lambda a, b: lc.cloud_pair_distance(c[a], c[b], w), len(c), fps)
+
+    def cost(a, b, rw):  # the row method, itself checked against the textbook in test_dtw
+        C = cloud_distance_f64(a, b, w) * rw[:, None]
+        return accumulate(C, True)[-1].min() / len(C)
+
+    def active(pos):
+        m = int(round(seconds * fps))
+        if len(pos) <= m:
+            return pos
+        a = most_active_window(pos, m)
+        return pos[a:a + m]
+
+    order = sorted(range(len(entries)), key=lambda k: hashlib.sha1(entries[k].clip.encode()).hexdigest())[:16]
+    pieces = []
+    for k in order:
+        pos = entries[k].features["positions"][:, idx]
+        m = min(len(pos), int(round(8.0 * fps)))
+        a = (len(pos) - m) // 2
+        pieces.append(clouds(pos[a:a + m], slice(None)))
+    parts = [clouds(active(e.features["positions"][:, idx]), slice(None)) for e in entries]
+    stats = []
+    for k, part in enumerate(parts):
+        c = np.array([cost(part, p, weights(part)) for j, p in zip(order, pieces) if j != k])
+        stats.append((c.mean(), c.std()))
+    qpos = tech.features(qd)["positions"]
+    qcols = [list(qd.joint_names).index(j) for j in tech.default_joints]
+    q = clouds(active(qpos[:, qcols]), slice(None))
+    whole = clouds(qpos[:, qcols], slice(None))
+    r = r * min(1.0, len(qpos) / (seconds * fps))
+    fwd_ref = np.array([cost(q, p, weights(q)) for p in pieces])
+    mu_q, sd_q = fwd_ref.mean(), fwd_ref.std()
+    out = {}
+    for k, e in enumerate(entries):
+        forward = cost(q, clouds(e.features["positions"][:, idx], slice(None)), weights(q))
+        back = cost(parts[k], whole, weights(parts[k]))
+        out[e.clip] = (1 - r) * (forward - mu_q) / sd_q + r * (back - stats[k][0]) / stats[k][1]
+    return out
+
+
+@pytest.mark.parametrize("clip,start,end", [("35_02", 1, 200),      # short: the reverse weight shrinks
+                                            ("60_02", 1, 1500)])    # longer than its active part
+def test_two_way_scores_follow_the_formula(library, amc_path, clip, start, end):
+    tech, entries = library
+    qd = motion_data(load_clip(amc_path(clip)), 30, start, end)      # not in the library
+    got = tech.search(Query(qd), entries, top=None)
+    want = reference(tech, entries, qd, 0.5)
+    assert sorted(m.clip for m in got) == sorted(LIBRARY)
+    for m in got:  # float32 local costs in the search, float64 here
+        assert m.score == pytest.approx(want[m.clip], abs=2e-3)
+    assert [m.clip for m in got] == sorted(want, key=want.get)
+    assert [m.score for m in got] == sorted(m.score for m in got)
+
+
+def test_fast_path_equals_the_complete_ranking(library, amc_path):
+    tech, entries = library
+    prepared = tech.prepare(entries)
+    for clip, a, b in (("35_02", 1, 200), ("60_02", 300, 540), ("07_01", 1, 316)):
+        q = Query(motion_data(load_clip(amc_path(clip)), 30, a, b), clip=clip)
+        full = tech.search(q, prepared, top=None)
+        for top in (1, 3, len(entries)):
+            got = tech.search(q, prepared, top=top)
+            assert [m.clip for m in got] == [m.clip for m in full[:top]]
+            assert [m.score for m in got] == pytest.approx([m.score for m in full[:top]], rel=1e-9)
+            assert [(m.start, m.end) for m in got] == [(m.start, m.end) for m in full[:top]]
+
+
+def test_zero_weight_is_the_one_way_search(library, amc_path):
+    _, entries = library
+    qd = motion_data(load_clip(amc_path("35_02")), 30, 1, 200)
+    one = technique("dtw_3d", two_way=0.0)
+    got = one.search(Query(qd), entries, top=None)
+    plain = one._forward_plain(Query(qd), entries, None, None)
+    assert [(m.clip, m.score) for m in got] == [(m.clip, m.score) for m in plain]
+
+
+def test_the_query_clip_piece_is_left_out_of_its_spread(library, amc_path):
+    """A library clip searched as a query would find itself among the reference pieces at cost
+    ~0; its spread is measured on the other pieces only."""
+    tech, entries = library
+    state = tech.prepare(entries).state.two_way
+    k = next(i for i, e in enumerate(entries) if e.clip == "07_01")
+    assert k in state.order
+    qd = motion_data(load_clip(amc_path("07_01")), 30)
+    idx, w = tech._joints(tech._names(entries[0]), None)
+    q = tech.active_part(Query(qd, clip="07_01"))
+    side = tech.cost_side(tech.features(q.data), tech.query_indices(q.data, idx), w)
+    rw = tech.row_weights(q.data, idx, w)
+    with_own = state.query_spread(tech, side, rw)
+    without = state.query_spread(tech, side, rw, "07_01", entries)
+    assert without[0] > with_own[0]
+
+
+def test_two_way_needs_a_weight_between_0_and_1():
+    from motion_index.io_amc.errors import ParameterError
+    for bad in (-0.1, 1.5):
+        with pytest.raises(ParameterError, match="two_way"):
+            technique("dtw_3d", two_way=bad)
+
+
+def test_two_way_scores_do_not_depend_on_where_the_actor_stands_or_faces(library, amc_path):
+    tech, entries = library
+    qd = motion_data(load_clip(amc_path("60_02")), 30, 300, 700)
+    before = tech.search(Query(qd), entries, top=None)
+    a = 1.0
+    R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+    qd.positions = qd.positions @ R.T + np.array([3.0, -2.0, 0.0])
+    after = tech.search(Query(qd), entries, top=None)
+    assert [m.clip for m in after] == [m.clip for m in before]
+    assert [m.score for m in after] == pytest.approx([m.score for m in before], abs=1e-6)

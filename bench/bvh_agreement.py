@@ -1,6 +1,7 @@
 """How the canonical joints of ../shared/cmu/bvh agree with the AMC clips they were converted from.
 
     python bench/bvh_agreement.py [--data ../shared/cmu]
+    python bench/bvh_agreement.py --proportions      # dtw_3d's clouds under each proportions option
 
 Per BVH file with an AMC twin: the unit found, whether the T-pose frame was left out, the body-size
 scale that best maps its root-relative joint positions onto the AMC's, the mean joint position error
@@ -9,6 +10,11 @@ is removed (meters, no scaling: both are in meters), the ratio of root path leng
 (thigh, shin, spine, upper arm, forearm) and the median angle between world rotations (femur, tibia,
 humerus, radius) and dof rotations (all joints but root and hands). Frames 1-10 after the T-pose are
 left out (the NN_TT files blend out of their T-pose over the first frames).
+
+``--proportions``: per file, the mean distance (meters) between the BVH's and the AMC's dtw_3d
+point clouds (its 18 joints, aligned about the vertical and on the ground) frame by frame, under
+each of dtw_3d's ``proportions`` options, and the mean over the files (03_xx, whose converted root
+sits 0.48 m lower than the AMC's, reported but left out of the mean).
 """
 
 import argparse
@@ -59,10 +65,39 @@ def compare(bvh_path, amc_path):
     return cm, s, err, root_dev, walk_b / walk if walk > 0 else float("nan"), angles, rot, loc
 
 
+def proportions_table(data):
+    from motion_index.indexers.dtw.dtw_3d import CLOUD_JOINTS, PROPORTIONS, cloud_distance_f64
+    from motion_index.indexers.library.index import load_bvh_data
+    names = list(PROPORTIONS)
+    print("file", *names, sep="\t")
+    sums = {n: [] for n in names}
+    for path in sorted(glob.glob(os.path.join(data, "bvh", "*.bvh"))):
+        clip = os.path.basename(path)[:5]
+        amc = os.path.join(data, "asfamc", clip[:2], clip + ".amc")
+        if not os.path.isfile(amc) or not os.path.basename(path)[5:].startswith("."):
+            continue
+        b = load_bvh_data(path, 30)[1]
+        a = motion_data(load_clip(amc), 30)
+        n = min(b.frame_count, a.frame_count)
+        ib, ia = ([d.joint_names.index(j) for j in CLOUD_JOINTS] for d in (b, a))
+        w = np.full(len(CLOUD_JOINTS), 1.0 / len(CLOUD_JOINTS))
+        row = []
+        for name in names:
+            d = np.diag(cloud_distance_f64(PROPORTIONS[name](b)[:n, ib], PROPORTIONS[name](a)[:n, ia], w)).mean()
+            row.append(d)
+            if not clip.startswith("03"):
+                sums[name].append(d)
+        print(os.path.basename(path), *[f"{d:.4f}" for d in row], sep="\t")
+    print("mean (no 03)", *[f"{np.mean(sums[n]):.4f}" for n in names], sep="\t")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--data", default="../shared/cmu")
+    ap.add_argument("--proportions", action="store_true", help="dtw_3d's clouds under each proportions option")
     args = ap.parse_args(argv)
+    if args.proportions:
+        return proportions_table(args.data)
     print("file", "unit", "tpose", "scale", "pos_err_m", "root_dev_m", "root_path", *[f"{a}-{b}" for a, b in BONES],
           "world_rot_deg", "dof_rot_deg", sep="\t")
     for path in sorted(glob.glob(os.path.join(args.data, "bvh", "*.bvh"))):

@@ -3,8 +3,10 @@
     python bench/bvh_twins.py [--library ../shared/cmu/asfamc] [--bvh ../shared/cmu/bvh] [--cache DIR]
                               [--techniques pca_svd,ppca | "dtw_3d;dtw_3d/two_way=0"] [--joints legs]
 
-The library is the AMC folder; each ``NN_TT.bvh`` (and ``16_15_*.bvh``) is searched as a query path
-(whole clip) and the rank of clip ``NN_TT`` is printed, then the count ranked first per technique.
+The library is the AMC folder, or a mixed folder of AMC and BVH clips; each ``NN_TT.bvh`` (and
+``16_15_*.bvh``) is searched as a query path (whole clip) and the rank of the AMC clip ``NN_TT``
+among the other clips (the query's own BVH clip left out) is printed, then the count ranked first
+per technique.
 """
 
 import argparse
@@ -38,15 +40,20 @@ def main(argv=None):
     techniques = args.techniques.split(";") if ";" in args.techniques else args.techniques.split(",")
     firsts = {t: 0 for t in techniques}
     print("query", *techniques, sep="\t")
+    clips_now = index.clips()
     for path in files:
-        twin = os.path.basename(path)[:5]
-        if twin not in index.clips():
+        stem = os.path.basename(path)[:5]
+        # the AMC twin: the clip of that stem read from an .amc (qualified in a mixed library)
+        twins = [c for c, f in clips_now.items() if c.rsplit("/", 1)[-1] == stem and f.path.lower().endswith(".amc")]
+        if len(twins) != 1:
             continue
+        twin = twins[0]
+        own = {c for c, f in clips_now.items() if os.path.realpath(f.path) == os.path.realpath(path)}
         ranks = []
         for name in techniques:
             tech = technique(*parse_label(name)[:1], **parse_label(name)[1])
             matches = index.search(path, tech, top=None, joints=args.joints, workers=args.workers)
-            clips = [m.clip for m in matches]
+            clips = [m.clip for m in matches if m.clip not in own]  # a mixed library holds the query
             r = clips.index(twin) + 1 if twin in clips else None
             firsts[name] += r == 1
             ranks.append(str(r))

@@ -5,7 +5,10 @@ panel's operator runs it (entries loaded once, as the panel keeps them).
     nice .venv/bin/python bench/find_similar.py                       # dtw_3d (the panel default)
     nice .venv/bin/python bench/find_similar.py --technique fusion
 
-Prints the median, 90th percentile and maximum seconds, and the slowest clips with their length.
+Prints the median, 90th percentile and maximum seconds, and the slowest clips with their length,
+for two passes over the clips: in the first, each search also measures the reference statistics of
+the candidates it meets for the first time (dtw_3d's two-way scores; the panel keeps them for the
+session), in the second every clip has them.
 """
 
 import argparse
@@ -31,19 +34,20 @@ def main(argv=None):
     tech = technique(args.technique)
     index.update([tech])
     entries = index.entries(tech, update=False)
-    rows = []
-    for clip in sorted(index.clips()):
-        q = index.query(clip)
-        t0 = time.perf_counter()
-        got = index.search(q, tech, top=args.top + 1, entries=entries)
-        rows.append((time.perf_counter() - t0, clip, q.data.frame_count, len(got)))
-    secs = sorted(r[0] for r in rows)
-    p90 = secs[int(0.9 * (len(secs) - 1))]
-    print(f"{args.technique}: {len(rows)} whole-clip queries over {len(entries)} clips, top {args.top}: "
-          f"median {statistics.median(secs):.3f} s, 90th percentile {p90:.3f} s, max {secs[-1]:.3f} s; "
-          f"{sum(1 for s in secs if s < 1.0)} under 1 s")
-    for s, clip, n, _ in sorted(rows, reverse=True)[:5]:
-        print(f"  {clip:8s} {n:5d} rows at 30 frames/s  {s:.3f} s")
+    for run in ("first pass", "second pass"):
+        rows = []
+        for clip in sorted(index.clips()):
+            q = index.query(clip)
+            t0 = time.perf_counter()
+            got = index.search(q, tech, top=args.top + 1, entries=entries)
+            rows.append((time.perf_counter() - t0, clip, q.data.frame_count, len(got)))
+        secs = sorted(r[0] for r in rows)
+        p90 = secs[int(0.9 * (len(secs) - 1))]
+        print(f"{args.technique}, {run}: {len(rows)} whole-clip queries over {len(entries)} clips, top {args.top}: "
+              f"median {statistics.median(secs):.3f} s, 90th percentile {p90:.3f} s, max {secs[-1]:.3f} s; "
+              f"{sum(1 for s in secs if s < 1.0)} under 1 s")
+        for s, clip, n, _ in sorted(rows, reverse=True)[:3]:
+            print(f"  {clip:8s} {n:5d} rows at 30 frames/s  {s:.3f} s")
     return 0
 
 

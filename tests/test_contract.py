@@ -87,3 +87,21 @@ def test_technique_contract(library, name):
     # no per-library or per-search state on the technique
     assert vars(tech).keys() == state.keys()
     assert all(vars(tech)[k] is v for k, v in state.items())
+
+
+def test_a_library_read_again_reuses_its_prepared_view(library):
+    """The panel reads the entries again for every search: the same clips with the same content
+    digests get the Prepared made before (dtw_3d's reference statistics are kept with it); other
+    clips or other content get a new one."""
+    index, _ = library
+    tech = technique("dtw_3d")
+    first = index.entries(tech, workers=1)
+    again = index.entries(tech, update=False)
+    assert len(again) == len(LIBRARY_CLIPS) and first is not again and all(e.content for e in again)
+    p = index.prepare(tech, first)
+    assert index.prepare(tech, again) is p
+    fewer = again[:-1]
+    assert index.prepare(tech, fewer) is not p
+    changed = [type(e)(**{**vars(e), "content": e.content + "x"}) if i == 0 else e for i, e in enumerate(again)]
+    assert index.prepare(tech, changed) is not index.prepare(tech, fewer)
+    assert index.prepare(tech, changed).entries[0].content.endswith("x")

@@ -40,8 +40,9 @@ def textbook_cost(C):
 def test_batched_costs_equal_the_textbook_recurrence():
     rng = np.random.default_rng(3)
     mats = [rng.random((rng.integers(1, 30), rng.integers(1, 40))) for _ in range(25)]
-    got = TW.best_costs(mats)
-    assert got == pytest.approx([textbook_cost(C) for C in mats], rel=1e-12)
+    want = [textbook_cost(C) for C in mats]
+    assert TW.best_costs(mats, np.float64) == pytest.approx(want, rel=1e-12)
+    assert TW.best_costs(mats) == pytest.approx(want, rel=1e-5)      # float32, the default
     assert len(TW.best_costs([])) == 0
 
 
@@ -154,7 +155,7 @@ def test_the_query_clip_piece_is_left_out_of_its_spread(library, amc_path):
     side = tech.cost_side(tech.features(q.data), tech.query_indices(q.data, idx), w)
     rw = tech.row_weights(q.data, idx, w)
     with_own = state.query_spread(tech, side, rw)
-    without = state.query_spread(tech, side, rw, "07_01", entries)
+    without = state.query_spread(tech, side, rw, "07_01")
     assert without[0] > with_own[0]
 
 
@@ -174,4 +175,4 @@ def test_two_way_scores_do_not_depend_on_where_the_actor_stands_or_faces(library
     qd.positions = qd.positions @ R.T + np.array([3.0, -2.0, 0.0])
     after = tech.search(Query(qd), entries, top=None)
     assert [m.clip for m in after] == [m.clip for m in before]
-    assert [m.score for m in after] == pytest.approx([m.score for m in before], abs=1e-6)
+    assert [m.score for m in after] == pytest.approx([m.score for m in before], abs=1e-4)  # float32 products

@@ -13,7 +13,13 @@ def fmt(v):
 
 
 def main(path):
-    r = json.load(open(path))
+    try:
+        with open(path, encoding="utf-8") as f:
+            r = json.load(f)
+        r["queries"], r["techniques"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        print(f"report_table: {path}: not an evaluation report.json ({type(e).__name__}: {e})", file=sys.stderr)
+        return 2
     names = [q["name"] for q in r["queries"]]
     techs = r["techniques"]
     print("| technique | " + " | ".join(names) + " | mean AP |")
@@ -32,7 +38,8 @@ def main(path):
         o = t["overall"]
         print(f"| {name} | {fmt(o['thesis_fp_ratio'])} | {fmt(o['thesis_fn_ratio'])} | {fmt(o['precision'])} | "
               f"{fmt(o['recall'])} | {fmt(o['f1'])} | {o['seconds']:.2f} |")
+    return 0
 
 
 if __name__ == "__main__":
-    main(sys.argv[1] if len(sys.argv) > 1 else "report/report.json")
+    sys.exit(main(sys.argv[1] if len(sys.argv) > 1 else "report/report.json"))

@@ -172,10 +172,10 @@ class DTW3D(DTWTechnique):
         return np.asarray(features["positions"])[:, idx]
 
     def cost_side(self, features, idx, w):
-        """A feature dict's frames as operands for :meth:`side_cost` (both roles), in float64 so
-        that two-way scores keep the exact search's invariance to where the actor stands."""
+        """A feature dict's frames as float32 operands for :meth:`side_cost` (both roles), as the
+        fast search's: clouds are centred first, so where the actor stands costs no precision."""
         cw = lc.cloud_weights(w, self.params["rho"])
-        hor, ver = lc.cloud_operands(self._clouds(features["positions"], idx), cw, Z0, np.float64)
+        hor, ver = lc.cloud_operands(self._clouds(features["positions"], idx), cw, Z0)
         return (hor, ver) + lc.cloud_query_operands(hor, ver)
 
     def side_cost(self, a, b):

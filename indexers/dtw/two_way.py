@@ -62,9 +62,10 @@ def reference_order(clips):
 PAD = 1e30   # local cost of the padding cells of a batch (finite: no inf - inf in the row method)
 
 
-def best_costs(matrices):
+def best_costs(matrices, dtype=np.float32):
     """Subsequence DTW cost divided by the row count of every local cost matrix in ``matrices``
-    (the search's normalised score), computed in one row loop over the padded batch.
+    (the search's normalised score), computed in one row loop over the padded batch, in float32
+    by default (a standardised score needs no more: the error is below 1e-5 of a cost).
 
     Padding columns come after a matrix's own columns, so the row method's running minimum never
     reaches back into them; padding rows come after its last row, where its cost is read."""
@@ -73,7 +74,7 @@ def best_costs(matrices):
     rows = np.array([c.shape[0] for c in matrices])
     cols = np.array([c.shape[1] for c in matrices])
     k, n, m = len(matrices), int(rows.max()), int(cols.max())
-    C = np.full((k, n, m), PAD)
+    C = np.full((k, n, m), PAD, dtype)
     for b, c in enumerate(matrices):
         C[b, : c.shape[0], : c.shape[1]] = c
     valid = np.arange(m)[None, :] < cols[:, None]
@@ -85,7 +86,7 @@ def best_costs(matrices):
         done = rows == i + 1
         if done.any():
             out[done] = np.where(valid[done], D[done], np.inf).min(axis=1)
-    return out / rows
+    return out.astype(np.float64) / rows
 
 
 def _split(C, sizes, axis):
@@ -121,40 +122,54 @@ def _spread(costs):
 CHUNK_CELLS = 4_000_000   # local costs per batch of best_costs (32 MB of float64)
 
 
-def _batched(matrices_of, count):
-    """best_costs over the matrices ``matrices_of(k)`` for k < count, batched by size."""
+def _batched(matrices_of, keys):
+    """best_costs over the matrices ``matrices_of(k)`` for every k of ``keys``, batched by size:
+    one array of costs per key."""
     out, batch, cells = [], [], 0
-    for k in range(count):
+    keys = list(keys)
+    for i, k in enumerate(keys):
         mats = matrices_of(k)
         batch.append(len(mats))
         out.extend(mats)
         cells += sum(m.size for m in mats)
-        if cells >= CHUNK_CELLS or k == count - 1:
+        if cells >= CHUNK_CELLS or i == len(keys) - 1:
             costs = best_costs(out)
             yield from np.split(costs, np.cumsum(batch)[:-1])
             out, batch, cells = [], [], 0
 
 
 class TwoWayState:
-    """The reference pieces and every library clip's reverse statistics (``mu``, ``sd``), and
-    each clip's active part with its motion weights."""
+    """A library's reference pieces, and each clip's reverse statistics (``mu``, ``sd``: its active
+    part's costs over the pieces), computed the first time the clip is a candidate and kept: a
+    search re-ranks a short list, so a session pays for the clips it meets, not for the library.
+    Active parts are cut again when needed (cheap) rather than held for every clip."""
 
     def __init__(self, tech, entries, idx, w, fps):
         clips = [e.clip for e in entries]
+        self.entries, self.idx, self.w, self.fps = entries, idx, w, fps
         self.order = reference_order(clips)[:REFERENCE_CLIPS]
         pieces = [slice_features(entries[k].features,
                                  middle_rows(len(tech.feature_points(entries[k].features, idx)), fps))
                   for k in self.order]
         self.sizes = [len(tech.feature_points(p, idx)) for p in pieces]
         self.reference = tech.cost_side(_concat(pieces), idx, w)
-        self.active = []
-        for e in entries:
-            part = slice_features(e.features, active_rows(tech, e.features, idx, w, fps))
-            self.active.append((tech.cost_side(part, idx, w), row_weights_of(tech, part, idx, w, fps)))
-        self.mu = np.zeros(len(entries))
-        self.sd = np.ones(len(entries))
+        self.mu = np.full(len(entries), np.nan)
+        self.sd = np.full(len(entries), np.nan)
+
+    def active(self, tech, k):
+        """(operands, motion weights) of clip ``k``'s active part."""
+        e = self.entries[k]
+        part = slice_features(e.features, active_rows(tech, e.features, self.idx, self.w, self.fps))
+        return tech.cost_side(part, self.idx, self.w), row_weights_of(tech, part, self.idx, self.w, self.fps)
+
+    def statistics(self, tech, ks, parts=None):
+        """Fill ``mu`` and ``sd`` of clips ``ks`` that have none yet (``parts``: their active parts
+        when the caller has them)."""
+        parts = parts or {}
+        todo = [k for k in dict.fromkeys(int(k) for k in ks) if np.isnan(self.mu[k])]
         order = np.array(self.order)
-        for k, costs in enumerate(_batched(lambda k: self._in_pieces(tech, *self.active[k]), len(entries))):
+        for k, costs in zip(todo, _batched(lambda k: self._in_pieces(tech, *(parts.get(k) or self.active(tech, k))),
+                                           todo)):
             self.mu[k], self.sd[k] = _spread(costs[order != k])
 
     def _in_pieces(self, tech, side, rw):
@@ -162,11 +177,11 @@ class TwoWayState:
         edges = np.cumsum([0] + self.sizes)
         return [C[:, a:b] for a, b in zip(edges[:-1], edges[1:])]
 
-    def query_spread(self, tech, q_side, rw, own_clip=None, entries=None):
+    def query_spread(self, tech, q_side, rw, own_clip=None):
         """(mu_q, sd_q): the query's forward costs over the reference pieces (its own clip's piece
         left out)."""
         costs = best_costs(self._in_pieces(tech, q_side, rw))
-        keep = np.array([entries is None or entries[k].clip != own_clip for k in self.order])
+        keep = np.array([self.entries[k].clip != own_clip for k in self.order])
         return _spread(costs[keep])
 
     def reverse(self, tech, ks, q_side):
@@ -174,5 +189,7 @@ class TwoWayState:
         ks = np.array(list(ks), int)
         if not len(ks):
             return np.zeros(0)
-        mats = [_weighted(tech.side_cost(self.active[k][0], q_side), self.active[k][1]) for k in ks]
+        parts = {int(k): self.active(tech, k) for k in dict.fromkeys(ks.tolist())}
+        self.statistics(tech, ks, parts)
+        mats = [_weighted(tech.side_cost(parts[int(k)][0], q_side), parts[int(k)][1]) for k in ks]
         return (best_costs(mats) - self.mu[ks]) / self.sd[ks]

@@ -121,6 +121,9 @@ def heldout_rows(data, methods, folds, fusion=True, grid_weights=(0.0, 1.0), fas
     with feedback) and fusion whose members' weights are chosen on folds."""
     rows = [_row(m, data, folds, rule_only(Single(m))) for m in methods]
     rows += [_row(f"{m} (own threshold)", data, folds, fixed(Single(m), Rule("own"))) for m in methods]
+    # the thesis's kind of rule, one global threshold on the technique's score, chosen on folds
+    rows += [_row(f"{m} (absolute threshold chosen on folds)", data, folds, rule_only(Single(m), ("absolute",)))
+             for m in methods]
     families = {}
     for m in methods:
         families.setdefault(m.partition("/")[0], []).append(m)

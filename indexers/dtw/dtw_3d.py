@@ -32,7 +32,7 @@ Defaults for clips and skeletons nobody tuned on (docs/generalisation.md, docs/b
 ``two_way=0.5`` ranks by the forward and the reverse direction together (two_way.py), so a clip
 whose own action is not in the query falls behind. On held-out subjects: mean AP 0.763 and
 cross-subject AP 0.696, against 0.751 and 0.680 with one leg-length factor and one way; a BVH
-query ranks its AMC twin first 18 of 20 times, against 14. ``proportions="size", two_way=0``
+query ranks its AMC twin first 18 of 20 times, against 15 (bench/bvh_twins.py). ``proportions="size", two_way=0``
 is the earlier behaviour; ``floor=True`` measures heights from the clip's floor (for libraries
 from labs or converters with another origin; it costs 0.03 cross-subject AP on the shared clips,
 where a raised platform goes with the climbing labels).
@@ -164,8 +164,8 @@ class DTW3D(DTWTechnique):
 
     def frame_costs(self, qdata, idx, w, a, b):
         """Local costs between the query's own frames a[t] and b[t] (for the motion weights)."""
-        c = self._query_clouds(qdata, idx, False)
-        return lc.cloud_pair_distance(c[a], c[b], lc.cloud_weights(w, self.params["rho"]))
+        return self.feature_frame_costs({"positions": self._query_positions(qdata, False)},
+                                        self.query_indices(qdata, idx), w, a, b)
 
     # the two-way rescoring (two_way.py) compares feature dicts of clips and queries directly
     def feature_points(self, features, idx):
@@ -174,8 +174,7 @@ class DTW3D(DTWTechnique):
     def cost_side(self, features, idx, w):
         """A feature dict's frames as float32 operands for :meth:`side_cost` (both roles), as the
         fast search's: clouds are centred first, so where the actor stands costs no precision."""
-        cw = lc.cloud_weights(w, self.params["rho"])
-        hor, ver = lc.cloud_operands(self._clouds(features["positions"], idx), cw, Z0)
+        hor, ver = self.library_operands(features, idx, w)
         return (hor, ver) + lc.cloud_query_operands(hor, ver)
 
     def side_cost(self, a, b):

@@ -156,8 +156,8 @@ def cloud_pair_distance(ca, cb, w):
     return np.sqrt(np.maximum(d, 0.0))
 
 
-def cloud_operands(clouds, w, z0=0.0, dtype=np.float32):
-    """Per-frame operands of the fast point cloud distance, float32 (or ``dtype``).
+def cloud_operands(clouds, w, z0=0.0):
+    """Per-frame operands of the fast point cloud distance, float32.
 
     Each cloud is first moved so that its weighted ground-plane centroid is at the origin (the
     optimal shift then vanishes and float32 keeps its precision far from the origin). Returns
@@ -172,7 +172,7 @@ def cloud_operands(clouds, w, z0=0.0, dtype=np.float32):
     spread = np.einsum("k,fkd->f", w, c ** 2)
     hor = np.concatenate([c[:, :, 0] * sw, c[:, :, 1] * sw], axis=1)
     ver = np.concatenate([c[:, :, 2] * sw, np.ones((len(c), 1)), spread[:, None]], axis=1)
-    return hor.astype(dtype), ver.astype(dtype)
+    return hor.astype(np.float32), ver.astype(np.float32)
 
 
 def cloud_query_operands(hor, ver):
@@ -183,8 +183,8 @@ def cloud_query_operands(hor, ver):
     x, y = hor[:, :k], hor[:, k:]
     left_h = 2.0 * np.concatenate([np.concatenate([x, y], axis=1), np.concatenate([-y, x], axis=1)], axis=0)
     z, spread = ver[:, :k], ver[:, k + 1]
-    left_v = np.concatenate([-2.0 * z, spread[:, None], np.ones((len(ver), 1), ver.dtype)], axis=1)
-    return left_h.astype(hor.dtype), left_v.astype(ver.dtype)
+    left_v = np.concatenate([-2.0 * z, spread[:, None], np.ones((len(ver), 1), np.float32)], axis=1)
+    return left_h.astype(np.float32), left_v.astype(np.float32)
 
 
 def cloud_distance_from_operands(left_h, left_v, hor, ver, out=None, work=None):

@@ -15,8 +15,9 @@ does not depend on the order of the library) and cut to their middle ``REFERENCE
     score = (1 - r) * (forward - mu_q) / sd_q + r * (reverse - mu_c) / sd_c
 
 with mu_q, sd_q the query's forward costs over the reference pieces and mu_c, sd_c the clip's
-reverse (its active part) costs over the same pieces, computed once per library in
-:meth:`DTWTechnique.prepare` (``r`` is the ``two_way`` parameter; 0 is the one-way search).
+reverse (its active part) costs over the same pieces, computed the first time a search meets the
+clip and kept in the library's prepared state (``r`` is the ``two_way`` parameter; 0 is the
+one-way search).
 The score is lower-is-better, in standard deviations; matched frames stay the forward match's.
 """
 
@@ -87,11 +88,6 @@ def best_costs(matrices, dtype=np.float32):
         if done.any():
             out[done] = np.where(valid[done], D[done], np.inf).min(axis=1)
     return out.astype(np.float64) / rows
-
-
-def _split(C, sizes, axis):
-    edges = np.cumsum([0] + list(sizes))
-    return [np.take(C, np.arange(a, b), axis=axis) for a, b in zip(edges[:-1], edges[1:])]
 
 
 def _concat(pieces):

@@ -46,6 +46,14 @@ def registered():
         motion_index.unregister()
 
 
+@pytest.fixture
+def empty():
+    """An empty factory scene (Blender tests); yields the context."""
+    bpy = pytest.importorskip("bpy")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    return bpy.context
+
+
 @pytest.fixture(scope="session")
 def walk_then_salsa(amc_path):
     """35_01 (walk) followed by frames 1-600 of 60_01 (salsa) at 30 frames/s, and the join row:

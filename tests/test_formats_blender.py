@@ -15,12 +15,6 @@ pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("registered")]
 MM = 1e-3
 
 
-@pytest.fixture
-def empty():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    return bpy.context
-
-
 def heads_match(obj, ref_clip, frames=(1, 40, 117)):
     """Largest distance (m) between the evaluated bone heads and the FK heads of ``ref_clip``."""
     pos = ref_clip.positions()

@@ -18,12 +18,6 @@ pytestmark = [pytest.mark.blender, pytest.mark.usefixtures("registered")]
 MM = 1e-3
 
 
-@pytest.fixture
-def empty():
-    bpy.ops.wm.read_factory_settings(use_empty=True)
-    return bpy.context
-
-
 def evaluated_heads(obj, names, frame):
     """World-space heads of the depsgraph-evaluated pose bones at ``frame``."""
     bpy.context.scene.frame_set(frame)

@@ -228,3 +228,57 @@ def test_query_sets_and_table_files(tmp_path):
     back = load_table(tmp_path / "t.npz")
     assert back.clips == t.clips and back.segments == t.segments
     assert np.array_equal(back.good, t.good) and np.array_equal(back.match, t.match)
+
+
+def with_spreads(d, seed=4):
+    """The toy's tables as negated costs, and a spread per query (the dtw_3d shape)."""
+    rng = np.random.default_rng(seed)
+    spreads = rng.uniform(0.005, 0.5, len(d.segments))
+    tables = {n: ScoreTable(n, t.clips, t.segments, -np.exp(-t.good), t.match) for n, t in d.tables.items()}
+    return F.Labelled(tables, d.classes_of, d.subject_of, {}, spreads={"m1": spreads})
+
+
+def test_the_spread_scaled_rule_by_hand_and_chosen_on_training_subjects_only():
+    d = with_spreads(toy(2))
+    seen = []
+
+    def choose(train):
+        v = train["clips"]
+        # the view's spreads are the training queries' own, in the view's order
+        want = [d.spreads["m1"][[s.qid for s in d.segments].index(s.qid)] for s in v.segments]
+        assert list(v.spread("m1")) == want
+        got = F.scaled_rule("m1")(train)
+        seen.append(got)
+        return got
+
+    folds = F.subject_folds(SUBJECTS, 2)
+    res = F.cross_validate({"clips": d}, folds, choose)
+    for (method, rule), held, h in zip(seen, folds, res):
+        assert isinstance(method, F.Scaled) and method.power in F.SPREAD_POWERS and rule.kind == "absolute"
+        tp = fp = fn = 0
+        for i, s in enumerate(d.segments):
+            if d.subject_of[s.clip] not in held:
+                continue
+            factor = (max(d.spreads["m1"][i], 0.01) / 0.15) ** method.power
+            for c in d.classes_of[s.clip]:
+                for j, o in enumerate(d.clips):
+                    if o == s.clip or not any(c in d.classes_of[x] for x in d.clips if x != s.clip):
+                        continue
+                    hit = -d.tables["m1"].good[i, j] <= -rule.t * factor   # cost <= t x factor
+                    rel = c in d.classes_of[o]
+                    tp, fp, fn = tp + (hit and rel), fp + (hit and not rel), fn + (rel and not hit)
+        assert h.counts["clips"][:3] == (tp, fp, fn)
+    # scaling each query's costs by one factor leaves its ranking, so AP, unchanged
+    plain = F.cross_validate({"clips": d}, folds, F.fixed(F.Single("m1"), F.Rule("own")))
+    flat = lambda r: np.array([np.nan if x is None else x for h in r for u in h.units for x in u[3:]], float)
+    np.testing.assert_allclose(flat(res), flat(plain), rtol=1e-12)
+
+
+def test_power_zero_is_the_absolute_rule():
+    d = with_spreads(toy(3))
+    views = [d]
+    m, rule = F.choose_scaled_rule(views, "m1", powers=(0.0,))
+    assert F.choose_rule(views, F.Single("m1"), ("absolute",)) == rule
+    assert (m.apply(d)[0] == d.good("m1")).all()
+    with pytest.raises(Exception, match="spreads"):
+        F.Scaled("m2", 0.5).apply(d)

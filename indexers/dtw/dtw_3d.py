@@ -36,6 +36,13 @@ query ranks its AMC twin first 18 of 20 times, against 15 (bench/bvh_twins.py). 
 is the earlier behaviour; ``floor=True`` measures heights from the clip's floor (for libraries
 from labs or converters with another origin; it costs 0.03 cross-subject AP on the shared clips,
 where a raised platform goes with the climbing labels).
+
+Match decisions (``match_scale=0.5``): a clip matches when its forward cost is at most the
+threshold times (spread / 0.15 m) ** 0.5, the spread being how much the searched query's pose
+varies (:func:`pose_spread`). A kick's true matches cost more than a walk's, so one threshold in
+meters flags too few of one and too many of the other. Held out (subject folds, the power and the
+threshold chosen on the training subjects): F1 0.740 against 0.680 with one threshold
+(docs/generalisation.md). ``match_scale=0`` is the thesis's one global threshold.
 """
 
 import numpy as np
@@ -47,6 +54,8 @@ from . import local_costs as lc
 from ...io_amc.errors import ParameterError
 from ..proportions import above_floor, body_scale, canonical_positions, limb_positions
 
+SPREAD_REFERENCE = 0.15   # meters: the spread a threshold is given for (near the shared clips' median)
+SPREAD_FLOOR = 0.01       # meters: a motionless query's spread counts as this much
 Z0 = 1.0          # meters subtracted from heights before the float32 products (see cloud_operands)
 
 CLOUD_JOINTS = ["root", "lhipjoint", "lfemur", "ltibia", "lfoot", "rhipjoint", "rfemur", "rtibia", "rfoot",
@@ -62,7 +71,7 @@ class DTW3D(DTWTechnique):
                "subjects among the fast techniques)")
     defaults = {"mode": "subsequence", "band": None, "rho": 0, "window_step": 1, "mirror": False,
                 "proportions": "limbs", "floor": False, "weighting": "motion", "max_query_seconds": 8.0,
-                "two_way": 0.5}
+                "two_way": 0.5, "match_scale": 0.5}
     default_joints = CLOUD_JOINTS
     # Global threshold on the normalised cost (mean RMS distance in meters per query frame), the
     # F1-best over all (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds),
@@ -77,6 +86,11 @@ class DTW3D(DTWTechnique):
     # chosen on folds it gives held-out F1 0.68.
     LIMBS_THRESHOLDS = {("motion", False, 1): 0.1040}
     threshold = LIMBS_THRESHOLDS[("motion", False, 1)]
+    # With ``match_scale`` a (the default 0.5) the threshold is for a query of spread
+    # SPREAD_REFERENCE and scales with (spread / SPREAD_REFERENCE) ** a (:meth:`match_limit`);
+    # F1-best over the same pooled pairs of all 18 subjects (a tuned figure, F1 0.771; chosen on
+    # folds it gives held-out F1 0.764, and 0.740 with a chosen on folds too).
+    SCALED_THRESHOLDS = {("limbs", "motion", False, 1, 0.5): 0.1147}
     # Whole-clip mode: the thesis's regression (section 4.1) fitted on the same pairs
     # (bench/dtw_ap.py dtw_3d --fit-whole), threshold (Y+ + Y-) / 2 as in the thesis.
     whole_coefficients = np.array([116.04494, 38.9434, 9.60839, 0.2427, 44.97548])
@@ -94,6 +108,33 @@ class DTW3D(DTWTechnique):
         self.threshold = self.THRESHOLDS[key]
         if self.params["proportions"] == "limbs" and key in self.LIMBS_THRESHOLDS:
             self.threshold = self.LIMBS_THRESHOLDS[key]
+        a = self.params["match_scale"]
+        if not isinstance(a, (int, float)) or isinstance(a, bool) or not 0.0 <= float(a) <= 2.0:
+            raise ParameterError(f"dtw_3d: match_scale must be a number from 0 (one global threshold) "
+                                 f"to 2, not {a!r}")
+        self.threshold = self.SCALED_THRESHOLDS.get((self.params["proportions"],) + key + (float(a),),
+                                                    self.threshold)
+
+    def match_limit(self, qdata, idx):
+        """The threshold on this query's normalised cost: the global threshold times
+        (spread / SPREAD_REFERENCE) ** match_scale, with the spread (:func:`pose_spread`) of the
+        searched query's cloud joints. A query whose poses vary more (a kick, a cartwheel) has
+        larger costs to its true matches than a walk, so one threshold in meters flags too few of
+        its matches and too many of the walk's (docs/generalisation.md). 0: the thesis's one
+        global threshold."""
+        a = float(self.params["match_scale"])
+        if a == 0.0:
+            return self.threshold
+        spread = pose_spread(self._query_positions(qdata, False)[:, self.query_indices(qdata, idx)])
+        return self.threshold * (max(spread, SPREAD_FLOOR) / SPREAD_REFERENCE) ** a
+
+    def query_spread(self, query, joints=None):
+        """The spread :meth:`match_limit` scales by, of ``query`` as :meth:`search` searches it
+        (its active part, on the joints it has); for the evaluation's fold-chosen rules."""
+        joints = self.measured_joints(query.data, joints)
+        data = self.active_part(query).data
+        idx = self.joint_indices_for(list(data.joint_names), joints)
+        return pose_spread(self._query_positions(data, False)[:, idx])
 
     def features(self, data):
         p = self._positions(data)
@@ -190,6 +231,15 @@ class DTW3D(DTWTechnique):
         cw = lc.cloud_weights(w, self.params["rho"])
         return cloud_distance_f64(self._query_clouds(qdata, idx, mirror),
                                   self._clouds(features["positions"], idx), cw)
+
+
+def pose_spread(points):
+    """How much a motion's pose varies, in meters: the root mean square over frames and joints of
+    each joint's distance from its mean place relative to the first joint (the root, for the
+    cloud joints). ``points``: (frames, joints, 3). Where the actor stands does not count."""
+    p = np.asarray(points, np.float64)
+    rel = p - p[:, :1]
+    return float(np.sqrt(np.mean(np.sum((rel - rel.mean(axis=0)) ** 2, axis=2)))) if len(p) else 0.0
 
 
 PROPORTIONS = {"canonical": canonical_positions, "limbs": limb_positions,

@@ -61,10 +61,11 @@ class DTWTechnique(Technique):
             raise ParameterError(f"{self.name}: weighting must be one of {', '.join(WEIGHTINGS)}, "
                              f"not {self.params['weighting']!r}")
 
-    SEARCH_ONLY = ("max_query_seconds", "two_way")
+    SEARCH_ONLY = ("max_query_seconds", "two_way", "match_scale")
 
     def cache_key(self):
-        """Every parameter but ``max_query_seconds`` and ``two_way``, which only change the search."""
+        """Every parameter but ``max_query_seconds``, ``two_way`` and ``match_scale``, which only
+        change the search."""
         return {k: self.params[k] for k in sorted(self.params) if k not in self.SEARCH_ONLY}
 
     def active_part(self, query):
@@ -81,6 +82,11 @@ class DTWTechnique(Technique):
         seg = data.segment(int(data.frame_map[a]), int(data.frame_map[a + n - 1]))
         return Query(seg, clip=query.clip, start=int(seg.frame_map[0]), end=int(seg.frame_map[-1]),
                      label=query.label)
+
+    def match_limit(self, qdata, idx):
+        """The match threshold on this query's normalised cost (one global value here; dtw_3d
+        scales it by the query's pose spread)."""
+        return self.threshold
 
     def row_weights(self, qdata, idx, w):
         """Per query frame weights of the local costs (subsequence mode): None (all 1) or, with
@@ -244,7 +250,8 @@ class DTWTechnique(Technique):
         scored.sort(key=lambda t: t[0])
         if top is not None:
             scored = scored[:top]
-        return [self._match(entries[k], cost, n, path) for cost, path, k in scored]
+        limit = self.match_limit(query.data, idx)
+        return [self._match(entries[k], cost, n, path, limit) for cost, path, k in scored]
 
     def cell_error(self, blocks, variants):
         """Bound on the float32 error of one local cost (subclasses refine it)."""
@@ -292,17 +299,18 @@ class DTWTechnique(Technique):
         if top is not None:
             order = order[:top]
         res = []
+        limit = self.match_limit(query.data, idx)
         for k in order:
             cost, mi, path = best[k]
             if path is None:
                 cost, path = self._exact(query.data, entries[k], idx, w, mi, rw)
-            res.append(self._match(entries[k], cost, n, path))
+            res.append(self._match(entries[k], cost, n, path, limit))
         return res
 
-    def _match(self, entry, cost, n, path):
+    def _match(self, entry, cost, n, path, limit):
         score = cost / n
         j0, j1 = path[0][1], path[-1][1]
-        return Match(entry.clip, score, bool(score <= self.threshold), *frame_range(entry, j0, j1), entry.path)
+        return Match(entry.clip, score, bool(score <= limit), *frame_range(entry, j0, j1), entry.path)
 
     def _search_whole(self, query, entries, top, joints):
         names = self._names(entries[0])

@@ -34,8 +34,9 @@ class Labelled:
     clips), clip labels ``classes_of`` and ``subject_of``. A view (:meth:`train_view`,
     :meth:`test_view`) is a new object holding copies of only what it may see."""
 
-    def __init__(self, tables, classes_of, subject_of, seeds=None, unit_classes=None):
+    def __init__(self, tables, classes_of, subject_of, seeds=None, unit_classes=None, spreads=None):
         self.tables = tables
+        self.spreads = spreads or {}  # {method name: (queries,) the query's pose spread}
         first = next(iter(tables.values()))
         self.clips = list(first.clips)
         self.segments = list(first.segments)
@@ -54,6 +55,12 @@ class Labelled:
     def good(self, name):
         """(queries, clips) goodness of method table ``name``."""
         return self.tables[name].good
+
+    def spread(self, name):
+        """(queries,) what method ``name``'s match threshold scales by (:class:`Scaled`)."""
+        if name not in self.spreads:
+            raise ParameterError(f"no query spreads for {name}: only dtw_3d's forward cost has them")
+        return self.spreads[name]
 
     def own_match(self, name):
         return self.tables[name].match
@@ -107,7 +114,8 @@ class Labelled:
         return Labelled(tables, {c: v for c, v in self.classes_of.items() if c in shown},
                         {c: v for c, v in self.subject_of.items() if c in shown}, seeds,
                         None if self.unit_classes is None else
-                        {q: v for q, v in self.unit_classes.items() if q in qids})
+                        {q: v for q, v in self.unit_classes.items() if q in qids},
+                        {n: np.asarray(v)[rows].copy() for n, v in self.spreads.items()})
 
     def train_view(self, held):
         """Queries and clips of the subjects not in ``held`` only."""
@@ -208,6 +216,25 @@ def competition_ranks(good):
     """1 + the number of strictly better clips, per row; unranked (-inf) clips get inf."""
     ranks = 1.0 + (good[:, None, :] > good[:, :, None]).sum(axis=2)
     return np.where(np.isfinite(good), ranks, np.inf)
+
+
+@dataclass(frozen=True)
+class Scaled:
+    """Method ``name``'s ranking (a negated cost) divided per query by
+    (max(spread, floor) / reference) ** ``power``: an ``absolute`` rule on it is dtw_3d's
+    spread-scaled threshold (``match_scale``). Rankings, and so AP, are those of ``name``."""
+
+    name: str
+    power: float
+    reference: float = 0.15
+    floor: float = 0.01
+
+    def apply(self, view):
+        s = np.maximum(np.asarray(view.spread(self.name), np.float64), self.floor) / self.reference
+        return view.good(self.name) / (s ** self.power)[:, None], view.own_match(self.name)
+
+    def label(self):
+        return f"{self.name} threshold x (spread/{self.reference:g})^{self.power:g}"
 
 
 @dataclass(frozen=True)
@@ -360,21 +387,48 @@ def choose_rule(views, method, kinds=DEFAULT_KINDS, inner=5):
     training subjects, counted on the inner held-out ones: a kind whose best threshold does not
     carry over between subjects loses), then its threshold on all the training views."""
     prepared = _prepared(views, method)
-    subjects = sorted({v.subject_of[s.clip] for v in views for s in v.segments})
+    subjects = _subjects(views)
     if len(kinds) > 1 and inner and len(subjects) > 2:
-        scores = []
-        for kind in kinds:
-            counts = np.zeros(4)
-            for held in subject_folds(subjects, inner):
-                _, t = _best_threshold(prepared, kind, set(subjects) - held)
-                for v, good, keep, rel, rows in prepared:
-                    take = np.array([v.subject_of[v.segments[r].clip] in held for r in rows], bool)
-                    u = normalised(kind, good[take], keep[take])
-                    counts += decision_counts(u >= _cut(kind, t), keep[take], rel[take])
-            scores.append((f1_of(counts), -kinds.index(kind), kind))
+        scores = [(inner_f1(prepared, kind, subjects, inner), -kinds.index(kind), kind) for kind in kinds]
         kinds = (max(scores)[2],)
     best = max((_best_threshold(prepared, k) + (k,) for k in kinds), key=lambda x: x[0])
     return Rule(best[2], best[1])
+
+
+def _subjects(views):
+    return sorted({v.subject_of[s.clip] for v in views for s in v.segments})
+
+
+def inner_f1(prepared, kind, subjects, inner=5):
+    """Pooled F1 of rule ``kind`` over an inner subject-fold cross-validation of ``prepared``
+    (threshold chosen on the inner training subjects, counted on the inner held-out ones)."""
+    counts = np.zeros(4)
+    for held in subject_folds(subjects, inner):
+        _, t = _best_threshold(prepared, kind, set(subjects) - held)
+        for v, good, keep, rel, rows in prepared:
+            take = np.array([v.subject_of[v.segments[r].clip] in held for r in rows], bool)
+            u = normalised(kind, good[take], keep[take])
+            counts += decision_counts(u >= _cut(kind, t), keep[take], rel[take])
+    return f1_of(counts)
+
+
+SPREAD_POWERS = (0.0, 0.25, 0.5, 0.75, 1.0)
+
+
+def choose_scaled_rule(views, name, powers=SPREAD_POWERS, inner=5):
+    """(Scaled ranking, absolute Rule) for method ``name``: the power of the spread by an inner
+    subject-fold cross-validation of pooled F1, then the threshold on all the training views.
+    ``name`` may be a tuple of method names (the same ranking with other spreads): the name is
+    then chosen with the power."""
+    subjects = _subjects(views)
+    names = (name,) if isinstance(name, str) else tuple(name)
+    candidates = [Scaled(n, float(p)) for n in names for p in powers]
+    if len(candidates) > 1 and inner and len(subjects) > 2:
+        scores = [(inner_f1(_prepared(views, c), "absolute", subjects, inner), -i)
+                  for i, c in enumerate(candidates)]
+        candidates = [candidates[-max(scores)[1]]]
+    method = candidates[0]
+    return method, Rule("absolute", _best_threshold(_prepared(views, method), "absolute")[1])
 
 
 def mean_fast_ap(view, method, cross=False):
@@ -486,6 +540,11 @@ def fixed(method, rule):
 def rule_only(method, kinds=DEFAULT_KINDS):
     """A chooser for a fixed ranking: only the match rule is chosen on the training views."""
     return lambda train: (method, choose_rule(list(train.values()), method, kinds))
+
+
+def scaled_rule(name, powers=SPREAD_POWERS):
+    """A chooser for method ``name``'s spread-scaled threshold (:func:`choose_scaled_rule`)."""
+    return lambda train: choose_scaled_rule(list(train.values()), name, powers)
 
 
 def method_and_rule(methods, kinds=DEFAULT_KINDS):

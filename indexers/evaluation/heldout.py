@@ -9,11 +9,14 @@ choice is made on folds like any other.
 
 import json
 
+import numpy as np
+
+from ..base import Query
 from ..registry import technique
 from ...io_amc.clip import load_clip
 from ..motion_data import motion_data
 from .folds import (Labelled, Rule, Single, apply_choice, cross_validate, fixed, fusion_grid, method_and_rule,
-                    rule_only, summarise_folds)
+                    rule_only, scaled_rule, summarise_folds)
 from .folds import Fusion as FusionRanking
 from .score_table import cached_table, query_set, rank_table
 
@@ -46,6 +49,7 @@ class Tables:
         self.progress = progress
         self._clips = {}
         self._entries = {}
+        self._spreads = {}
         self.frames = {c: (self.clip(c).frame_count, self.clip(c).fps) for c in self.clip_ids}
         self.seed = seed
 
@@ -83,14 +87,30 @@ class Tables:
                             "_search": search}, entries, segs,
                             lambda: rank_table(tech, entries, segs, self.query_data, label, show))
 
+    def spreads(self, label, set_name):
+        """Per query of ``set_name``: the pose spread method ``label``'s match threshold scales by
+        (dtw_3d's ``query_spread``), or None when its table's score is not that cost (another
+        technique, or two-way scores)."""
+        name, params = parse_label(label)
+        tech, _ = self.entries(name, params)
+        if not hasattr(tech, "query_spread") or tech._two_way_weight() > 0:
+            return None
+        key = (label, set_name)
+        if key not in self._spreads:
+            self._spreads[key] = np.array([tech.query_spread(Query(self.query_data(s), clip=s.clip))
+                                           for s in self.segments(set_name)])
+        return self._spreads[key]
+
     def labelled(self, labels, set_name, seeds=True):
         """A :class:`Labelled` of query set ``set_name`` for method ``labels`` (seed tables too)."""
         tables = {lb: self.table(lb, set_name) for lb in labels}
+        spreads = {lb: self.spreads(lb, set_name) for lb in labels}
         seed = {lb: self.table(lb, "seeds") for lb in labels} if seeds else {}
         classes_of = {c: tuple(self.labels[c].classes) for c in self.clip_ids}
         subject_of = {c: (self.labels[c].subject or c.split("_")[0]) for c in self.clip_ids}
         unit_classes = {q.name: (q.cls,) for q in self.tsv} if set_name == "tsv" else None
-        return Labelled(tables, classes_of, subject_of, seed, unit_classes=unit_classes)
+        return Labelled(tables, classes_of, subject_of, seed, unit_classes=unit_classes,
+                        spreads={k: v for k, v in spreads.items() if v is not None})
 
 
 SHIPPED_MEMBERS = ("features", "dtw_quat", "dtw_3d")
@@ -124,6 +144,9 @@ def heldout_rows(data, methods, folds, fusion=True, grid_weights=(0.0, 1.0), fas
     # the thesis's kind of rule, one global threshold on the technique's score, chosen on folds
     rows += [_row(f"{m} (absolute threshold chosen on folds)", data, folds, rule_only(Single(m), ("absolute",)))
              for m in methods]
+    # dtw_3d's spread-scaled threshold (match_scale), its power and threshold chosen on folds
+    rows += [_row(f"{m} (spread-scaled threshold chosen on folds)", data, folds, scaled_rule(m))
+             for m in methods if all(m in d.spreads for d in data.values())]
     families = {}
     for m in methods:
         families.setdefault(m.partition("/")[0], []).append(m)

@@ -5,7 +5,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import AcclaimError
-from .textfile import decode, read_bytes
+from .textfile import decode, read_bytes, text_lines
 
 MAX_AMC_BYTES = 128 * 2**20  # ~30 minutes at 120 frames/s; the largest CMU clip is 4 MB
 MAX_FRAME = 10**9  # frame numbers above this are refused (they overflow int64 arithmetic downstream)
@@ -82,7 +82,7 @@ def parse_amc(data, skeleton, path="<text>", keep_complete=False):
     if isinstance(data, bytes) and b"\0" in data[:65536]:
         raise AcclaimError(path, None, "binary data, not an AMC text file")
     text = decode(data, path)
-    lines = text.splitlines()
+    lines = text_lines(text)
     # header
     degrees = skeleton.angle == "deg"
     forced = False

@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import AcclaimError
-from .textfile import decode, read_bytes
+from .textfile import decode, read_bytes, text_lines
 
 DOF_NAMES = ("tx", "ty", "tz", "rx", "ry", "rz", "l")
 INCH = 0.0254
@@ -143,7 +143,7 @@ def parse_asf(data, path="<text>"):
     last_dof_limits = 0
     docs = []
     seen_sections = set()
-    lines = text.splitlines()
+    lines = text_lines(text)
     for number, raw in enumerate(lines, start=1):
         line = raw.split("#", 1)[0].strip()
         if not line:

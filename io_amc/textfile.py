@@ -6,6 +6,7 @@ for good or read without end), and a sparse or absurd file must be refused befor
 """
 
 import os
+import re
 import stat
 import warnings
 
@@ -90,3 +91,19 @@ def decode(data, path):
         line = data.count(b"\n", 0, e.start) + 1
         warnings.warn(TextEncodingWarning(f"{path}:{line}: not UTF-8 text; read as Latin-1"), stacklevel=2)
         return data.decode("latin-1")
+
+
+_BREAK = re.compile(r"\r\n|\r|\n")
+_OTHER_BREAKS = re.compile("[\v\f\x1c\x1d\x1e\x85\u2028\u2029]")
+
+
+def text_lines(text):
+    """The lines of ``text`` as editors and ``grep -n`` count them: broken at \\n, \\r\\n and \\r
+    only. (``str.splitlines`` also breaks at form feeds, vertical tabs and Unicode separators,
+    which would shift the line numbers that errors name.)"""
+    if not _OTHER_BREAKS.search(text):
+        return text.splitlines()
+    lines = _BREAK.split(text)
+    if lines and lines[-1] == "":
+        lines.pop()
+    return lines

@@ -4,7 +4,7 @@ import os
 from dataclasses import dataclass, field
 
 from ...io_amc.errors import MotionIndexError
-from ...io_amc.textfile import decode, read_bytes
+from ...io_amc.textfile import decode, read_bytes, text_lines
 
 MAX_TABLE_BYTES = 64 * 2**20  # labels.tsv of the whole CMU database is about 1 MB
 
@@ -42,7 +42,7 @@ def _rows(path, required):
     data = read_bytes(path, MAX_TABLE_BYTES, "a table", LabelsError)
     if b"\0" in data[:65536]:
         raise LabelsError(path, None, "binary data, not a tab-separated text file")
-    lines = decode(data, path).splitlines()
+    lines = text_lines(decode(data, path))
     if not lines:
         raise LabelsError(path, None, "empty file")
     header = [h.strip() for h in lines[0].split("\t")]

@@ -109,7 +109,8 @@ def cmd_search(args):
 
 def cmd_evaluate(args):
     from .indexers.evaluation.measures import run_evaluation
-    from .indexers.evaluation.report import write_report
+    from .indexers.evaluation.report import check_report_folder, write_report
+    check_report_folder(args.out)   # before the run: a user's file there is refused, not replaced
     techs = _techniques(args.technique, args.param)
     labels = read_labels(args.labels)
     queries = read_queries(args.queries)

@@ -94,6 +94,15 @@ def test_evaluate_and_bench_pairs(cmu, tmp_path, toy_cache):
     assert [q["query"] for q in data["techniques"]["toy_mean"]["queries"]] == \
         [line.split("\t")[0] for line in (cmu / "queries.tsv").read_text().splitlines()[1:] if line.strip()]
     assert "<svg" in (tmp_path / "report" / "report.html").read_text()
+    # a user's own report.json in the --out folder is refused before the run, and left as it was
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "report.json").write_text("my notes")
+    r = run("evaluate", "--library", cmu / "asfamc", "--technique", "toy_mean", "--labels", cmu / "labels.tsv",
+            "--queries", cmu / "queries.tsv", "--out", mine, "--cache", toy_cache, toy=True)
+    assert r.returncode != 0 and f"{mine / 'report.json'}: not an evaluation report" in r.stderr
+    assert "Traceback" not in r.stderr and (mine / "report.json").read_text() == "my notes"
+    assert not (mine / "report.html").exists()
     r = run("bench-pairs", "--library", cmu / "asfamc", "--technique", "toy_mean", "--cache", toy_cache,
             "--json", toy=True)
     assert r.returncode == 0, r.stderr

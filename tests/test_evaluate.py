@@ -137,3 +137,29 @@ def test_svg_bars_heights_follow_values():
     heights = [float(h) for h in re.findall(r'height="([\d.]+)" fill="#\w+"><title>', svg)]  # bars, not legend
     assert len(heights) == 2 and heights[1] == pytest.approx(2 * heights[0])
     assert "n/a" in svg
+
+
+EMPTY = {"library": "lib", "clips": 0, "queries": [], "techniques": {}, "seconds": 0.0}
+
+
+@pytest.mark.parametrize("name,content", [("report.json", b'{"my": "notes"}'), ("report.json", b"not json"),
+                                          ("report.html", b"<html><title>My page</title></html>")])
+def test_a_file_the_report_did_not_write_is_left_alone(tmp_path, name, content):
+    from motion_index.indexers.evaluation.report import ReportError
+    (tmp_path / name).write_bytes(content)
+    with pytest.raises(ReportError, match="not an evaluation report") as err:
+        write_report(EMPTY, tmp_path)
+    assert err.value.path == str(tmp_path / name)
+    assert (tmp_path / name).read_bytes() == content
+    assert sorted(p.name for p in tmp_path.iterdir()) == [name]       # nothing else written either
+
+
+def test_an_earlier_report_is_replaced(tmp_path):
+    js, page = write_report(EMPTY, tmp_path)
+    again = dict(EMPTY, library="other")
+    write_report(again, tmp_path)
+    assert json.loads(pathlib.Path(js).read_text())["library"] == "other"
+    # a report from before the generator key was written (the report's own keys) is replaced too
+    pathlib.Path(js).write_text(json.dumps(EMPTY))
+    write_report(EMPTY, tmp_path)
+    assert json.loads(pathlib.Path(js).read_text())["generator"] == "motion_index evaluate"

@@ -7,6 +7,7 @@ import math
 import os
 
 from ..atomic import atomic_write
+from ...io_amc.errors import MotionIndexError
 
 _FILE_MODE = 0o644  # mkstemp makes private files; a report is meant to be shared
 COLOURS = ("#4e79a7", "#e15759", "#59a14f", "#f28e2b", "#76b7b2", "#b07aa1", "#9c755f")
@@ -90,6 +91,7 @@ def render_html(result):
     names = list(techs)
     queries = [q["name"] for q in result["queries"]]
     parts = ["<!DOCTYPE html><html><head><meta charset='utf-8'><title>Motion Index evaluation</title>",
+             f"<meta name='generator' content='{GENERATOR}'>",
              "<style>body{font-family:sans-serif;margin:2em;max-width:1200px}table{border-collapse:collapse;"
              "margin:1em 0;font-size:12px}td,th{border:1px solid #ccc;padding:3px 6px;text-align:right}"
              "th:first-child{text-align:left}svg{margin:0.5em 1em 0.5em 0}.note{color:#555;font-size:13px}"
@@ -159,10 +161,47 @@ def json_safe(obj):
     return obj
 
 
+GENERATOR = "motion_index evaluate"
+_REPORT_KEYS = {"library", "clips", "queries", "techniques"}
+_HTML_TITLE = "<title>Motion Index evaluation</title>"
+
+
+class ReportError(MotionIndexError):
+    """A report that cannot be written (a file of the same name that evaluate did not write)."""
+
+
+def _written_by_us(path):
+    """Whether the existing file ``path`` is an earlier report of ``evaluate`` (which it may
+    replace): report.json with the report's keys, report.html with its title."""
+    try:
+        with open(path, "rb") as f:
+            head = f.read(1 << 16 if path.endswith(".html") else 64 << 20)
+    except OSError:
+        return False
+    if path.endswith(".html"):
+        return _HTML_TITLE.encode() in head[:4096]
+    try:
+        data = json.loads(head.decode("utf-8"))
+    except (UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(data, dict) and (data.get("generator") == GENERATOR or _REPORT_KEYS <= set(data))
+
+
+def check_report_folder(out_dir):
+    """(report.json, report.html) paths in ``out_dir``; raises :class:`ReportError` when either
+    exists and is not an earlier report (``evaluate`` checks before it runs, and again on writing)."""
+    paths = (os.path.join(out_dir, "report.json"), os.path.join(out_dir, "report.html"))
+    for path in paths:
+        if os.path.lexists(path) and (not os.path.isfile(path) or os.path.islink(path) or not _written_by_us(path)):
+            raise ReportError("not an evaluation report, so it is not replaced; choose another --out folder", path)
+    return paths
+
+
 def write_report(result, out_dir):
-    """Write report.json and report.html into ``out_dir``; returns their paths."""
-    js = os.path.join(out_dir, "report.json")
-    page = os.path.join(out_dir, "report.html")
-    _atomic_write(js, json.dumps(json_safe(result), indent=1, allow_nan=False))
+    """Write report.json and report.html into ``out_dir``; returns their paths. A file of either
+    name that is not an earlier report is left alone: the report is refused before anything is
+    written, naming the file."""
+    js, page = check_report_folder(out_dir)
+    _atomic_write(js, json.dumps(json_safe({"generator": GENERATOR} | dict(result)), indent=1, allow_nan=False))
     _atomic_write(page, render_html(result))
     return js, page

@@ -282,3 +282,23 @@ def test_power_zero_is_the_absolute_rule():
     assert (m.apply(d)[0] == d.good("m1")).all()
     with pytest.raises(Exception, match="spreads"):
         F.Scaled("m2", 0.5).apply(d)
+
+
+def test_a_cached_table_is_computed_again_for_other_code(tmp_path, monkeypatch):
+    from motion_index.indexers.evaluation import score_table as ST
+    t = toy().tables["m1"]
+    calls = []
+    entries = [type("E", (), {"clip": c})() for c in t.clips]
+
+    def compute():
+        calls.append(1)
+        return t
+
+    args = (str(tmp_path), "m1", {"p": 1}, entries, t.segments, compute)
+    assert len(ST.code_digest()) == 16 and ST.code_digest() == ST.code_digest()
+    ST.cached_table(*args)
+    back = ST.cached_table(*args)
+    assert len(calls) == 1 and np.array_equal(back.good, t.good)     # read back, not computed
+    monkeypatch.setattr(ST, "_CODE_DIGEST", "another version")
+    ST.cached_table(*args)
+    assert len(calls) == 2 and len(list(tmp_path.iterdir())) == 2

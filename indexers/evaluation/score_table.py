@@ -110,10 +110,35 @@ def rank_table(tech, entries, segments, query_data, label=None, progress=None):
     return ScoreTable(label or tech.name, clips, list(segments), good, match, time.perf_counter() - t0)
 
 
+def code_digest():
+    """A digest of the source that computes a table's scores (the readers and the techniques:
+    ``io_amc`` and ``indexers`` without ``evaluation``), so a table made by other code is not
+    read back as this code's."""
+    global _CODE_DIGEST
+    if _CODE_DIGEST is None:
+        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        paths = []
+        for top in ("io_amc", "indexers"):
+            for folder, dirs, files in os.walk(os.path.join(root, top)):
+                dirs[:] = [d for d in dirs if d not in ("evaluation", "__pycache__")]
+                paths += [os.path.join(folder, f) for f in files if f.endswith(".py")]
+        h = hashlib.sha256()
+        for path in sorted(paths):
+            h.update(os.path.relpath(path, root).encode() + b"\0")
+            with open(path, "rb") as f:
+                h.update(f.read())
+        _CODE_DIGEST = h.hexdigest()[:16]
+    return _CODE_DIGEST
+
+
+_CODE_DIGEST = None
+
+
 def table_key(label, params, clips, segments):
-    """A digest of what a table depends on: technique label and parameters, clips, segments."""
-    blob = json.dumps([label, params, list(clips), [[s.qid, s.clip, s.start, s.end] for s in segments]],
-                      sort_keys=True, default=str)
+    """A digest of what a table depends on: technique label and parameters, clips, segments and
+    the code (:func:`code_digest`)."""
+    blob = json.dumps([label, params, list(clips), [[s.qid, s.clip, s.start, s.end] for s in segments],
+                       code_digest()], sort_keys=True, default=str)
     return hashlib.sha256(blob.encode()).hexdigest()[:20]
 
 

@@ -22,9 +22,12 @@ depth grows until the fused top is certain: every clip of the top has all its ra
 outside can reach its scores (an unlisted clip's rank is at least the list's last rank). The
 result equals the fusion of complete rankings.
 
-A clip matches when most members say it matches (each member's own global threshold); the
-frame range comes from the member that ranks the clip highest among those that localise. Both
-come from the user's query alone, not from the feedback query.
+A clip matches when its most reliable member says so (``decisions="best"``: the first member in
+``DECISION_ORDER``, dtw_3d for the default members, whose decisions have the best F1 on held-out
+subject folds: 0.740 against 0.696 for the members' majority, docs/generalisation.md);
+``decisions="majority"`` (the earlier rule) asks most members, a member's name asks that member.
+The frame range comes from the member that ranks the clip highest among those that localise.
+Both come from the user's query alone, not from the feedback query.
 
 The library index stores no features of its own for fusion: it builds and caches the members'
 (:meth:`stored_techniques`) and joins their entries (``LibraryIndex.entries``).
@@ -67,8 +70,11 @@ class Fusion(Technique):
     # 0.01 mean AP of k = 10 on the example queries (bench/fusion_map.py --sweep); feedback = 0
     # is plain reciprocal rank fusion
     defaults = {"members": DEFAULT_MEMBERS, "k": 10.0, "feedback": 1, "feedback_weight": 1.0,
-                "feedback_seconds": 4.0}
-    threshold = None  # decisions are the members' majority, not a threshold on the fused score
+                "feedback_seconds": 4.0, "decisions": "best"}
+    threshold = None  # decisions are a member's or the members' majority, not a threshold on the fused score
+    # Members by the F1 of their match decisions on held-out subject folds, best first
+    # (docs/generalisation.md): ``decisions="best"`` takes the first of them that is a member.
+    DECISION_ORDER = ("dtw_3d", "dtw_quat", "features", "pca_svd", "ppca")
     first_depth = 50  # with top set: members list max(4 top, first_depth) clips, then 4x more
 
     def __init__(self, **params):
@@ -86,6 +92,13 @@ class Fusion(Technique):
         if not float(self.params["feedback_weight"]) >= 0 or not float(self.params["feedback_seconds"]) > 0:
             raise ParameterError("fusion: feedback_weight must be >= 0 and feedback_seconds > 0")
         self.members = [TECHNIQUES[n]() for n in names]
+        d = self.params["decisions"]
+        if d == "best":
+            d = next((n for n in self.DECISION_ORDER if n in names), "majority")
+        if d != "majority" and d not in names:
+            raise ParameterError(f"fusion: decisions must be best, majority or a member "
+                                 f"({', '.join(names)}), not {self.params['decisions']!r}")
+        self.decider = None if d == "majority" else names.index(d)
 
     def stored_techniques(self):
         return list(self.members)
@@ -204,11 +217,14 @@ class Fusion(Technique):
         out = []
         for c in cut:
             own = {mi: v for (g, mi), v in known[c].items() if g == 0}
-            votes = sum(1 for _, x in own.values() if x.match)
+            if self.decider is None:
+                match = 2 * sum(1 for _, x in own.values() if x.match) > m
+            else:
+                match = self.decider in own and own[self.decider][1].match
             local = sorted((r, i) for i, (r, x) in own.items() if self.members[i].localises and x.start is not None)
             where = own[local[0][1]][1] if local else None
             any_match = next(iter(known[c].values()))[1]
-            out.append(Match(c, low[c], bool(2 * votes > m), where.start if where else None,
+            out.append(Match(c, low[c], bool(match), where.start if where else None,
                              where.end if where else None, any_match.path))
         return out
 

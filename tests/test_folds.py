@@ -160,12 +160,10 @@ def test_cross_subject_ap_removes_the_same_subject_bias():
     assert min(a for a in ap if a is not None) < 1.0
 
 
-def test_matrix_fusion_equals_the_shipped_fusion():
-    """Fusion.apply without feedback ranks exactly as technique("fusion", feedback=0)._fuse of
-    the members' complete rankings; with feedback, as a by-hand loop."""
-    d = toy(5, methods=("features", "dtw_quat", "dtw_3d"))
-    fused, votes = F.Fusion(("features", "dtw_quat", "dtw_3d"), (1.0, 1.0, 1.0), 10.0, 0).apply(d)
-    shipped = technique("fusion", feedback=0)
+def check_matrix_fusion(d, decisions):
+    """Fusion.apply's scores and decisions against technique("fusion")._fuse, per query row."""
+    fused, own = F.Fusion(("features", "dtw_quat", "dtw_3d"), (1.0, 1.0, 1.0), 10.0, 0, decisions=decisions).apply(d)
+    shipped = technique("fusion", feedback=0, decisions=decisions)
     for r in range(len(d.segments)):
         lists = []
         for m in shipped.members:
@@ -177,7 +175,16 @@ def test_matrix_fusion_equals_the_shipped_fusion():
         by_clip = {x.clip: x for x in got}
         for j, c in enumerate(d.clips):
             assert by_clip[c].score == pytest.approx(fused[r, j])
-            assert by_clip[c].match == votes[r, j]
+            assert by_clip[c].match == own[r, j]
+
+
+def test_matrix_fusion_equals_the_shipped_fusion():
+    """Fusion.apply without feedback ranks exactly as technique("fusion", feedback=0)._fuse of
+    the members' complete rankings; with feedback, as a by-hand loop."""
+    d = toy(5, methods=("features", "dtw_quat", "dtw_3d"))
+    for decisions in ("best", "majority"):
+        check_matrix_fusion(d, decisions)
+    assert (F.Fusion(("features", "dtw_quat", "dtw_3d"), (1.0, 1.0, 1.0)).apply(d)[1] == d.own_match("dtw_3d")).all()
     fb, _ = F.Fusion(("features", "dtw_quat", "dtw_3d"), (1.0, 2.0, 0.5), 10.0, 1, 0.7).apply(d)
     for r, s in enumerate(d.segments):
         def rrf(goods, weights):

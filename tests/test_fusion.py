@@ -115,6 +115,24 @@ def test_top_k_equals_brute_force_fusion(seed):
             votes = (TableA.table[m.clip] <= 0.5) + (TableB.table[m.clip] >= 0.5) + (TableC.table[m.clip] <= 0.5)
             assert m.match == (votes >= 2)
             assert (m.start, m.end) == (1, 2)  # only test_table_c localises
+    # decisions from one member: that member's own, on the same fused ranking
+    one = technique("fusion", members="test_table_a,test_table_b,test_table_c", k=k,
+                    feedback=seeds, feedback_weight=weight, decisions="test_table_b")
+    one.first_depth = fusion.first_depth
+    by_b = one.prepare(entries, motion=lambda entry, start, end, fps: None)
+    for top in [1, 5, None]:
+        got = one.search(Query(None, clip=own), by_b, top=top)
+        assert [m.clip for m in got] == sorted(expected, key=lambda c: -expected[c])[:top]
+        assert [m.match for m in got] == [TableB.table[m.clip] >= 0.5 for m in got]
+
+
+def test_the_decisions_are_the_most_reliable_members():
+    assert technique("fusion").decider == 2                                    # dtw_3d
+    assert technique("fusion", members="features,dtw_quat").decider == 1       # dtw_quat
+    assert technique("fusion", decisions="majority").decider is None
+    assert technique("fusion", decisions="features").decider == 0
+    with pytest.raises(ValueError, match="decisions must be best, majority or a member"):
+        technique("fusion", decisions="ppca")
 
 
 def test_unknown_and_repeated_members():

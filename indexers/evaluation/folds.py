@@ -241,13 +241,24 @@ class Scaled:
 class Fusion:
     """Weighted reciprocal rank fusion sum_m w_m / (k + rank_m), optionally with the shipped
     technique's pseudo-relevance feedback (the best other clip's middle searched too, its fused
-    ranks added with ``feedback_weight``). Decisions: the members' majority (weights > 0)."""
+    ranks added with ``feedback_weight``). Decisions as the shipped fusion's ``decisions``:
+    ``"best"`` the first member (weight > 0) in its ``DECISION_ORDER``, ``"majority"`` the members'
+    majority (weights > 0), or a member's name."""
 
     members: tuple
     weights: tuple
     k: float = 10.0
     feedback: int = 0
     feedback_weight: float = 1.0
+    decisions: str = "best"
+
+    def decider(self):
+        """The member whose decisions are the fusion's, or None for the majority."""
+        from ..fusion import Fusion as FusionTechnique
+        used = [m for m, w in zip(self.members, self.weights) if w]
+        if self.decisions == "best":
+            return next((n for n in FusionTechnique.DECISION_ORDER if n in used), None)
+        return None if self.decisions == "majority" else self.decisions
 
     def _fused(self, ranks):
         out = 0.0
@@ -265,6 +276,9 @@ class Fusion:
             seed = np.argmax(first, axis=1)  # the first best in clip order: the library's order
             seed_fused = self._fused([view.ranks(m, seeds=True) for m in self.members])
             fused = fused + self.feedback_weight * seed_fused[seed]
+        decider = self.decider()
+        if decider is not None:
+            return fused, view.own_match(decider)
         votes = sum(view.own_match(m).astype(int) for m, w in zip(self.members, self.weights) if w)
         voters = sum(1 for w in self.weights if w)
         return fused, 2 * votes > voters

@@ -167,6 +167,11 @@ def heldout_rows(data, methods, folds, fusion=True, grid_weights=(0.0, 1.0), fas
             fu = FusionRanking(SHIPPED_MEMBERS, (1.0, 1.0, 1.0), 10.0, fb)
             rows.append(_row(f"fusion as shipped{', feedback' if fb else ', no feedback'}", data, folds,
                              rule_only(fu)))
+        # its own decisions: the most reliable member's (as shipped) and the members' majority
+        for decisions in ("best", "majority"):
+            fu = FusionRanking(SHIPPED_MEMBERS, (1.0, 1.0, 1.0), 10.0, 1, decisions=decisions)
+            rows.append(_row(f"fusion as shipped, feedback (own decisions: {decisions})", data, folds,
+                             fixed(fu, Rule("own"))))
     if fusion and len(plain) >= 2:
         feedback = (0, 1) if all(d.seeds for d in data.values()) else (0,)
         grid = fusion_grid(plain, grid_weights, ks=(10.0,), feedback=feedback)

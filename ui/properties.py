@@ -106,8 +106,9 @@ def _param_changed(self, context):
 
 
 def _param_property(key, value):
-    kw = dict(name=key.replace("_", " ").title(), default=value, description=f"Thesis default: {value!r}",
-              update=_param_changed)
+    # most defaults are the thesis's, some are later improvements: docs/techniques.md says which
+    kw = dict(name=key.replace("_", " ").title(), default=value,
+              description=f"Default: {value!r} (docs/techniques.md says what it does)", update=_param_changed)
     if isinstance(value, bool):
         return BoolProperty(**kw)
     if isinstance(value, int):

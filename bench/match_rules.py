@@ -72,7 +72,7 @@ def main(argv=None):
         base = tables.labelled([METHOD], s, seeds=False)
         segs = tables.segments(s)
         per = [measures(tech, tables.query_data(g), rng) for g in segs]
-        spreads = {"spread": np.array([tech.query_spread(Query(tables.query_data(g), clip=g.clip)) for g in segs])}
+        spreads = {"spread": np.array([tech.query_pose_spread(Query(tables.query_data(g), clip=g.clip)) for g in segs])}
         spreads |= {k: np.array([m[k] for m in per]) for k in per[0]}
         table = base.tables[METHOD]
         data[s] = F.Labelled({k: table for k in spreads}, base.classes_of, base.subject_of, {},

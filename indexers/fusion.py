@@ -53,6 +53,19 @@ def member_names(text):
     return names
 
 
+def decision_member(names, decisions):
+    """The member of ``names`` whose match decisions a fusion's ``decisions`` takes, or None for
+    the members' majority: ``"best"`` is the first of ``Fusion.DECISION_ORDER`` among them."""
+    if decisions == "best":
+        return next((n for n in Fusion.DECISION_ORDER if n in names), None)
+    if decisions == "majority":
+        return None
+    if decisions not in names:
+        raise ParameterError(f"fusion: decisions must be best, majority or a member "
+                             f"({', '.join(names)}), not {decisions!r}")
+    return decisions
+
+
 def competition_ranks(scores, higher_is_better=False):
     """1 + the number of strictly better scores, for scores listed best first."""
     s = -np.asarray(scores, np.float64) if higher_is_better else np.asarray(scores, np.float64)
@@ -92,13 +105,8 @@ class Fusion(Technique):
         if not float(self.params["feedback_weight"]) >= 0 or not float(self.params["feedback_seconds"]) > 0:
             raise ParameterError("fusion: feedback_weight must be >= 0 and feedback_seconds > 0")
         self.members = [TECHNIQUES[n]() for n in names]
-        d = self.params["decisions"]
-        if d == "best":
-            d = next((n for n in self.DECISION_ORDER if n in names), "majority")
-        if d != "majority" and d not in names:
-            raise ParameterError(f"fusion: decisions must be best, majority or a member "
-                                 f"({', '.join(names)}), not {self.params['decisions']!r}")
-        self.decider = None if d == "majority" else names.index(d)
+        d = decision_member(names, self.params["decisions"])
+        self.decider = None if d is None else names.index(d)
 
     def stored_techniques(self):
         return list(self.members)

@@ -61,7 +61,7 @@ def test_decisions_follow_the_scaled_threshold(library, amc_path, clip, start, e
     tech, entries = library
     q = Query(motion_data(load_clip(amc_path(clip)), 30, start, end))
     s = hand_spread(tech, q)
-    assert tech.query_spread(q) == pytest.approx(s, rel=1e-9)
+    assert tech.query_pose_spread(q) == pytest.approx(s, rel=1e-9)
     limit = tech.threshold * (max(s, D.SPREAD_FLOOR) / D.SPREAD_REFERENCE) ** 0.5
     prepared = tech.prepare(entries)
     for top in (None, 3):
@@ -89,7 +89,7 @@ def test_a_query_that_moves_more_gets_a_larger_threshold(amc_path):
     walk = Query(motion_data(load_clip(amc_path("35_02")), 30, 1, 200))
     standing = Query(motion_data(load_clip(amc_path("35_02")), 30, 1, 1))   # one frame: no spread
     idx = tech.joint_indices_for(list(walk.data.joint_names), None)
-    assert tech.query_spread(standing) == 0.0
+    assert tech.query_pose_spread(standing) == 0.0
     assert tech.match_limit(standing.data, idx) == pytest.approx(
         tech.threshold * (D.SPREAD_FLOOR / D.SPREAD_REFERENCE) ** 0.5)
     assert tech.match_limit(walk.data, idx) > tech.match_limit(standing.data, idx)

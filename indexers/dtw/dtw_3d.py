@@ -125,16 +125,19 @@ class DTW3D(DTWTechnique):
         a = float(self.params["match_scale"])
         if a == 0.0:
             return self.threshold
-        spread = pose_spread(self._query_positions(qdata, False)[:, self.query_indices(qdata, idx)])
+        spread = self._pose_spread(qdata, self.query_indices(qdata, idx))
         return self.threshold * (max(spread, SPREAD_FLOOR) / SPREAD_REFERENCE) ** a
 
-    def query_spread(self, query, joints=None):
+    def query_pose_spread(self, query, joints=None):
         """The spread :meth:`match_limit` scales by, of ``query`` as :meth:`search` searches it
         (its active part, on the joints it has); for the evaluation's fold-chosen rules."""
         joints = self.measured_joints(query.data, joints)
         data = self.active_part(query).data
-        idx = self.joint_indices_for(list(data.joint_names), joints)
-        return pose_spread(self._query_positions(data, False)[:, idx])
+        return self._pose_spread(data, self.joint_indices_for(list(data.joint_names), joints))
+
+    def _pose_spread(self, qdata, cols):
+        """:func:`pose_spread` of the query's columns ``cols`` as the search sees them."""
+        return pose_spread(self._query_positions(qdata, False)[:, cols])
 
     def features(self, data):
         p = self._positions(data)

@@ -162,7 +162,7 @@ class DTWTechnique(Technique):
 
     def _two_way(self, query, whole, matches, prepared, joints, top):
         """Forward matches rescored two ways (``two_way.py``), best first, the best ``top``; each
-        match's decision stays the forward cost's against the global threshold (standardised scores
+        match's decision stays the forward cost's against :meth:`match_limit` (standardised scores
         rank well but do not tell a match from a near miss: held-out F1 0.30 against 0.68,
         docs/generalisation.md).
         ``query`` is what the forward search searched (the active part), ``whole`` the query as

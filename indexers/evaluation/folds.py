@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .measures import measures_from_counts, tie_aware_average_precision
+from ..dtw.dtw_3d import SPREAD_FLOOR, SPREAD_REFERENCE
 from ...io_amc.errors import ParameterError
 
 
@@ -226,8 +227,8 @@ class Scaled:
 
     name: str
     power: float
-    reference: float = 0.15
-    floor: float = 0.01
+    reference: float = SPREAD_REFERENCE
+    floor: float = SPREAD_FLOOR
 
     def apply(self, view):
         s = np.maximum(np.asarray(view.spread(self.name), np.float64), self.floor) / self.reference
@@ -254,11 +255,8 @@ class Fusion:
 
     def decider(self):
         """The member whose decisions are the fusion's, or None for the majority."""
-        from ..fusion import Fusion as FusionTechnique
-        used = [m for m, w in zip(self.members, self.weights) if w]
-        if self.decisions == "best":
-            return next((n for n in FusionTechnique.DECISION_ORDER if n in used), None)
-        return None if self.decisions == "majority" else self.decisions
+        from ..fusion import decision_member
+        return decision_member([m for m, w in zip(self.members, self.weights) if w], self.decisions)
 
     def _fused(self, ranks):
         out = 0.0
@@ -437,11 +435,10 @@ def choose_scaled_rule(views, name, powers=SPREAD_POWERS, inner=5):
     subjects = _subjects(views)
     names = (name,) if isinstance(name, str) else tuple(name)
     candidates = [Scaled(n, float(p)) for n in names for p in powers]
-    if len(candidates) > 1 and inner and len(subjects) > 2:
-        scores = [(inner_f1(_prepared(views, c), "absolute", subjects, inner), -i)
-                  for i, c in enumerate(candidates)]
-        candidates = [candidates[-max(scores)[1]]]
     method = candidates[0]
+    if len(candidates) > 1 and inner and len(subjects) > 2:
+        f1 = [inner_f1(_prepared(views, c), "absolute", subjects, inner) for c in candidates]
+        method = candidates[int(np.argmax(f1))]  # the first of the best: the smaller power
     return method, Rule("absolute", _best_threshold(_prepared(views, method), "absolute")[1])
 
 

@@ -79,25 +79,22 @@ class Tables:
         tech, entries = self.entries(name, params)
         segs = self.segments(set_name)
         show = None if self.progress is None else (lambda d, n: self.progress(label, set_name, d, n))
-        # a query-only parameter at its off value is left out, so tables made before it existed
-        # stay valid
-        search = {k: str(v) for k, v in tech.params.items()
-                  if not (k in ("max_query_seconds", "two_way") and not v)}
+        search = {k: str(v) for k, v in tech.params.items()}
         return cached_table(self.cache_dir, f"{label}-{set_name}", tech.cache_key() | {"_class": name,
                             "_search": search}, entries, segs,
                             lambda: rank_table(tech, entries, segs, self.query_data, label, show))
 
     def spreads(self, label, set_name):
         """Per query of ``set_name``: the pose spread method ``label``'s match threshold scales by
-        (dtw_3d's ``query_spread``), or None when its table's score is not that cost (another
+        (dtw_3d's ``query_pose_spread``), or None when its table's score is not that cost (another
         technique, or two-way scores)."""
         name, params = parse_label(label)
         tech, _ = self.entries(name, params)
-        if not hasattr(tech, "query_spread") or tech._two_way_weight() > 0:
+        if not hasattr(tech, "query_pose_spread") or tech._two_way_weight() > 0:
             return None
         key = (label, set_name)
         if key not in self._spreads:
-            self._spreads[key] = np.array([tech.query_spread(Query(self.query_data(s), clip=s.clip))
+            self._spreads[key] = np.array([tech.query_pose_spread(Query(self.query_data(s), clip=s.clip))
                                            for s in self.segments(set_name)])
         return self._spreads[key]
 

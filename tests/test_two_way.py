@@ -48,7 +48,7 @@ def test_batched_costs_equal_the_textbook_recurrence():
 
 @pytest.fixture(scope="module")
 def library(amc_path):
-    tech = technique("dtw_3d", two_way=0.5)
+    tech = technique("dtw_3d", two_way=0.5, hub=0.0)
     entries = entries_from_paths(tech, [amc_path(n) for n in LIBRARY])
     return tech, entries
 
@@ -56,7 +56,14 @@ def library(amc_path):
 def reference(tech, entries, qd, r):
     """Two-way scores by the formula of two_way.py, each cost from float64 point clouds and the
     textbook recurrence."""
-    fps = qd.fps
+    qpos = tech.features(qd)["positions"]
+    qcols = [list(qd.joint_names).index(j) for j in tech.default_joints]
+    return reference_of(tech, entries, qpos[:, qcols], qd.fps, r)
+
+
+def reference_of(tech, entries, qpos, fps, r, own=None):
+    """The same for query positions ``qpos`` (frames, default joints); ``own``: the library clip
+    the query comes from, whose reference piece is left out of the query's spread."""
     names = [str(s) for s in entries[0].features["joint_names"]]
     idx = [names.index(j) for j in tech.default_joints]
     w = np.full(len(idx), 1.0 / len(idx))
@@ -91,12 +98,10 @@ def reference(tech, entries, qd, r):
     for k, part in enumerate(parts):
         c = np.array([cost(part, p, weights(part)) for j, p in zip(order, pieces) if j != k])
         stats.append((c.mean(), c.std()))
-    qpos = tech.features(qd)["positions"]
-    qcols = [list(qd.joint_names).index(j) for j in tech.default_joints]
-    q = clouds(active(qpos[:, qcols]), slice(None))
-    whole = clouds(qpos[:, qcols], slice(None))
+    q = clouds(active(qpos), slice(None))
+    whole = clouds(qpos, slice(None))
     r = r * min(1.0, len(qpos) / (seconds * fps))
-    fwd_ref = np.array([cost(q, p, weights(q)) for p in pieces])
+    fwd_ref = np.array([cost(q, p, weights(q)) for j, p in zip(order, pieces) if entries[j].clip != own])
     mu_q, sd_q = fwd_ref.mean(), fwd_ref.std()
     out = {}
     for k, e in enumerate(entries):
@@ -120,8 +125,48 @@ def test_two_way_scores_follow_the_formula(library, amc_path, clip, start, end):
     assert [m.score for m in got] == sorted(m.score for m in got)
 
 
-def test_fast_path_equals_the_complete_ranking(library, amc_path):
+def test_hub_correction_follows_its_definition(library, amc_path):
+    """With ``hub`` = a, every score is the two-way score minus a times the clip's hubness: the
+    mean of its five lowest two-way scores with the middle 4 s of every other clip as the query
+    (all seven clips are hub pieces here), each from the float64 reference; the matched frames and
+    the decisions stay the forward search's."""
     tech, entries = library
+    names = [str(s) for s in entries[0].features["joint_names"]]
+    idx = [names.index(j) for j in tech.default_joints]
+    fps = 30
+    seed_scores = {e.clip: [] for e in entries}
+    for p in entries:
+        pos = p.features["positions"][:, idx]
+        m = min(len(pos), int(round(4.0 * fps)))
+        a = (len(pos) - m) // 2
+        for clip, s in reference_of(tech, entries, pos[a:a + m], fps, 0.5, own=p.clip).items():
+            if clip != p.clip:
+                seed_scores[clip].append(s)
+    hubness = {c: np.mean(sorted(v)[:5]) for c, v in seed_scores.items()}
+    assert all(len(v) == len(entries) - 1 for v in seed_scores.values())
+    qd = motion_data(load_clip(amc_path("60_02")), 30, 1, 1500)
+    want = reference(tech, entries, qd, 0.5)
+    plain = tech.search(Query(qd), entries, top=None)
+    for a in (0.5, 1.0):
+        got = technique("dtw_3d", two_way=0.5, hub=a).search(Query(qd), entries, top=None)
+        for m in got:
+            assert m.score == pytest.approx(want[m.clip] - a * hubness[m.clip], abs=4e-3)
+        assert [m.score for m in got] == sorted(m.score for m in got)
+        assert {(m.clip, m.start, m.end, m.match) for m in got} == {(m.clip, m.start, m.end, m.match) for m in plain}
+
+
+def test_hub_correction_needs_a_weight_from_0_to_2_and_changes_only_the_search():
+    from motion_index.io_amc.errors import ParameterError
+    for bad in (-0.1, 2.5, True, "0.5"):
+        with pytest.raises(ParameterError, match="hub"):
+            technique("dtw_3d", hub=bad)
+    assert technique("dtw_3d", hub=0.0).cache_key() == technique("dtw_3d", hub=0.7).cache_key()
+
+
+@pytest.mark.parametrize("hub", [0.0, 0.5])
+def test_fast_path_equals_the_complete_ranking(library, amc_path, hub):
+    _, entries = library
+    tech = technique("dtw_3d", two_way=0.5, hub=hub)
     prepared = tech.prepare(entries)
     for clip, a, b in (("35_02", 1, 200), ("60_02", 300, 540), ("07_01", 1, 316)):
         q = Query(motion_data(load_clip(amc_path(clip)), 30, a, b), clip=clip)
@@ -176,3 +221,28 @@ def test_two_way_scores_do_not_depend_on_where_the_actor_stands_or_faces(library
     after = tech.search(Query(qd), entries, top=None)
     assert [m.clip for m in after] == [m.clip for m in before]
     assert [m.score for m in after] == pytest.approx([m.score for m in before], abs=1e-4)  # float32 products
+
+
+def test_hubness_pruning_equals_scoring_every_piece(amc_path):
+    """The row loop is skipped for pieces whose lower bound cannot be among a clip's five best;
+    on 20 clips (19 pieces for each) the result equals every piece scored."""
+    names = ["35_01", "35_02", "16_15", "17_10", "05_04", "05_05", "09_06", "60_01", "60_02", "131_07",
+             "131_05", "07_01", "07_02", "01_01", "02_01", "03_01", "143_35", "49_08", "55_02", "18_15"]
+    tech = technique("dtw_3d", two_way=0.5, hub=0.25)
+    entries = entries_from_paths(tech, [amc_path(n) for n in names])
+    state = tech.prepare(entries).state.two_way
+    ks = list(range(len(entries)))
+    state.hubness(tech, ks, 0.5, 8.0)
+    sd = state.seeds(tech)
+    e = sd["edges"]
+    rs = 0.5 * np.minimum(1.0, sd["sizes"] / (8.0 * state.fps))
+    for k in ks:
+        C = TW._weighted(tech.side_cost(sd["side"], tech.cost_side(entries[k].features, state.idx, state.w)), sd["rw"])
+        side, rw = state.active(tech, k)
+        R = TW._weighted(tech.side_cost(side, sd["side"]), rw)
+        # the row method in float64 (itself checked against the textbook in test_dtw)
+        fwd = np.array([accumulate(C[a:b], True)[-1].min() / (b - a) for a, b in zip(e[:-1], e[1:])])
+        back = np.array([accumulate(R[:, a:b], True)[-1].min() / len(R) for a, b in zip(e[:-1], e[1:])])
+        scores = (1 - rs) * (fwd - sd["mu"]) / sd["sd"] + rs * (back - state.mu[k]) / state.sd[k]
+        want = np.sort(scores[sd["clips"] != k])[:5].mean()
+        assert state.hub[k] == pytest.approx(want, abs=1e-4)

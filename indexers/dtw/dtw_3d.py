@@ -37,6 +37,13 @@ is the earlier behaviour; ``floor=True`` measures heights from the clip's floor 
 from labs or converters with another origin; it costs 0.03 cross-subject AP on the shared clips,
 where a raised platform goes with the climbing labels).
 
+Hub correction (``hub=0.25``, two_way.py): each clip's two-way score is lowered in rank by how
+well library pieces match it in general (its hubness), so a long clip holding many actions, or a
+subject's clip that the same subject's other clips all match, no longer outranks other
+subjects' clips of the query's action. Held out (subject folds; the weight chosen among 0, 0.25,
+0.5 and 0.75 on the training subjects): mean AP 0.785 and cross-subject AP 0.766, against 0.763
+and 0.696 without it (docs/generalisation.md). ``hub=0`` turns it off.
+
 Match decisions (``match_scale=0.5``): a clip matches when its forward cost is at most the
 threshold times (spread / 0.15 m) ** 0.5, the spread being how much the searched query's pose
 varies (:func:`pose_spread`). A kick's true matches cost more than a walk's, so one threshold in
@@ -71,7 +78,7 @@ class DTW3D(DTWTechnique):
                "subjects among the fast techniques)")
     defaults = {"mode": "subsequence", "band": None, "rho": 0, "window_step": 1, "mirror": False,
                 "proportions": "limbs", "floor": False, "weighting": "motion", "max_query_seconds": 8.0,
-                "two_way": 0.5, "match_scale": 0.5}
+                "two_way": 0.5, "match_scale": 0.5, "hub": 0.25}
     default_joints = CLOUD_JOINTS
     # Global threshold on the normalised cost (mean RMS distance in meters per query frame), the
     # F1-best over all (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds),

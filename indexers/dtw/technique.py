@@ -55,17 +55,21 @@ class DTWTechnique(Technique):
         if not 0.0 <= float(self.params.get("two_way") or 0.0) <= 1.0:
             raise ParameterError(f"{self.name}: two_way must be between 0 (one-way) and 1, "
                                  f"not {self.params.get('two_way')!r}")
+        hub = self.params.get("hub") or 0.0
+        if not isinstance(hub, (int, float)) or isinstance(hub, bool) or not 0.0 <= float(hub) <= 2.0:
+            raise ParameterError(f"{self.name}: hub must be a number from 0 (no hub correction) to 2, "
+                                 f"not {self.params.get('hub')!r}")
         if not float(self.params.get("max_query_seconds") or 0.0) >= 0:
             raise ParameterError(f"{self.name}: max_query_seconds must be >= 0 (0: the whole query)")
         if self.params.get("weighting", "none") not in WEIGHTINGS:
             raise ParameterError(f"{self.name}: weighting must be one of {', '.join(WEIGHTINGS)}, "
                              f"not {self.params['weighting']!r}")
 
-    SEARCH_ONLY = ("max_query_seconds", "two_way", "match_scale")
+    SEARCH_ONLY = ("max_query_seconds", "two_way", "match_scale", "hub")
 
     def cache_key(self):
-        """Every parameter but ``max_query_seconds``, ``two_way`` and ``match_scale``, which only
-        change the search."""
+        """Every parameter but ``max_query_seconds``, ``two_way``, ``match_scale`` and ``hub``,
+        which only change the search."""
         return {k: self.params[k] for k in sorted(self.params) if k not in self.SEARCH_ONLY}
 
     def active_part(self, query):
@@ -187,10 +191,16 @@ class DTWTechnique(Technique):
         at = {e.clip: k for k, e in enumerate(entries)}
         w_side = q_side if whole is query else self.cost_side(
             self.features(whole.data), self.query_indices(whole.data, idx), w)
-        back = state.reverse(self, [at[m.clip] for m in matches], w_side)
+        ks = [at[m.clip] for m in matches]
+        back = state.reverse(self, ks, w_side)
+        a = float(self.params.get("hub") or 0.0)
+        hub = np.zeros(len(ks))
+        if a > 0:  # the clips' hubness (two_way.py), minus: a clip everything matches well falls
+            state.hubness(self, ks, self._two_way_weight(), seconds)
+            hub = a * state.hub[ks]
         out = []
-        for m, b in zip(matches, back):
-            s = (1 - r) * (m.score - mu_q) / sd_q + r * b
+        for m, b, h in zip(matches, back, hub):
+            s = (1 - r) * (m.score - mu_q) / sd_q + r * b - h
             out.append(replace(m, score=float(s)))  # the decision stays the forward cost's
         out.sort(key=lambda m: m.score)
         return out if top is None else out[:top]

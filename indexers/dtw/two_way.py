@@ -19,6 +19,16 @@ reverse (its active part) costs over the same pieces, computed the first time a 
 clip and kept in the library's prepared state (``r`` is the ``two_way`` parameter; 0 is the
 one-way search).
 The score is lower-is-better, in standard deviations; matched frames stay the forward match's.
+
+Hub correction (``hub`` = a > 0): some clips are easy to match for any query: a long clip holding
+many actions, or a subject's clip that the same subject's other clips match closely. Each
+clip's *hubness* h_c is the mean of its ``HUB_NEIGHBOURS`` best two-way scores against
+``HUB_SEEDS`` library pieces (the middle ``HUB_SECONDS`` of clips chosen by the same hash, each
+searched as a query would be), and a query's score becomes ``score - a * h_c``: a clip that
+everything matches well gets its score raised by a times how well (h_c is negative), a clip only
+its own action matches keeps its score. It uses no labels, only the library, so it is the
+same on any library (in the spirit of CSLS, Conneau et al. 2018, and of hubness reduction in
+nearest-neighbour retrieval).
 """
 
 import hashlib
@@ -30,6 +40,9 @@ from ._kernels import _row, most_active_window, motion_weights
 REFERENCE_CLIPS = 16
 REFERENCE_SECONDS = 8.0
 MIN_SPREAD = 1e-6
+HUB_SEEDS = 32        # library pieces a clip's hubness is measured against
+HUB_SECONDS = 4.0     # each the middle of a clip, as fusion's feedback seeds
+HUB_NEIGHBOURS = 5    # h_c: the mean of a clip's best this many scores among the pieces
 
 
 def slice_features(features, rows):
@@ -118,7 +131,7 @@ def _spread(costs):
 CHUNK_CELLS = 4_000_000   # local costs per batch of best_costs (32 MB of float64)
 
 
-def _batched(matrices_of, keys):
+def _batched(matrices_of, keys, chunk=CHUNK_CELLS):
     """best_costs over the matrices ``matrices_of(k)`` for every k of ``keys``, batched by size:
     one array of costs per key."""
     out, batch, cells = [], [], 0
@@ -128,7 +141,7 @@ def _batched(matrices_of, keys):
         batch.append(len(mats))
         out.extend(mats)
         cells += sum(m.size for m in mats)
-        if cells >= CHUNK_CELLS or i == len(keys) - 1:
+        if cells >= chunk or i == len(keys) - 1:
             costs = best_costs(out)
             yield from np.split(costs, np.cumsum(batch)[:-1])
             out, batch, cells = [], [], 0
@@ -151,6 +164,8 @@ class TwoWayState:
         self.reference = tech.cost_side(_concat(pieces), idx, w)
         self.mu = np.full(len(entries), np.nan)
         self.sd = np.full(len(entries), np.nan)
+        self.hub = np.full(len(entries), np.nan)
+        self._seeds = None
 
     def active(self, tech, k):
         """(operands, motion weights) of clip ``k``'s active part."""
@@ -172,6 +187,69 @@ class TwoWayState:
         C = _weighted(tech.side_cost(side, self.reference), rw)
         edges = np.cumsum([0] + self.sizes)
         return [C[:, a:b] for a, b in zip(edges[:-1], edges[1:])]
+
+    def seeds(self, tech):
+        """The hub pieces, computed once: the middle HUB_SECONDS of the first HUB_SEEDS clips in
+        hash order as one side (``side``, row weights ``rw``, ``edges`` between pieces), each
+        piece's clip index (``clips``) and its forward statistics over the reference pieces as a
+        query's (``mu``, ``sd``)."""
+        if self._seeds is None:
+            ks = reference_order([e.clip for e in self.entries])[:HUB_SEEDS]
+            parts = []
+            for k in ks:
+                f = self.entries[k].features
+                parts.append(slice_features(f, middle_rows(len(tech.feature_points(f, self.idx)), self.fps,
+                                                           HUB_SECONDS)))
+            sides = [tech.cost_side(p, self.idx, self.w) for p in parts]
+            rws = [row_weights_of(tech, p, self.idx, self.w, self.fps) for p in parts]
+            sizes = [len(tech.feature_points(p, self.idx)) for p in parts]
+            stats = [self.query_spread(tech, sd, rw, self.entries[k].clip) for k, sd, rw in zip(ks, sides, rws)]
+            rw = None if rws[0] is None else np.concatenate(rws)
+            self._seeds = {"clips": np.array(ks, int), "side": tech.cost_side(_concat(parts), self.idx, self.w),
+                           "rw": rw, "edges": np.cumsum([0] + sizes), "sizes": np.array(sizes, float),
+                           "mu": np.array([m for m, _ in stats]), "sd": np.array([d for _, d in stats])}
+        return self._seeds
+
+    def hubness(self, tech, ks, r, seconds):
+        """Fill ``hub`` of clips ``ks`` that have none yet: the mean of the clip's HUB_NEIGHBOURS
+        lowest two-way scores with every hub piece of another clip as the query (the reverse
+        weight ``r`` shortened for the pieces' length as for a short query, ``seconds`` being
+        ``max_query_seconds``); 0 when no other clip gives a piece."""
+        todo = [k for k in dict.fromkeys(int(k) for k in ks) if np.isnan(self.hub[k])]
+        if not todo:
+            return
+        self.statistics(tech, todo)
+        sd = self.seeds(tech)
+        edges, n = sd["edges"], sd["sizes"]
+        rs = r * np.minimum(1.0, n / (seconds * self.fps)) if seconds > 0 else np.full(len(n), r)
+        for k in todo:
+            keep = sd["clips"] != k
+            if not keep.any():
+                self.hub[k] = 0.0
+                continue
+            # clip k's active part searched in every piece
+            side, rw = self.active(tech, k)
+            R = _weighted(tech.side_cost(side, sd["side"]), rw)
+            back = best_costs([R[:, a:b] for a, b in zip(edges[:-1], edges[1:])])
+            rev = rs * (back - self.mu[k]) / self.sd[k]
+            # every piece searched in clip k (one product for all pieces), the row loop only for
+            # pieces whose lower bound (the mean of their rows' minima) can still be among the
+            # best HUB_NEIGHBOURS scores: the hubness is exact
+            C = _weighted(tech.side_cost(sd["side"], tech.cost_side(self.entries[k].features, self.idx, self.w)),
+                          sd["rw"])
+            low = np.add.reduceat(C.min(axis=1), edges[:-1]) / n
+            bound = np.where(keep, (1 - rs) * (low - sd["mu"]) / sd["sd"] + rev, np.inf)
+            order = np.argsort(bound)[: int(keep.sum())]
+            scores = np.full(len(n), np.inf)
+            for i in range(0, len(order), HUB_NEIGHBOURS + 3):
+                part = order[i:i + HUB_NEIGHBOURS + 3]
+                fwd = best_costs([C[edges[j]:edges[j + 1]] for j in part])
+                scores[part] = (1 - rs[part]) * (fwd - sd["mu"][part]) / sd["sd"][part] + rev[part]
+                done = np.sort(scores)[:HUB_NEIGHBOURS]
+                rest = order[i + len(part):]
+                if len(done) == HUB_NEIGHBOURS and np.isfinite(done[-1]) and (not len(rest) or done[-1] <= bound[rest[0]]):
+                    break
+            self.hub[k] = float(np.sort(scores[keep])[:HUB_NEIGHBOURS].mean())
 
     def query_spread(self, tech, q_side, rw, own_clip=None):
         """(mu_q, sd_q): the query's forward costs over the reference pieces (its own clip's piece

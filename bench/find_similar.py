@@ -6,9 +6,10 @@ panel's operator runs it (entries loaded once, as the panel keeps them).
     nice .venv/bin/python bench/find_similar.py --technique fusion
 
 Prints the median, 90th percentile and maximum seconds, and the slowest clips with their length,
-for two passes over the clips: in the first, each search also measures the reference statistics of
-the candidates it meets for the first time (dtw_3d's two-way scores; the panel keeps them for the
-session), in the second every clip has them.
+for two passes over the clips: in the first, each search also measures the reference statistics and
+hubness of the candidates it meets for the first time (dtw_3d's two-way scores; kept for the session
+and beside the feature cache for later sessions), in the second every clip has them. ``--forget``
+first removes the stored values (a library's first session); without it a later session reads them.
 """
 
 import argparse
@@ -18,7 +19,10 @@ import statistics
 import sys
 import time
 
+import numpy as np
+
 from motion_index.indexers import technique
+from motion_index.indexers.library import search_state
 from motion_index.indexers.library.index import LibraryIndex
 
 DATA = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", pathlib.Path(__file__).resolve().parents[2] / "shared" / "cmu"))
@@ -29,11 +33,23 @@ def main(argv=None):
     ap.add_argument("--technique", default="dtw_3d")
     ap.add_argument("--cache", default="/tmp/motion_index_features")
     ap.add_argument("--top", type=int, default=10)
+    ap.add_argument("--forget", action="store_true", help="remove the stored two-way values first")
     args = ap.parse_args(argv)
     index = LibraryIndex(str(DATA / "asfamc"), cache=args.cache, labels=str(DATA / "labels.tsv"))
     tech = technique(args.technique)
     index.update([tech])
     entries = index.entries(tech, update=False)
+    state = getattr(index.prepare(tech, entries).state, "two_way", None)
+    if state is not None and args.forget:
+        folder = os.path.join(index.cache_dir, search_state.FOLDER)
+        for name in os.listdir(folder) if os.path.isdir(folder) else []:
+            if name.startswith(search_state.PREFIX):
+                os.unlink(os.path.join(folder, name))
+        index = LibraryIndex(str(DATA / "asfamc"), cache=args.cache, labels=str(DATA / "labels.tsv"))
+        entries = index.entries(tech, update=False)
+        state = index.prepare(tech, entries).state.two_way
+    if state is not None:
+        print(f"stored two-way values read for {int(np.isfinite(state.hub).sum())} of {len(entries)} clips")
     for run in ("first pass", "second pass"):
         rows = []
         for clip in sorted(index.clips()):

@@ -32,6 +32,7 @@ nearest-neighbour retrieval).
 """
 
 import hashlib
+import json
 
 import numpy as np
 
@@ -43,6 +44,7 @@ MIN_SPREAD = 1e-6
 HUB_SEEDS = 32        # library pieces a clip's hubness is measured against
 HUB_SECONDS = 4.0     # each the middle of a clip, as fusion's feedback seeds
 HUB_NEIGHBOURS = 5    # h_c: the mean of a clip's best this many scores among the pieces
+STATE_VERSION = 1     # of what :meth:`TwoWayState.fingerprint` covers; raise it when the values change
 
 
 def slice_features(features, rows):
@@ -166,6 +168,7 @@ class TwoWayState:
         self.sd = np.full(len(entries), np.nan)
         self.hub = np.full(len(entries), np.nan)
         self._seeds = None
+        self.dirty = False  # values computed since the last :meth:`export`
 
     def active(self, tech, k):
         """(operands, motion weights) of clip ``k``'s active part."""
@@ -182,6 +185,7 @@ class TwoWayState:
         for k, costs in zip(todo, _batched(lambda k: self._in_pieces(tech, *(parts.get(k) or self.active(tech, k))),
                                            todo)):
             self.mu[k], self.sd[k] = _spread(costs[order != k])
+            self.dirty = True
 
     def _in_pieces(self, tech, side, rw):
         C = _weighted(tech.side_cost(side, self.reference), rw)
@@ -250,6 +254,54 @@ class TwoWayState:
                 if len(done) == HUB_NEIGHBOURS and np.isfinite(done[-1]) and (not len(rest) or done[-1] <= bound[rest[0]]):
                     break
             self.hub[k] = float(np.sort(scores[keep])[:HUB_NEIGHBOURS].mean())
+            self.dirty = True
+
+    # keeping the values between sessions (the library index stores them beside its cache) ------
+    def fingerprint(self, tech):
+        """A digest of what the values depend on: the technique and all its parameters, the joints,
+        and the ids and content digests of the reference and hub clips; None when one of those has
+        no content digest (entries not from a cache: nothing to key them by)."""
+        ks = list(dict.fromkeys(list(self.order) + reference_order([e.clip for e in self.entries])[:HUB_SEEDS]))
+        if any(not getattr(self.entries[k], "content", "") for k in ks):
+            return None
+        text = json.dumps({"version": STATE_VERSION, "technique": tech.name,
+                           "params": {k: repr(v) for k, v in sorted(tech.params.items())},
+                           "joints": [str(n) for n in (getattr(self.idx, "names", None) or list(self.idx))],
+                           "weights": [float(x) for x in np.ravel(self.w)], "fps": float(self.fps),
+                           "clips": [(self.entries[k].clip, self.entries[k].content) for k in ks],
+                           "constants": [REFERENCE_CLIPS, REFERENCE_SECONDS, HUB_SEEDS, HUB_SECONDS, HUB_NEIGHBOURS]},
+                          sort_keys=True)
+        return hashlib.sha1(text.encode()).hexdigest()[:24]
+
+    def export(self):
+        """The known values as plain arrays (clip ids, content digests, mu, sd, hub), for storing."""
+        keep = np.flatnonzero(np.isfinite(self.mu) | np.isfinite(self.hub))
+        self.dirty = False
+        return {"clips": np.array([self.entries[k].clip for k in keep], dtype=str),
+                "content": np.array([getattr(self.entries[k], "content", "") for k in keep], dtype=str),
+                "mu": self.mu[keep].astype(np.float64), "sd": self.sd[keep].astype(np.float64),
+                "hub": self.hub[keep].astype(np.float64)}
+
+    def absorb(self, arrays):
+        """Take stored values of the clips whose id and content digest match an entry (a clip
+        changed since is computed again); raises ValueError on arrays of the wrong shape or kind."""
+        clips, content = np.asarray(arrays["clips"]), np.asarray(arrays["content"])
+        mu, sd, hub = (np.asarray(arrays[k]) for k in ("mu", "sd", "hub"))
+        n = len(clips)
+        if not (clips.ndim == content.ndim == mu.ndim == sd.ndim == hub.ndim == 1
+                and len(content) == len(mu) == len(sd) == len(hub) == n
+                and clips.dtype.kind == content.dtype.kind == "U"
+                and all(a.dtype.kind == "f" for a in (mu, sd, hub))):
+            raise ValueError("stored two-way values of the wrong shape or kind")
+        at = {(e.clip, getattr(e, "content", "")): k for k, e in enumerate(self.entries)}
+        for i, key in enumerate(zip(clips.tolist(), content.tolist())):
+            k = at.get(key)
+            if k is None or not key[1]:
+                continue
+            if np.isnan(self.mu[k]) and np.isfinite(mu[i]) and np.isfinite(sd[i]) and sd[i] > 0:
+                self.mu[k], self.sd[k] = float(mu[i]), float(sd[i])
+            if np.isnan(self.hub[k]) and np.isfinite(hub[i]) and np.isfinite(self.mu[k]):
+                self.hub[k] = float(hub[i])
 
     def query_spread(self, tech, q_side, rw, own_clip=None):
         """(mu_q, sd_q): the query's forward costs over the reference pieces (its own clip's piece

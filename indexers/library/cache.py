@@ -181,8 +181,9 @@ def _atomic_savez(path, arrays):
     return len(data)
 
 
-def read_npz(path, nbytes=None):
-    """Arrays of a stored file, refusing anything but plain numeric/bool/str arrays."""
+def read_npz(path, nbytes=None, required=(FRAME_MAP,)):
+    """Arrays of a stored file, refusing anything but plain numeric/bool/str arrays and files
+    without the ``required`` arrays."""
     try:
         if nbytes is not None and os.path.getsize(path) != nbytes:
             raise CorruptEntry(f"{path}: size {os.path.getsize(path)} bytes, catalogue says {nbytes}")
@@ -199,8 +200,9 @@ def read_npz(path, nbytes=None):
         raise
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile) as e:
         raise CorruptEntry(f"{path}: {type(e).__name__}: {e}") from None
-    if FRAME_MAP not in out:
-        raise CorruptEntry(f"{path}: no {FRAME_MAP} array")
+    for key in required:
+        if key not in out:
+            raise CorruptEntry(f"{path}: no {key} array")
     return out
 
 

@@ -33,6 +33,7 @@ from ..base import Query
 from .cache import CacheError, ClipRow, CorruptEntry, FeatureStore, content_hash, file_sha256, technique_key
 from ..entries import Entry
 from .labels import LabelsError, find_labels, read_labels
+from . import search_state
 from ..motion_data import INDEX_FPS, MotionData, canonical_data, motion_data
 
 # the BVH reader and canonical mapping version: part of every BVH clip's content hash, so a change
@@ -750,6 +751,8 @@ class LibraryIndex:
         if hit is not None and (hit[0] is entries or (same is not None and hit[2] == same)):
             return hit[1]
         prepared = technique.prepare(entries, joints, motion=self.motion)
+        if self._store is not None:  # the cache folder is this program's: values kept there are read
+            search_state.load(self.cache_dir, technique, prepared)
         self._prepared = {k: v for k, v in self._prepared.items()
                           if v[0] is entries or (same is not None and v[2] == same)}
         self._prepared[key] = (entries, prepared, same)
@@ -763,7 +766,10 @@ class LibraryIndex:
         q = self.query(query)
         if entries is None:
             entries = self.entries(technique, update=update, workers=workers)
-        matches = technique.search(q, self.prepare(technique, entries, joints), top=top, joints=joints)
+        prepared = self.prepare(technique, entries, joints)
+        matches = technique.search(q, prepared, top=top, joints=joints)
+        if self._store is not None:
+            search_state.save(self.cache_dir, technique, prepared)
         matches = [m for m in matches if np.isfinite(m.score)]  # features are checked finite at build time
         paths = {e.clip: e.path for e in entries}
         for m in matches:

@@ -1,0 +1,77 @@
+"""Per-clip values a search computes once and can reuse in later sessions, kept beside the
+feature cache: dtw_3d's two-way reference statistics and hubness (``dtw/two_way.py``).
+
+They depend on the library (its hash-chosen reference and hub clips) and on every search
+parameter, so each set is one file named by :meth:`TwoWayState.fingerprint` under
+``<cache>/search_state/``; a clip's values are taken back only when its content digest still
+matches. The files are plain arrays (``allow_pickle=False``); an unreadable one is ignored and
+written again, and a cache folder that cannot be written only costs the recomputation."""
+
+import os
+import time
+
+from .cache import CorruptEntry, _atomic_savez, read_npz
+
+FOLDER = "search_state"
+PREFIX = "two_way-"
+KEEP = 8            # newest files kept; older ones (other parameters, an older library) are removed
+MAX_BYTES = 64 << 20
+
+
+def _state(prepared):
+    return getattr(getattr(prepared, "state", None), "two_way", None)
+
+
+def state_path(cache_dir, technique, prepared):
+    """(the two-way state of ``prepared``, its file) or (state or None, None) when it has none
+    or cannot be keyed."""
+    state = _state(prepared)
+    if state is None:
+        return None, None
+    fp = state.fingerprint(technique)
+    if fp is None:
+        return state, None
+    return state, os.path.join(cache_dir, FOLDER, f"{PREFIX}{fp}.npz")
+
+
+def load(cache_dir, technique, prepared):
+    """Fill ``prepared``'s two-way state from its stored file, when there is one that reads."""
+    state, path = state_path(cache_dir, technique, prepared)
+    if path is None or not os.path.isfile(path) or os.path.getsize(path) > MAX_BYTES:
+        return False
+    try:
+        state.absorb(read_npz(path, required=("clips", "content", "mu", "sd", "hub")))
+    except (CorruptEntry, OSError, ValueError, KeyError):
+        return False  # computed again, and the file replaced at the next save
+    state.dirty = False
+    return True
+
+
+def save(cache_dir, technique, prepared):
+    """Store ``prepared``'s two-way values when a search computed new ones; a failed write is
+    left for the next search (the old file, if any, stays whole)."""
+    state, path = state_path(cache_dir, technique, prepared)
+    if path is None or not state.dirty:
+        return False
+    try:
+        _atomic_savez(path, state.export())
+    except OSError:
+        state.dirty = True
+        return False
+    _prune(os.path.dirname(path))
+    return True
+
+
+def _prune(folder, stale=3600.0):
+    """Remove all but the KEEP newest files of this module's naming, and temporary files of a write
+    that was killed over ``stale`` seconds ago (only those)."""
+    try:
+        listed = os.listdir(folder)
+        names = [n for n in listed if n.startswith(PREFIX) and n.endswith(".npz")]
+        names.sort(key=lambda n: os.path.getmtime(os.path.join(folder, n)), reverse=True)
+        old = [n for n in listed if n.startswith(".tmp-") and n.endswith(".npz")
+               and time.time() - os.path.getmtime(os.path.join(folder, n)) > stale]
+        for n in names[KEEP:] + old:
+            os.unlink(os.path.join(folder, n))
+    except OSError:
+        pass

@@ -1,0 +1,113 @@
+"""dtw_3d's two-way statistics and hubness kept beside the feature cache
+(indexers/library/search_state.py): a later session reads them back and ranks exactly as the
+first; a changed clip, a damaged or hostile file, or another parameter set is computed again."""
+
+import os
+
+import numpy as np
+import pytest
+
+from motion_index.indexers import technique
+from motion_index.indexers.library.index import LibraryIndex
+
+from motion_index_test_library import make_library  # noqa: E402  (tests/library_copies.py)
+
+CLIPS = {"07": ["07_09", "07_10", "07_11", "07_01"], "09": ["09_06"], "02": ["02_02"], "35": ["35_01", "35_02"]}
+
+
+@pytest.fixture
+def lib(cmu, tmp_path):
+    return make_library(cmu, tmp_path / "lib", CLIPS), tmp_path / "cache"
+
+
+def files(cache):
+    folder = cache / "search_state"
+    return sorted(os.listdir(folder)) if folder.is_dir() else []
+
+
+def ranking(index, tech, query="35_01"):
+    return [(m.clip, m.score, m.start, m.end) for m in index.search(query, tech, top=5)]
+
+
+def known(index, tech):
+    state = index.prepare(tech, index.entries(tech)).state.two_way
+    return int(np.isfinite(state.mu).sum()), int(np.isfinite(state.hub).sum())
+
+
+def test_a_later_session_reads_the_values_and_ranks_the_same(lib):
+    root, cache = lib
+    tech = technique("dtw_3d")
+    first = ranking(LibraryIndex(str(root), cache=str(cache)), tech)
+    assert len(files(cache)) == 1
+    later = LibraryIndex(str(root), cache=str(cache))
+    assert known(later, tech) == (8, 8)          # every clip was a candidate of the first search
+    assert ranking(later, tech) == first
+    fresh = LibraryIndex(str(root), cache=str(cache))   # the same without the stored values
+    for f in files(cache):
+        os.unlink(cache / "search_state" / f)
+    assert known(fresh, tech) == (0, 0)
+    assert ranking(fresh, tech) == first
+
+
+def test_other_parameters_and_a_changed_clip_get_their_own_values(lib):
+    root, cache = lib
+    ranking(LibraryIndex(str(root), cache=str(cache)), technique("dtw_3d"))
+    ranking(LibraryIndex(str(root), cache=str(cache)), technique("dtw_3d", hub=0.5))
+    assert len(files(cache)) == 2
+    amc = root / "02" / "02_02.amc"                  # a hub and reference clip here: new content
+    amc.write_bytes(b"# edited\n" + amc.read_bytes())
+    index = LibraryIndex(str(root), cache=str(cache))
+    assert known(index, technique("dtw_3d")) == (0, 0)
+    ranking(index, technique("dtw_3d"))
+    assert len(files(cache)) == 3
+
+
+@pytest.mark.parametrize("damage", ["garbage", "objects", "shapes"])
+def test_a_damaged_or_hostile_file_is_ignored_and_written_again(lib, damage):
+    root, cache = lib
+    tech = technique("dtw_3d")
+    first = ranking(LibraryIndex(str(root), cache=str(cache)), tech)
+    (name,) = files(cache)
+    path = cache / "search_state" / name
+    if damage == "garbage":
+        path.write_bytes(b"PK\x03\x04 not a zip at all")
+    elif damage == "objects":       # a pickled array: np.load(allow_pickle=False) refuses it
+        with open(path, "wb") as f:
+            np.savez(f, clips=np.array(["02_02"], dtype=object), content=np.array(["x"]), mu=np.zeros(1),
+                     sd=np.ones(1), hub=np.zeros(1))
+    else:
+        with open(path, "wb") as f:
+            np.savez(f, clips=np.array(["02_02", "07_01"]), content=np.array(["x"]), mu=np.zeros(3),
+                     sd=np.ones(1), hub=np.zeros((2, 2)))
+    index = LibraryIndex(str(root), cache=str(cache))
+    assert known(index, tech) == (0, 0)
+    assert ranking(index, tech) == first
+    assert known(LibraryIndex(str(root), cache=str(cache)), tech) == (8, 8)   # written again
+
+
+def test_only_this_modules_files_are_pruned(lib):
+    from motion_index.indexers.library import search_state
+    root, cache = lib
+    index = LibraryIndex(str(root), cache=str(cache))
+    ranking(index, technique("dtw_3d"))
+    folder = cache / "search_state"
+    (folder / "notes.txt").write_text("mine")
+    for a in range(search_state.KEEP + 2):
+        ranking(index, technique("dtw_3d", hub=0.05 * (a + 1)))
+    names = files(cache)
+    assert "notes.txt" in names
+    assert len([n for n in names if n.startswith(search_state.PREFIX)]) == search_state.KEEP
+
+
+def test_a_cache_that_cannot_take_the_values_only_costs_the_recomputation(lib):
+    root, cache = lib
+    tech = technique("dtw_3d")
+    first = ranking(LibraryIndex(str(root), cache=str(cache)), tech)
+    for f in files(cache):
+        os.unlink(cache / "search_state" / f)
+    os.rmdir(cache / "search_state")
+    (cache / "search_state").write_text("a file where the folder would be")   # every write fails
+    index = LibraryIndex(str(root), cache=str(cache))
+    assert ranking(index, tech) == first
+    assert ranking(index, tech) == first                        # the session keeps its values
+    assert (cache / "search_state").read_text() == "a file where the folder would be"

@@ -205,9 +205,15 @@ def run_technique(name, frames, nq, check, params=None, kind="copies"):
             plain_s = time.perf_counter() - t
             exact = ([m.clip for m in ref] == [m.clip for m in res]
                      and all(abs(a.score - b.score) <= 1e-9 * max(1.0, abs(b.score)) for a, b in zip(res, ref)))
+    again = []  # the same queries once more: what a session's later queries meet (values kept)
+    for q in qs:
+        t = time.perf_counter()
+        tech.search(Query(q, q.name), prepared, top=10)
+        again.append(time.perf_counter() - t)
     return {"name": name, "frames": nframes, "clips": len(entries), "build_s": build, "prepare_s": prep,
             "fps": nframes / (build + prep), "peak_mb": peak_mb(), "base_mb": base_mb,
             "query_median_s": statistics.median(times), "query_times": times, "exact": exact,
+            "again_median_s": statistics.median(again), "again_max_s": max(again),
             "top_first": tops[0][:3], "plain_s": plain_s, "library": kind}
 
 
@@ -363,6 +369,8 @@ def main(argv=None):
         print(f"{name[:10]:10s} {r['frames']:9,d} {r['clips']:6d} {r['build_s'] + r['prepare_s']:8.1f} {r['fps']:10,.0f} "
               f"{r['peak_mb']:8.0f} {r['query_median_s']:17.3f} {max(r['query_times']):6.3f} "
               f"{r['plain_s'] if r.get('plain_s') is not None else float('nan'):10.3f} {ex:>13s}")
+        print(f"{'':10s} the same queries again (what the first ones computed per clip kept): median "
+              f"{r['again_median_s']:.3f} s, max {r['again_max_s']:.3f} s")
         sys.stdout.flush()
     if "compare" in skip:
         return 0

@@ -84,6 +84,13 @@ def cmd_index(args):
     if index.labels_warning:
         print(index.labels_warning)
     print(report.summary())
+    if args.warm:
+        for tech in techs:
+            t0 = time.perf_counter()
+            n = index.warm(tech)
+            if n:
+                print(f"{tech.name}: search values of {n} clip(s) computed and stored "
+                      f"({time.perf_counter() - t0:.1f} s)")
     return 0
 
 
@@ -199,6 +206,9 @@ def _parser():
 
     sp = sub.add_parser("index", help="build or update the index of a library")
     common(sp)
+    sp.add_argument("--warm", action="store_true",
+                    help="also compute the per-clip values searches need (dtw_3d's two-way statistics "
+                         "and hubness), so no later search pays for them")
     sp.set_defaults(run=cmd_index)
 
     sp = sub.add_parser("search", help="rank the library's clips against a query")

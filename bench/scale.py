@@ -173,7 +173,7 @@ def peak_mb():
 
 # ---------------------------------------------------------------------------- one technique
 
-def run_technique(name, frames, nq, check, params=None, kind="copies"):
+def run_technique(name, frames, nq, check, params=None, kind="copies", warm=False):
     try:
         tech = technique(name, **(params or {}))
     except ValueError as e:
@@ -192,6 +192,11 @@ def run_technique(name, frames, nq, check, params=None, kind="copies"):
     # the motion source (fusion's feedback query): the copy made again, not read from a file
     prepared = tech.prepare(entries, motion=lambda entry, start, end, fps: remake(recipes[entry.clip]).segment(start, end))
     prep = time.perf_counter() - t1
+    warm_s = None
+    if warm and hasattr(tech, "warm"):  # every clip's search values computed before the queries
+        t = time.perf_counter()
+        tech.warm(prepared)
+        warm_s = time.perf_counter() - t
     qs = queries(sources, nq)
     times, exact, tops, plain_s = [], None, [], None
     for k, q in enumerate(qs):
@@ -213,7 +218,7 @@ def run_technique(name, frames, nq, check, params=None, kind="copies"):
     return {"name": name, "frames": nframes, "clips": len(entries), "build_s": build, "prepare_s": prep,
             "fps": nframes / (build + prep), "peak_mb": peak_mb(), "base_mb": base_mb,
             "query_median_s": statistics.median(times), "query_times": times, "exact": exact,
-            "again_median_s": statistics.median(again), "again_max_s": max(again),
+            "again_median_s": statistics.median(again), "again_max_s": max(again), "warm_s": warm_s,
             "top_first": tops[0][:3], "plain_s": plain_s, "library": kind}
 
 
@@ -295,7 +300,7 @@ def child(args, what):
     cmd = [sys.executable, __file__, "--frames", str(args.frames), "--queries", str(args.queries),
            "--one", what] + (["--no-check"] if args.no_check else []) + (["--skip", args.skip] if args.skip else []) \
         + (["--compare-queries", str(args.compare_queries)]) + sum((["--params", p] for p in args.params), []) \
-        + ["--library", args.library]
+        + ["--library", args.library] + (["--warm"] if args.warm else [])
     try:
         out = subprocess.run(cmd, capture_output=True, text=True, timeout=args.timeout)
     except subprocess.TimeoutExpired:
@@ -324,6 +329,8 @@ def main(argv=None):
     ap.add_argument("--library", choices=("copies", "spliced"), default="copies",
                     help="copies: 29 warped/mirrored/noisy copies of each clip; spliced: every clip 3-6 random "
                          "pieces of different clips, each warped, mirrored or not, turned, with noise")
+    ap.add_argument("--warm", action="store_true",
+                    help="compute every clip's search values before the queries (as `index --warm`) and time it")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     skip = set(filter(None, args.skip.split(",")))
@@ -340,7 +347,8 @@ def main(argv=None):
                         params[k] = ast.literal_eval(v)
                     except (ValueError, SyntaxError):
                         params[k] = v
-            res = run_technique(args.one, args.frames, args.queries, not args.no_check, params, args.library)
+            res = run_technique(args.one, args.frames, args.queries, not args.no_check, params, args.library,
+                                args.warm)
         print(json.dumps(res))
         return 0
 
@@ -371,6 +379,8 @@ def main(argv=None):
               f"{r['plain_s'] if r.get('plain_s') is not None else float('nan'):10.3f} {ex:>13s}")
         print(f"{'':10s} the same queries again (what the first ones computed per clip kept): median "
               f"{r['again_median_s']:.3f} s, max {r['again_max_s']:.3f} s")
+        if r.get("warm_s") is not None:
+            print(f"{'':10s} every clip's search values computed before the queries in {r['warm_s']:.1f} s")
         sys.stdout.flush()
     if "compare" in skip:
         return 0

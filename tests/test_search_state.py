@@ -111,3 +111,28 @@ def test_a_cache_that_cannot_take_the_values_only_costs_the_recomputation(lib):
     assert ranking(index, tech) == first
     assert ranking(index, tech) == first                        # the session keeps its values
     assert (cache / "search_state").read_text() == "a file where the folder would be"
+
+
+def test_warm_computes_every_clip_once_and_later_searches_rank_the_same(lib):
+    root, cache = lib
+    tech = technique("dtw_3d")
+    cold = ranking(LibraryIndex(str(root), cache=str(cache) + "-cold"), tech)
+    index = LibraryIndex(str(root), cache=str(cache))
+    index.update([tech])
+    assert index.warm(tech) == 8
+    assert index.warm(tech) == 0
+    assert index.warm(technique("features")) == 0             # nothing of the kind to compute
+    later = LibraryIndex(str(root), cache=str(cache))
+    assert known(later, tech) == (8, 8)
+    assert ranking(later, tech) == cold
+
+
+def test_the_index_command_warms_on_request(lib):
+    import subprocess
+    import sys
+    root, cache = lib
+    r = subprocess.run([sys.executable, "-m", "motion_index", "index", "--library", str(root), "--cache", str(cache),
+                        "--technique", "dtw_3d", "--warm"], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr
+    assert "dtw_3d: search values of 8 clip(s) computed and stored" in r.stdout
+    assert known(LibraryIndex(str(root), cache=str(cache)), technique("dtw_3d")) == (8, 8)

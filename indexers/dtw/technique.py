@@ -205,6 +205,22 @@ class DTWTechnique(Technique):
         out.sort(key=lambda m: m.score)
         return out if top is None else out[:top]
 
+    def warm(self, prepared, joints=None):
+        """Compute every clip's two-way values now (its reference statistics, and its hubness when
+        ``hub`` > 0) rather than when a search first meets it; returns how many clips were
+        computed (0 without two-way scores)."""
+        p = self.prepared(prepared, joints)
+        state = p.state.two_way if p.state is not None else None
+        if state is None or self._two_way_weight() <= 0:
+            return 0
+        a = float(self.params.get("hub") or 0.0)
+        todo = [k for k in range(len(p.entries)) if np.isnan(state.mu[k]) or (a > 0 and np.isnan(state.hub[k]))]
+        if a > 0:
+            state.hubness(self, todo, self._two_way_weight(), float(self.params.get("max_query_seconds") or 0.0))
+        else:
+            state.statistics(self, todo)
+        return len(todo)
+
     def _names(self, entry):
         names = entry.features.get("joint_names")
         if names is None:

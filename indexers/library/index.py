@@ -758,6 +758,21 @@ class LibraryIndex:
         self._prepared[key] = (entries, prepared, same)
         return prepared
 
+    def warm(self, technique, joints=None):
+        """Compute and store now what searches compute per clip the first time they meet it
+        (dtw_3d's two-way statistics and hubness, :mod:`search_state`), so that no later search,
+        in this session or another, pays for it; returns the number of clips computed (0 for a
+        technique without such values)."""
+        if not hasattr(technique, "warm"):
+            return 0
+        entries = self.entries(technique, update=False)
+        if not entries:
+            return 0
+        prepared = self.prepare(technique, entries, joints)
+        n = technique.warm(prepared, joints)
+        search_state.save(self.cache_dir, technique, prepared)
+        return n
+
     def search(self, query, technique, top=10, joints=None, update=True, workers=None, entries=None):
         """Ranked matches (best first) of ``query`` (see :meth:`query`) with ``technique``; ``top``
         is a whole number >= 1, or None for every match."""

@@ -55,7 +55,7 @@ threshold chosen on the training subjects): F1 0.740 against 0.680 with one thre
 import numpy as np
 
 from ..registry import register
-from .technique import DTWTechnique
+from .technique import DTWTechnique, weight_param
 from .dtw_quat import mirror_names
 from . import local_costs as lc
 from ...io_amc.errors import ParameterError
@@ -115,12 +115,8 @@ class DTW3D(DTWTechnique):
         self.threshold = self.THRESHOLDS[key]
         if self.params["proportions"] == "limbs" and key in self.LIMBS_THRESHOLDS:
             self.threshold = self.LIMBS_THRESHOLDS[key]
-        a = self.params["match_scale"]
-        if not isinstance(a, (int, float)) or isinstance(a, bool) or not 0.0 <= float(a) <= 2.0:
-            raise ParameterError(f"dtw_3d: match_scale must be a number from 0 (one global threshold) "
-                                 f"to 2, not {a!r}")
-        self.threshold = self.SCALED_THRESHOLDS.get((self.params["proportions"],) + key + (float(a),),
-                                                    self.threshold)
+        a = weight_param(self.name, "match_scale", self.params["match_scale"], "one global threshold")
+        self.threshold = self.SCALED_THRESHOLDS.get((self.params["proportions"],) + key + (a,), self.threshold)
 
     def match_limit(self, qdata, idx):
         """The threshold on this query's normalised cost: the global threshold times

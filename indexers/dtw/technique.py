@@ -14,6 +14,15 @@ from ..motion_data import INDEX_FPS
 from .two_way import TwoWayState
 
 
+def weight_param(technique, key, value, zero_means, high=2.0):
+    """``value`` as a float from 0 (``zero_means``) to ``high``, else a ParameterError naming
+    ``technique`` and ``key`` (booleans are refused, though Python counts them as numbers)."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool) or not 0.0 <= float(value) <= high:
+        raise ParameterError(f"{technique}: {key} must be a number from 0 ({zero_means}) to {high:g}, "
+                             f"not {value!r}")
+    return float(value)
+
+
 class Selection(np.ndarray):
     """Indices of the selected joints in the library's joint list, with their names (``names``),
     so that a query's own columns are found by name (:meth:`DTWTechnique.query_indices`)."""
@@ -55,10 +64,7 @@ class DTWTechnique(Technique):
         if not 0.0 <= float(self.params.get("two_way") or 0.0) <= 1.0:
             raise ParameterError(f"{self.name}: two_way must be between 0 (one-way) and 1, "
                                  f"not {self.params.get('two_way')!r}")
-        hub = self.params.get("hub") or 0.0
-        if not isinstance(hub, (int, float)) or isinstance(hub, bool) or not 0.0 <= float(hub) <= 2.0:
-            raise ParameterError(f"{self.name}: hub must be a number from 0 (no hub correction) to 2, "
-                                 f"not {self.params.get('hub')!r}")
+        weight_param(self.name, "hub", self.params.get("hub") or 0.0, "no hub correction")
         if not float(self.params.get("max_query_seconds") or 0.0) >= 0:
             raise ParameterError(f"{self.name}: max_query_seconds must be >= 0 (0: the whole query)")
         if self.params.get("weighting", "none") not in WEIGHTINGS:
@@ -154,6 +160,9 @@ class DTWTechnique(Technique):
             return 0.0
         return float(self.params.get("two_way") or 0.0)
 
+    def _hub_weight(self):
+        return float(self.params.get("hub") or 0.0)
+
     def _candidates(self, top):
         """How many forward matches the fast path keeps for the two-way rescoring."""
         if top is None or self._two_way_weight() <= 0:
@@ -193,7 +202,7 @@ class DTWTechnique(Technique):
             self.features(whole.data), self.query_indices(whole.data, idx), w)
         ks = [at[m.clip] for m in matches]
         back = state.reverse(self, ks, w_side)
-        a = float(self.params.get("hub") or 0.0)
+        a = self._hub_weight()
         hub = np.zeros(len(ks))
         if a > 0:  # the clips' hubness (two_way.py), minus: a clip everything matches well falls
             state.hubness(self, ks, self._two_way_weight(), seconds)
@@ -213,7 +222,7 @@ class DTWTechnique(Technique):
         state = p.state.two_way if p.state is not None else None
         if state is None or self._two_way_weight() <= 0:
             return 0
-        a = float(self.params.get("hub") or 0.0)
+        a = self._hub_weight()
         todo = [k for k in range(len(p.entries)) if np.isnan(state.mu[k]) or (a > 0 and np.isnan(state.hub[k]))]
         if a > 0:
             state.hubness(self, todo, self._two_way_weight(), float(self.params.get("max_query_seconds") or 0.0))

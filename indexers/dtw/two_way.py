@@ -156,19 +156,22 @@ class TwoWayState:
     Active parts are cut again when needed (cheap) rather than held for every clip."""
 
     def __init__(self, tech, entries, idx, w, fps):
-        clips = [e.clip for e in entries]
         self.entries, self.idx, self.w, self.fps = entries, idx, w, fps
-        self.order = reference_order(clips)[:REFERENCE_CLIPS]
-        pieces = [slice_features(entries[k].features,
-                                 middle_rows(len(tech.feature_points(entries[k].features, idx)), fps))
-                  for k in self.order]
+        self.ranked = reference_order([e.clip for e in entries])  # reference and hub clips come first
+        self.order = self.ranked[:REFERENCE_CLIPS]
+        pieces = [self._middle(tech, k, REFERENCE_SECONDS) for k in self.order]
         self.sizes = [len(tech.feature_points(p, idx)) for p in pieces]
         self.reference = tech.cost_side(_concat(pieces), idx, w)
         self.mu = np.full(len(entries), np.nan)
         self.sd = np.full(len(entries), np.nan)
         self.hub = np.full(len(entries), np.nan)
         self._seeds = None
-        self.dirty = False  # values computed since the last :meth:`export`
+        self.dirty = False  # values computed since they were last stored (library/search_state.py)
+
+    def _middle(self, tech, k, seconds):
+        """Clip ``k``'s features cut to their middle ``seconds``."""
+        f = self.entries[k].features
+        return slice_features(f, middle_rows(len(tech.feature_points(f, self.idx)), self.fps, seconds))
 
     def active(self, tech, k):
         """(operands, motion weights) of clip ``k``'s active part."""
@@ -198,12 +201,8 @@ class TwoWayState:
         piece's clip index (``clips``) and its forward statistics over the reference pieces as a
         query's (``mu``, ``sd``)."""
         if self._seeds is None:
-            ks = reference_order([e.clip for e in self.entries])[:HUB_SEEDS]
-            parts = []
-            for k in ks:
-                f = self.entries[k].features
-                parts.append(slice_features(f, middle_rows(len(tech.feature_points(f, self.idx)), self.fps,
-                                                           HUB_SECONDS)))
+            ks = self.ranked[:HUB_SEEDS]
+            parts = [self._middle(tech, k, HUB_SECONDS) for k in ks]
             sides = [tech.cost_side(p, self.idx, self.w) for p in parts]
             rws = [row_weights_of(tech, p, self.idx, self.w, self.fps) for p in parts]
             sizes = [len(tech.feature_points(p, self.idx)) for p in parts]
@@ -261,7 +260,7 @@ class TwoWayState:
         """A digest of what the values depend on: the technique and all its parameters, the joints,
         and the ids and content digests of the reference and hub clips; None when one of those has
         no content digest (entries not from a cache: nothing to key them by)."""
-        ks = list(dict.fromkeys(list(self.order) + reference_order([e.clip for e in self.entries])[:HUB_SEEDS]))
+        ks = self.ranked[:max(REFERENCE_CLIPS, HUB_SEEDS)]
         if any(not getattr(self.entries[k], "content", "") for k in ks):
             return None
         text = json.dumps({"version": STATE_VERSION, "technique": tech.name,
@@ -276,7 +275,6 @@ class TwoWayState:
     def export(self):
         """The known values as plain arrays (clip ids, content digests, mu, sd, hub), for storing."""
         keep = np.flatnonzero(np.isfinite(self.mu) | np.isfinite(self.hub))
-        self.dirty = False
         return {"clips": np.array([self.entries[k].clip for k in keep], dtype=str),
                 "content": np.array([getattr(self.entries[k], "content", "") for k in keep], dtype=str),
                 "mu": self.mu[keep].astype(np.float64), "sd": self.sd[keep].astype(np.float64),

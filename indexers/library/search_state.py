@@ -43,21 +43,23 @@ def load(cache_dir, technique, prepared):
         state.absorb(read_npz(path, required=("clips", "content", "mu", "sd", "hub")))
     except (CorruptEntry, OSError, ValueError, KeyError):
         return False  # computed again, and the file replaced at the next save
-    state.dirty = False
     return True
 
 
 def save(cache_dir, technique, prepared):
     """Store ``prepared``'s two-way values when a search computed new ones; a failed write is
     left for the next search (the old file, if any, stays whole)."""
-    state, path = state_path(cache_dir, technique, prepared)
-    if path is None or not state.dirty:
+    state = _state(prepared)
+    if state is None or not state.dirty:  # most searches: nothing new, no fingerprint to compute
+        return False
+    _, path = state_path(cache_dir, technique, prepared)
+    if path is None:
         return False
     try:
         _atomic_savez(path, state.export())
     except OSError:
-        state.dirty = True
         return False
+    state.dirty = False
     _prune(os.path.dirname(path))
     return True
 

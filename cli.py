@@ -69,7 +69,8 @@ def _progress(enabled):
 
 
 def _update(index, techs, args):
-    report = index.update(techs, workers=args.workers, progress=_progress(getattr(args, "progress", False)))
+    report = index.update(techs, workers=args.workers, progress=_progress(getattr(args, "progress", False)),
+                          warm=getattr(args, "warm", False))
     if report.clips == 0:
         reasons = "; ".join(str(s) for s in report.skipped[:3])
         raise CliError(f"no readable clip in {index.library}" + (f" ({reasons})" if reasons else ""))
@@ -84,13 +85,6 @@ def cmd_index(args):
     if index.labels_warning:
         print(index.labels_warning)
     print(report.summary())
-    if args.warm:
-        for tech in techs:
-            t0 = time.perf_counter()
-            n = index.warm(tech)
-            if n:
-                print(f"{tech.name}: search values of {n} clip(s) computed and stored "
-                      f"({time.perf_counter() - t0:.1f} s)")
     return 0
 
 

@@ -1,5 +1,9 @@
 """Build Index without freezing Blender, and the index state shown in the panel.
 
+A build computes the clips' features, then the per-clip values the technique's searches need
+(``LibraryIndex.update(warm=True)``: dtw_3d's two-way statistics and hubness), so that no Find
+Similar pays for them; a cancel during that second part keeps the index.
+
 The library index (``indexers.library.LibraryIndex``) does the work. In a UI session it runs in a
 worker thread that never touches bpy; a ``bpy.app.timers`` function drains the thread's queue on
 the main thread, updating the progress bar and, at the end, the index state. ``blender -b`` and
@@ -201,7 +205,7 @@ class BuildJob:
         try:
             # its own LibraryIndex: sqlite connections belong to the thread that opens them
             index = LibraryIndex(self.library, cache=self.cache)
-            report = index.update(self.techniques, workers=self.workers, cancel=self.cancel, isolate=True,
+            report = index.update(self.techniques, workers=self.workers, cancel=self.cancel, isolate=True, warm=True,
                                   progress=lambda done, total, clip: self.queue.put(("progress", done, total, clip)))
             self.queue.put(("done", report))
         except Exception as e:
@@ -278,7 +282,7 @@ def _poll_job():
 
 
 class MOTIONINDEX_OT_build_index(bpy.types.Operator):
-    """Index the library folder with the chosen technique (only new or changed clips are computed)"""
+    """Index the library folder with the chosen technique (new or changed clips only) and prepare its searches"""
 
     bl_idname = "motion_index.build_index"
     bl_label = "Build Index"
@@ -339,7 +343,7 @@ class MOTIONINDEX_OT_build_index(bpy.types.Operator):
         index = None
         try:
             index = LibraryIndex(library, cache=cache)
-            report = index.update(techniques, workers=workers,
+            report = index.update(techniques, workers=workers, warm=True,
                                   progress=lambda d, t, c: wm.progress_update(int(1000 * d / max(t, 1))))
         except Exception as e:
             return report_error(self, e, "Build failed: ")

@@ -134,5 +134,46 @@ def test_the_index_command_warms_on_request(lib):
     r = subprocess.run([sys.executable, "-m", "motion_index", "index", "--library", str(root), "--cache", str(cache),
                         "--technique", "dtw_3d", "--warm"], capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr
-    assert "dtw_3d: search values of 8 clip(s) computed and stored" in r.stdout
+    assert "search values of 8 clip(s) prepared" in r.stdout
     assert known(LibraryIndex(str(root), cache=str(cache)), technique("dtw_3d")) == (8, 8)
+
+
+def test_a_warm_reports_its_batches_and_a_cancel_keeps_what_is_done(lib, monkeypatch):
+    from motion_index.indexers.dtw import technique as dtw_technique
+    monkeypatch.setattr(dtw_technique, "WARM_BATCH", 3)
+    root, cache = lib
+    tech = technique("dtw_3d")
+    index = LibraryIndex(str(root), cache=str(cache))
+    index.update([tech])
+    seen = []
+    assert index.warm(tech, progress=lambda done, total: seen.append((done, total)),
+                      cancel=lambda: len(seen) >= 1) == 3       # stops after the first batch
+    assert seen == [(3, 8)]
+    assert known(LibraryIndex(str(root), cache=str(cache)), tech) == (3, 3)   # what was done is stored
+    seen.clear()
+    later = LibraryIndex(str(root), cache=str(cache))
+    assert later.warm(tech, progress=lambda done, total: seen.append((done, total))) == 5
+    assert seen == [(3, 5), (5, 5)]
+    assert known(LibraryIndex(str(root), cache=str(cache)), tech) == (8, 8)
+
+
+def test_a_build_that_warms_reports_it_and_a_cancelled_warm_keeps_the_index(lib):
+    root, cache = lib
+    tech = technique("dtw_3d")
+    steps = []
+    report = LibraryIndex(str(root), cache=str(cache)).update(
+        [tech], workers=1, warm=True, progress=lambda done, total, clip: steps.append(clip))
+    assert report.warmed == 8 and not report.cancelled and not report.warm_note
+    assert "search values of 8 clip(s) prepared" in report.headline()
+    assert steps[-1] == "search values" and steps.count("search values") == 1 and len(steps) == 9
+    assert known(LibraryIndex(str(root), cache=str(cache)), tech) == (8, 8)
+    import threading
+    other = technique("dtw_3d", proportions="size")     # features to compute, then a cancel
+    stop = threading.Event()
+    index = LibraryIndex(str(root), cache=str(cache))
+    report = index.update([other], workers=1, warm=True, cancel=stop,
+                          progress=lambda done, total, clip: stop.set() if done == total else None)
+    assert not report.cancelled and len(report.computed) == 8
+    assert report.warmed == 0 and "cancelled" in report.warm_note and "cancelled" in report.headline()
+    assert len(index.entries(other, update=False)) == 8
+    assert known(index, other) == (0, 0)

@@ -10,6 +10,7 @@ import shutil
 import contextlib
 from types import SimpleNamespace
 
+import numpy as np
 import pytest
 
 bpy = pytest.importorskip("bpy")
@@ -317,6 +318,23 @@ def test_build_in_worker_thread_and_cancel(registered, cmu, tmp_path):
     assert not settings.is_building and "cancelled" in settings.index_message
     assert 0 < settings.index_clips < 95  # the clips done before the cancel are kept
     assert not bpy.app.timers.is_registered(build_index._poll_job)
+
+
+def test_a_build_in_the_worker_thread_prepares_the_searches(registered, small_library, tmp_path):
+    """With dtw_3d the build goes on to compute every clip's two-way values and stores them, so
+    the first Find Similar computes none (its search finds them all known)."""
+    from motion_index.operators import build_index
+    settings = fresh(small_library, tmp_path / "cache")
+    settings.technique = "dtw_3d"
+    assert bpy.ops.motion_index.build_index(threaded=True, workers=1) == {"FINISHED"}
+    assert build_index.wait_for_build(timeout=300)
+    n = settings.index_clips
+    assert n >= 3 and f"search values of {n} clip(s) prepared" in settings.index_message, settings.index_message
+    assert len(list((tmp_path / "cache").rglob("search_state/two_way-*.npz"))) == 1
+    index = build_index.open_index(settings)
+    tech = build_index.make_technique(settings)
+    state = index.prepare(tech, index.entries(tech, update=False)).state.two_way
+    assert np.isfinite(state.mu).all() and np.isfinite(state.hub).all()
 
 
 # ---------------------------------------------------------------- command line

@@ -14,6 +14,9 @@ from ..motion_data import INDEX_FPS
 from .two_way import TwoWayState
 
 
+WARM_BATCH = 8  # clips between two progress reports (and cancel checks) of warm
+
+
 def weight_param(technique, key, value, zero_means, high=2.0):
     """``value`` as a float from 0 (``zero_means``) to ``high``, else a ParameterError naming
     ``technique`` and ``key`` (booleans are refused, though Python counts them as numbers)."""
@@ -214,21 +217,30 @@ class DTWTechnique(Technique):
         out.sort(key=lambda m: m.score)
         return out if top is None else out[:top]
 
-    def warm(self, prepared, joints=None):
+    def warm(self, prepared, joints=None, progress=None, stop=None):
         """Compute every clip's two-way values now (its reference statistics, and its hubness when
         ``hub`` > 0) rather than when a search first meets it; returns how many clips were
-        computed (0 without two-way scores)."""
+        computed (0 without two-way scores). ``progress(done, total)`` is called after each batch
+        of WARM_BATCH clips; ``stop()`` true ends the work between batches, keeping what is done."""
         p = self.prepared(prepared, joints)
         state = p.state.two_way if p.state is not None else None
         if state is None or self._two_way_weight() <= 0:
             return 0
         a = self._hub_weight()
         todo = [k for k in range(len(p.entries)) if np.isnan(state.mu[k]) or (a > 0 and np.isnan(state.hub[k]))]
-        if a > 0:
-            state.hubness(self, todo, self._two_way_weight(), float(self.params.get("max_query_seconds") or 0.0))
-        else:
-            state.statistics(self, todo)
-        return len(todo)
+        done = 0
+        for i in range(0, len(todo), WARM_BATCH):
+            if stop is not None and stop():
+                break
+            batch = todo[i:i + WARM_BATCH]
+            if a > 0:
+                state.hubness(self, batch, self._two_way_weight(), float(self.params.get("max_query_seconds") or 0.0))
+            else:
+                state.statistics(self, batch)
+            done += len(batch)
+            if progress is not None:
+                progress(done, len(todo))
+        return done
 
     def _names(self, entry):
         names = entry.features.get("joint_names")

@@ -101,6 +101,9 @@ class BuildReport:
     seconds: float = 0.0
     notes: list = field(default_factory=list)  # e.g. clip ids made path-qualified because a stem repeats
     todo: int = 0  # clips that needed computing when the build started
+    warmed: int = 0  # clips whose search values were computed after the build (update(warm=True))
+    warm_seconds: float = 0.0
+    warm_note: str = ""  # why warming stopped early, if it did
 
     def headline(self):
         """One line: what the build did (the panel's message, the first line of the summary)."""
@@ -111,6 +114,10 @@ class BuildReport:
                 f"{self.seconds:.2f} s")
         if self.reset_reason:
             head += f"; cache rebuilt: {self.reset_reason}"
+        if self.warmed:
+            head += f"; search values of {self.warmed} clip(s) prepared in {self.warm_seconds:.1f} s"
+        if self.warm_note:
+            head += f"; {self.warm_note}"
         return head
 
     def skipped_lines(self):
@@ -515,14 +522,17 @@ class LibraryIndex:
         return out
 
     # -- building ---------------------------------------------------------------------------
-    def update(self, techniques, workers=None, progress=None, cancel=None, isolate=False):
+    def update(self, techniques, workers=None, progress=None, cancel=None, isolate=False, warm=False):
         """Compute missing or stale features for ``techniques`` (Technique objects) and return a
         :class:`BuildReport`. ``progress(done, total, clip)`` is called after each clip; ``cancel``
         (a threading.Event or a callable) stops the build, keeping what is done: at once with worker
         processes (they are ended), between clips when serial. ``isolate=True`` computes in worker
-        processes even for one worker or one clip, so a cancel never waits for a clip."""
+        processes even for one worker or one clip, so a cancel never waits for a clip.
+        ``warm=True`` then computes and stores the techniques' search values (:meth:`warm`; its
+        progress is reported with the clip ``"search values"``); a cancel there keeps the index."""
         t0 = time.perf_counter()
         techniques = list(techniques)
+        asked = list(techniques)
         report = BuildReport([t.name for t in techniques])
         techniques = _stored(techniques, self.fps)
         store = self.store
@@ -601,8 +611,24 @@ class LibraryIndex:
         report.clips = len(rows) - len(unreadable)
         if not report.cancelled:
             store.collect_garbage()
+            if warm and report.clips:
+                self._warm_after_build(asked, report, progress, cancel)
         report.seconds = time.perf_counter() - t0
         return report
+
+    def _warm_after_build(self, techniques, report, progress, cancel):
+        """:meth:`warm` every technique into ``report`` (its figures, or why it did not finish: the
+        values not computed now are computed by the searches that meet their clips)."""
+        t0 = time.perf_counter()
+        tell = None if progress is None else (lambda done, total: progress(done, total, "search values"))
+        try:
+            for tech in techniques:
+                report.warmed += self.warm(tech, progress=tell, cancel=cancel)
+        except MotionIndexError as e:
+            report.warm_note = f"search values not prepared: {e}"
+        if _is_cancelled(cancel):
+            report.warm_note = "search values: cancelled (searches compute the rest as they meet the clips)"
+        report.warm_seconds = time.perf_counter() - t0
 
     @staticmethod
     def _run_pool(tasks, workers, finish, cancel, report):
@@ -758,20 +784,22 @@ class LibraryIndex:
         self._prepared[key] = (entries, prepared, same)
         return prepared
 
-    def warm(self, technique, joints=None):
+    def warm(self, technique, joints=None, progress=None, cancel=None):
         """Compute and store now what searches compute per clip the first time they meet it
         (dtw_3d's two-way statistics and hubness, :mod:`search_state`), so that no later search,
         in this session or another, pays for it; returns the number of clips computed (0 for a
-        technique without such values)."""
+        technique without such values). ``progress(done, total)`` reports batches of clips;
+        ``cancel`` (as for :meth:`update`) stops between batches, and what is done is stored."""
         if not hasattr(technique, "warm"):
             return 0
         entries = self.entries(technique, update=False)
         if not entries:
             return 0
         prepared = self.prepare(technique, entries, joints)
-        n = technique.warm(prepared, joints)
-        search_state.save(self.cache_dir, technique, prepared)
-        return n
+        try:
+            return technique.warm(prepared, joints, progress=progress, stop=lambda: _is_cancelled(cancel))
+        finally:
+            search_state.save(self.cache_dir, technique, prepared)
 
     def search(self, query, technique, top=10, joints=None, update=True, workers=None, entries=None):
         """Ranked matches (best first) of ``query`` (see :meth:`query`) with ``technique``; ``top``

@@ -309,3 +309,13 @@ def test_a_cached_table_is_computed_again_for_other_code(tmp_path, monkeypatch):
     monkeypatch.setattr(ST, "_CODE_DIGEST", "another version")
     ST.cached_table(*args)
     assert len(calls) == 2 and len(list(tmp_path.iterdir())) == 2
+
+
+def test_the_code_digest_ignores_docstrings_and_comments_but_not_code():
+    from motion_index.indexers.evaluation.score_table import _code_of
+    a = b'"""Module."""\n\ndef f(x):\n    """What f does."""\n    return x + 1  # one more\n'
+    b = b'"""Another text."""\n\ndef f(x):\n    """Said otherwise."""\n    # a comment\n    return x + 1\n'
+    assert _code_of(a) == _code_of(b)
+    assert _code_of(a) != _code_of(a.replace(b"x + 1", b"x + 2"))
+    assert _code_of(b'def g():\n    """Only a docstring."""\n') != _code_of(b'def g():\n    return 1\n')
+    assert _code_of(b"def (:") == b"def (:"         # not Python: its bytes count

@@ -15,6 +15,7 @@ Query sets (:func:`query_set`):
 * ``seeds``: the middle ``seconds`` of every clip (fusion's feedback query for that clip).
 """
 
+import ast
 import hashlib
 import json
 import os
@@ -113,7 +114,8 @@ def rank_table(tech, entries, segments, query_data, label=None, progress=None):
 def code_digest():
     """A digest of the source that computes a table's scores (the readers and the techniques:
     ``io_amc`` and ``indexers`` without ``evaluation``), so a table made by other code is not
-    read back as this code's."""
+    read back as this code's. Each module counts by its syntax tree without docstrings, so a
+    change of a comment or a docstring keeps the tables."""
     global _CODE_DIGEST
     if _CODE_DIGEST is None:
         root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
@@ -126,9 +128,25 @@ def code_digest():
         for path in sorted(paths):
             h.update(os.path.relpath(path, root).encode() + b"\0")
             with open(path, "rb") as f:
-                h.update(f.read())
+                h.update(_code_of(f.read()))
         _CODE_DIGEST = h.hexdigest()[:16]
     return _CODE_DIGEST
+
+
+def _code_of(source):
+    """What a module computes: its syntax tree without docstrings (the source itself when it
+    does not parse)."""
+    try:
+        tree = ast.parse(source)
+    except (SyntaxError, ValueError):
+        return source
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if (isinstance(node, (ast.Module, ast.ClassDef, ast.FunctionDef, ast.AsyncFunctionDef)) and body
+                and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant)
+                and isinstance(body[0].value.value, str)):
+            node.body = body[1:] or [ast.Pass()]
+    return ast.dump(tree).encode()
 
 
 _CODE_DIGEST = None

@@ -30,6 +30,8 @@ class MotionData:
     name: str = ""
     parents: tuple = None
     absent: tuple = ()
+    whole: "MotionData" = None  # the motion a :meth:`segment` was cut from (its context), and
+    offset: int = 0             # the row of ``whole`` the segment starts at
 
     @property
     def frame_count(self):
@@ -40,14 +42,16 @@ class MotionData:
         return float(np.linalg.norm(self.rest_offsets[self.joint_names.index(bone)]))
 
     def segment(self, start, end):
-        """Rows whose source frames lie in start..end (1-based inclusive)."""
+        """Rows whose source frames lie in start..end (1-based inclusive); the segment keeps the
+        motion it was cut from as ``whole``, for measures that look beyond its ends."""
         keep = (self.frame_map >= start) & (self.frame_map <= end)
         if not keep.any():
             raise ParameterError(f"frames {start}-{end} select nothing in {self.name}")
         idx = np.nonzero(keep)[0]
         sl = slice(idx[0], idx[-1] + 1)
         return MotionData(self.joint_names, self.positions[sl], self.world[sl], self.local[sl], self.fps,
-                          self.frame_map[sl], self.rest_offsets, self.name, self.parents, self.absent)
+                          self.frame_map[sl], self.rest_offsets, self.name, self.parents, self.absent,
+                          self.whole or self, self.offset + int(idx[0]))
 
 
 def motion_data(clip, fps=INDEX_FPS, start=None, end=None):

@@ -21,6 +21,7 @@ and hierarchy; they apply to ASF/AMC and BVH clips alike (both are on the canoni
 """
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 
 from ..io_amc.canonical import REST
 
@@ -125,4 +126,44 @@ def above_floor(positions, names):
     if not ix or not len(p):
         return p
     p[..., 2] -= np.percentile(p[:, ix, 2].min(axis=1), FLOOR_PERCENTILE)
+    return p
+
+
+GROUND_SECONDS = 0.5  # either side of a frame: both feet leave the ground for less than twice this
+RAMP_SECONDS = 0.25   # either side of a change of level: about the time the body takes to rise onto it
+
+
+def ground_heights(positions, names, fps, seconds=GROUND_SECONDS, ramp=RAMP_SECONDS):
+    """(frames,) the height of the ground under the actor. The lowest foot joint's height, opened
+    over +-``seconds`` (its minimum over the window, then the maximum of that): a rise shorter than
+    the window (a jump's flight, a stride's swing) goes, a change of level (a step up, a platform)
+    stays where it happens. Then its mean over +-``ramp``, so a new level comes in as a short ramp.
+    Frames beyond the ends count as the end frame. None when the clip has no foot joints."""
+    ix = [names.index(n) for n in FOOT_JOINTS if n in names]
+    p = np.asarray(positions, np.float64)
+    if not ix or not len(p):
+        return None
+    g = p[:, ix, 2].min(axis=1)
+    h, m = (max(0, int(round(x * fps))) for x in (seconds, ramp))
+    if h:
+        g = _sliding(g, h).min(axis=1)
+        g = _sliding(g, h).max(axis=1)
+    return _sliding(g, m).mean(axis=1) if m else g
+
+
+def _sliding(x, h):
+    """(n, 2h + 1) windows of x around each frame, the end values repeated beyond the ends."""
+    return sliding_window_view(np.pad(x, h, mode="edge"), 2 * h + 1)
+
+
+def above_ground(positions, names, fps, seconds=GROUND_SECONDS):
+    """Positions with heights measured from the ground under the actor (:func:`ground_heights`),
+    frame by frame: a walk over uneven ground, up a step or on a platform compares as a walk on
+    level ground, and no lab's origin or converter's root offset counts. A jump keeps its
+    flight; a long time with both feet off the ground (hanging from a bar) looks grounded.
+    Unchanged when the clip has no foot joints."""
+    p = np.array(positions, np.float64)
+    g = ground_heights(p, names, fps, seconds)
+    if g is not None:
+        p[..., 2] -= g[:, None]
     return p

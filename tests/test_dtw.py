@@ -8,6 +8,7 @@ from motion_index.indexers import dtw as D
 from motion_index.indexers import technique, Query
 from motion_index.indexers.entries import entries_from_paths
 from motion_index.indexers.motion_data import motion_data
+from motion_index.io_amc.errors import ParameterError
 from motion_index.io_amc.clip import load_clip
 
 INF = float("inf")
@@ -181,15 +182,17 @@ def test_planted_query_found_at_its_frames(real_entries, tname):
     start, end = 1 + 4 * 150, 4 * 150 + 240          # rows of the 30 frames/s library align
     qd = motion_data(clip, 30, start, end)
     plain = tech.search(Query(qd), entries, top=3)[0]
-    if tname == "dtw_3d":                           # turned and moved: the cost must not change
+    if tname == "dtw_3d":   # turned, moved and raised 0.4 m (floor="local"): the cost must not change
         a = 1.0
         R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
-        qd.positions = qd.positions @ R.T + np.array([3.0, -2.0, 0.0])
+        qd.positions = qd.positions @ R.T + np.array([3.0, -2.0, 0.4])
     best = tech.search(Query(qd), entries, top=3)[0]
     assert best.score == pytest.approx(plain.score, abs=1e-9)
     assert best.clip == "60_01"
-    # only the query's first and last windows differ (they repeat the segment's end frames)
-    assert best.score == pytest.approx(0.0, abs=1e-3 if tname == "dtw_3d" else 1e-4)
+    # only the query's first and last windows differ (they repeat the segment's end frames), and
+    # for dtw_3d the ground under the actor in the query's first and last 0.5 s, which the query
+    # estimates from its own frames (proportions.ground_heights): millimetres
+    assert best.score == pytest.approx(0.0, abs=5e-3 if tname == "dtw_3d" else 1e-4)
     assert best.start == start
     assert abs(best.end - end) <= 3                 # the last row maps to a frame <= end
 
@@ -396,3 +399,28 @@ def test_long_query_searched_by_its_active_part(real_entries, amc_path, tname):
     assert [m.score for m in whole] != pytest.approx([m.score for m in want])
     with pytest.raises(ValueError):
         technique(tname, max_query_seconds=-1)
+
+
+def test_dtw_3d_floor_names():
+    from motion_index.indexers.dtw.dtw_3d import FLOORS
+    assert technique("dtw_3d").params["floor"] == "local"
+    assert [technique("dtw_3d", floor=v).params["floor"] for v in (True, False, "Local", " clip ")] == \
+        ["clip", "none", "local", "clip"]
+    assert technique("dtw_3d", floor=True).cache_key() == technique("dtw_3d", floor="clip").cache_key()
+    assert len({str(technique("dtw_3d", floor=f).cache_key()) for f in FLOORS}) == 3
+    assert technique("dtw_3d", floor=None).params["floor"] == "none"
+    for bad in ("ground", 1, 2.5):
+        with pytest.raises(ParameterError, match="floor"):
+            technique("dtw_3d", floor=bad)
+
+
+def test_a_long_querys_searched_part_stands_on_the_ground_of_the_whole_query(amc_path):
+    tech = technique("dtw_3d")                        # floor="local", max_query_seconds=8
+    qd = motion_data(load_clip(amc_path("60_02")), 30, 1, 1500)
+    part = tech.active_part(Query(qd)).data
+    assert part.whole is qd and 0 < part.offset and part.frame_count == 240
+    assert np.array_equal(part.positions, qd.positions[part.offset:part.offset + 240])
+    assert np.allclose(tech._positions(part), tech._positions(qd)[part.offset:part.offset + 240], atol=1e-12)
+    inner = part.segment(int(part.frame_map[10]), int(part.frame_map[50]))   # a segment of a segment
+    assert inner.whole is qd and inner.offset == part.offset + 10
+    assert np.allclose(tech._positions(inner), tech._positions(qd)[inner.offset:inner.offset + 41], atol=1e-12)

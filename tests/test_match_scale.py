@@ -73,7 +73,7 @@ def test_decisions_follow_the_scaled_threshold(library, amc_path, clip, start, e
             assert m.match == (forward[m.clip] <= limit)
     one = technique("dtw_3d", two_way=0)
     flat = technique("dtw_3d", two_way=0, match_scale=0)
-    assert flat.threshold == D.DTW3D.LIMBS_THRESHOLDS[("motion", False, 1)]
+    assert flat.threshold == D.DTW3D.LIMBS_THRESHOLDS[("local", "motion", False, 1)]
     for m, f in zip(one.search(q, entries, top=None), flat.search(q, entries, top=None)):
         assert (m.clip, m.score) == (f.clip, f.score)       # the ranking is the same
         assert m.match == (m.score <= limit)

@@ -102,3 +102,56 @@ def test_heights_are_measured_from_the_clips_floor(clips):
     assert np.allclose(above_floor(jump, names)[20:], out[20:])
     # no foot joints: unchanged
     assert np.allclose(above_floor(p[:, :1], ["root"]), p[:, :1])
+
+
+def loop_ground(low, h, m):
+    """The ground under the actor written out frame by frame: the minimum of the lowest foot's
+    height over frames i-h..i+h, the maximum of that over i-h..i+h, its mean over i-m..i+m, with
+    frames beyond the ends counting as the end frame."""
+    n = len(low)
+
+    def at(x, j):
+        return x[min(max(j, 0), n - 1)]
+    lowest = [min(at(low, j) for j in range(i - h, i + h + 1)) for i in range(n)]
+    opened = [max(at(lowest, j) for j in range(i - h, i + h + 1)) for i in range(n)]
+    return np.array([sum(at(opened, j) for j in range(i - m, i + m + 1)) / (2 * m + 1) for i in range(n)])
+
+
+def test_the_ground_under_the_actor_against_a_frame_by_frame_loop(clips):
+    from motion_index.indexers.proportions import FOOT_JOINTS, ground_heights
+    for data in clips:
+        names = list(data.joint_names)
+        p = np.asarray(data.positions, float)
+        low = p[:, [names.index(n) for n in FOOT_JOINTS], 2].min(axis=1)
+        for seconds, ramp in ((0.5, 0.25), (0.2, 0.0), (0.0, 0.1), (0.0, 0.0)):
+            want = loop_ground(list(low), int(round(seconds * 30)), int(round(ramp * 30)))
+            assert np.allclose(ground_heights(p, names, 30.0, seconds, ramp), want, atol=1e-12)
+    assert ground_heights(p[:, :1], ["root"], 30.0) is None
+
+
+def test_heights_above_the_ground_under_the_actor():
+    from motion_index.indexers.proportions import FOOT_JOINTS, above_ground
+    names = ["root", *FOOT_JOINTS]
+    n, fps = 300, 30.0
+    t = np.arange(n) / fps
+    p = np.zeros((n, len(names), 3))
+    p[:, 0] = np.c_[1.2 * t, np.zeros(n), np.full(n, 0.95)]               # a root walking along x
+    step = 0.5 * (1 + np.sign(np.sin(2 * np.pi * t)))                      # feet down in turn
+    p[:, 1:, 0] = p[:, :1, 0]
+    p[:, [1, 3], 2] = 0.05 + 0.1 * step[:, None]                            # left foot and toes
+    p[:, [2, 4], 2] = 0.05 + 0.1 * (1 - step)[:, None]                      # right foot and toes
+    flat = above_ground(p, names, fps)
+    assert np.allclose(flat[..., :2], p[..., :2]) and np.allclose(flat[..., 2], p[..., 2] - 0.05)
+    # the same walk on a platform 0.3 m up: the same heights
+    assert np.allclose(above_ground(p + [0.0, 0.0, 0.3], names, fps), flat)
+    # up a 0.2 m step at 5 s: level walking up to 0.25 s either side of it, a ramp of the ground there
+    up = p.copy()
+    up[150:, :, 2] += 0.2
+    got = above_ground(up, names, fps)
+    assert np.allclose(got[:142], flat[:142]) and np.allclose(got[158:], flat[158:])   # +-8 frames
+    assert np.all(np.abs(got[142:158, :, 2] - flat[142:158, :, 2]) <= 0.1 + 1e-12)
+    # a jump of 0.4 s keeps its flight: the ground under it does not rise
+    jump = p.copy()
+    jump[100:112, :, 2] += 0.5
+    got = above_ground(jump, names, fps)
+    assert np.allclose(got[100:112, :, 2], flat[100:112, :, 2] + 0.5) and np.allclose(got[:100], flat[:100])

@@ -33,23 +33,31 @@ Defaults for clips and skeletons nobody tuned on (docs/generalisation.md, docs/b
 whose own action is not in the query falls behind. On held-out subjects: mean AP 0.763 and
 cross-subject AP 0.696, against 0.751 and 0.680 with one leg-length factor and one way; a BVH
 query ranks its AMC twin first 18 of 20 times, against 15 (bench/bvh_twins.py). ``proportions="size", two_way=0``
-is the earlier behaviour; ``floor=True`` measures heights from the clip's floor (for libraries
-from labs or converters with another origin; it costs 0.03 cross-subject AP on the shared clips,
-where a raised platform goes with the climbing labels).
+is the earlier behaviour.
+
+Heights above the ground under the actor (``floor="local"``, proportions.above_ground): frame by
+frame from the lowest foot, so a walk over uneven ground, up a step or on a platform compares as a
+walk, and no lab's origin or converter's root offset counts (the cgspeed BVH files of subject 03,
+whose root sits 0.48 m lower than the AMC's: their AMC twins rank 2nd and 1st, against 83rd and
+47th). Held out (subject folds): cross-subject AP 0.792 against 0.766 with heights from the lab's
+origin (``floor="none"``, the earlier default), mean AP 0.776 against 0.785 (climbing onto a
+platform looks like standing on one), F1 0.778 against 0.740; chosen on the folds 17 of 18 times
+(docs/generalisation.md). ``floor="clip"`` (or True) measures from the clip's floor instead.
 
 Hub correction (``hub=0.25``, two_way.py): each clip's two-way score is lowered in rank by how
 well library pieces match it in general (its hubness), so a long clip holding many actions, or a
 subject's clip that the same subject's other clips all match, no longer outranks other
-subjects' clips of the query's action. Held out (subject folds; the weight chosen among 0, 0.25,
-0.5 and 0.75 on the training subjects): mean AP 0.785 and cross-subject AP 0.766, against 0.763
-and 0.696 without it (docs/generalisation.md). ``hub=0`` turns it off.
+subjects' clips of the query's action. Held out (subject folds, heights from the lab's origin;
+the weight chosen among 0, 0.25, 0.5 and 0.75 on the training subjects): mean AP 0.785 and
+cross-subject AP 0.766, against 0.763 and 0.696 without it; with ``floor="local"``, 0.776 and
+0.792 against 0.747 and 0.703 (docs/generalisation.md). ``hub=0`` turns it off.
 
 Match decisions (``match_scale=0.5``): a clip matches when its forward cost is at most the
 threshold times (spread / 0.15 m) ** 0.5, the spread being how much the searched query's pose
 varies (:func:`pose_spread`). A kick's true matches cost more than a walk's, so one threshold in
 meters flags too few of one and too many of the other. Held out (subject folds, the power and the
-threshold chosen on the training subjects): F1 0.740 against 0.680 with one threshold
-(docs/generalisation.md). ``match_scale=0`` is the thesis's one global threshold.
+threshold chosen on the training subjects): F1 0.778 against 0.696 with one threshold
+(docs/generalisation.md, bench/match_rules.py). ``match_scale=0`` is the thesis's one global threshold.
 """
 
 import numpy as np
@@ -59,7 +67,8 @@ from .technique import DTWTechnique, weight_param
 from .dtw_quat import mirror_names
 from . import local_costs as lc
 from ...io_amc.errors import ParameterError
-from ..proportions import above_floor, body_scale, canonical_positions, limb_positions
+from ..proportions import (above_floor, above_ground, body_scale, canonical_positions, ground_heights,
+                           limb_positions)
 
 SPREAD_REFERENCE = 0.15   # meters: the spread a threshold is given for (near the shared clips' median)
 SPREAD_FLOOR = 0.01       # meters: a motionless query's spread counts as this much
@@ -77,7 +86,7 @@ class DTW3D(DTWTechnique):
     summary = ("Dynamic time warping on joint point clouds (aligned, localises; the best on held-out "
                "subjects among the fast techniques)")
     defaults = {"mode": "subsequence", "band": None, "rho": 0, "window_step": 1, "mirror": False,
-                "proportions": "limbs", "floor": False, "weighting": "motion", "max_query_seconds": 8.0,
+                "proportions": "limbs", "floor": "local", "weighting": "motion", "max_query_seconds": 8.0,
                 "two_way": 0.5, "match_scale": 0.5, "hub": 0.25}
     default_joints = CLOUD_JOINTS
     # Global threshold on the normalised cost (mean RMS distance in meters per query frame), the
@@ -89,15 +98,17 @@ class DTW3D(DTWTechnique):
                   ("motion", True, 6): 0.1812, ("motion", False, 6): 0.1408,
                   ("none", True, 6): 0.1173, ("none", False, 6): 0.1410}
     # With the limb chains at canonical lengths (the default) the F1-best threshold over the pooled
-    # query sets of all 18 shared subjects (tsv, clips, windows; docs/generalisation.md);
-    # chosen on folds it gives held-out F1 0.68.
-    LIMBS_THRESHOLDS = {("motion", False, 1): 0.1040}
-    threshold = LIMBS_THRESHOLDS[("motion", False, 1)]
+    # query sets of all 18 shared subjects (tsv, clips, windows; docs/generalisation.md), per
+    # ``floor``; chosen on folds it gives held-out F1 0.68 (floor "none") and 0.696 ("local").
+    LIMBS_THRESHOLDS = {("none", "motion", False, 1): 0.1040, ("local", "motion", False, 1): 0.1035}
+    threshold = LIMBS_THRESHOLDS[("local", "motion", False, 1)]
     # With ``match_scale`` a (the default 0.5) the threshold is for a query of spread
     # SPREAD_REFERENCE and scales with (spread / SPREAD_REFERENCE) ** a (:meth:`match_limit`);
-    # F1-best over the same pooled pairs of all 18 subjects (a tuned figure, F1 0.771; chosen on
-    # folds it gives held-out F1 0.764, and 0.740 with a chosen on folds too).
-    SCALED_THRESHOLDS = {("limbs", "motion", False, 1, 0.5): 0.1147}
+    # F1-best over the same pooled pairs of all 18 subjects (tuned figures: F1 0.771 for floor
+    # "none", 0.778 for "local"; with a and the threshold chosen on folds held-out F1 0.740 and
+    # 0.778, bench/match_rules.py).
+    SCALED_THRESHOLDS = {("limbs", "none", "motion", False, 1, 0.5): 0.1147,
+                         ("limbs", "local", "motion", False, 1, 0.5): 0.1164}
     # Whole-clip mode: the thesis's regression (section 4.1) fitted on the same pairs
     # (bench/dtw_ap.py dtw_3d --fit-whole), threshold (Y+ + Y-) / 2 as in the thesis.
     whole_coefficients = np.array([116.04494, 38.9434, 9.60839, 0.2427, 44.97548])
@@ -105,6 +116,7 @@ class DTW3D(DTWTechnique):
 
     def __init__(self, **params):
         super().__init__(**params)
+        self.params["floor"] = floor_name(self.params["floor"])
         if int(self.params["window_step"]) < 1 or int(self.params["rho"]) < 0:
             raise ParameterError("dtw_3d: window_step must be at least 1 and rho at least 0")
         if self.params["proportions"] not in PROPORTIONS:
@@ -113,10 +125,12 @@ class DTW3D(DTWTechnique):
         step = 1 if int(self.params["window_step"]) < 4 else 6
         key = (self.params["weighting"], bool(self.params["mirror"]), step)
         self.threshold = self.THRESHOLDS[key]
-        if self.params["proportions"] == "limbs" and key in self.LIMBS_THRESHOLDS:
-            self.threshold = self.LIMBS_THRESHOLDS[key]
+        limbs = (self.params["floor"],) + key
+        if self.params["proportions"] == "limbs" and limbs in self.LIMBS_THRESHOLDS:
+            self.threshold = self.LIMBS_THRESHOLDS[limbs]
         a = weight_param(self.name, "match_scale", self.params["match_scale"], "one global threshold")
-        self.threshold = self.SCALED_THRESHOLDS.get((self.params["proportions"],) + key + (a,), self.threshold)
+        self.threshold = self.SCALED_THRESHOLDS.get((self.params["proportions"], self.params["floor"]) + key + (a,),
+                                                    self.threshold)
 
     def match_limit(self, qdata, idx):
         """The threshold on this query's normalised cost: the global threshold times
@@ -159,9 +173,21 @@ class DTW3D(DTWTechnique):
     def _positions(self, data):
         """Positions with the actor's proportions taken out as ``proportions`` says
         (indexers/proportions.py): "limbs" (limb chains at canonical lengths), "canonical" (every
-        bone), "size" (one factor from the legs), or "none"."""
-        p = PROPORTIONS[self.params["proportions"]](data)
-        return above_floor(p, list(data.joint_names)) if self.params["floor"] else p
+        bone), "size" (one factor from the legs), or "none"; heights measured as ``floor`` says
+        (:func:`floor_name`)."""
+        redraw = PROPORTIONS[self.params["proportions"]]
+        p, names = redraw(data), list(data.joint_names)
+        if self.params["floor"] == "clip":
+            return above_floor(p, names)
+        if self.params["floor"] == "local":
+            if data.whole is None:
+                return above_ground(p, names, data.fps)
+            # a segment (a long query's searched part) stands on the ground its whole motion shows
+            g = ground_heights(redraw(data.whole), names, data.fps)
+            if g is not None:
+                p = np.array(p, np.float64)
+                p[..., 2] -= g[data.offset:data.offset + len(p), None]
+        return p
 
     def _query_positions(self, qdata, mirror):
         p = self._positions(qdata)
@@ -246,6 +272,21 @@ def pose_spread(points):
     p = np.asarray(points, np.float64)
     rel = p - p[:, :1]
     return float(np.sqrt(np.mean(np.sum((rel - rel.mean(axis=0)) ** 2, axis=2)))) if len(p) else 0.0
+
+
+FLOORS = ("none", "clip", "local")
+
+
+def floor_name(value):
+    """``floor`` as one of FLOORS: "none" (heights from the lab's origin), "clip" (from the clip's
+    floor, :func:`proportions.above_floor`), "local" (from the ground under the actor, frame by
+    frame, :func:`proportions.above_ground`); True and False (or None) are "clip" and "none"."""
+    if value is True or value is False or value is None:
+        return "clip" if value else "none"
+    name = str(value).strip().lower()
+    if name not in FLOORS:
+        raise ParameterError(f"dtw_3d: floor must be one of {', '.join(FLOORS)} (or true/false), not {value!r}")
+    return name
 
 
 PROPORTIONS = {"canonical": canonical_positions, "limbs": limb_positions,

@@ -41,8 +41,8 @@ walk, and no lab's origin or converter's root offset counts (the cgspeed BVH fil
 whose root sits 0.48 m lower than the AMC's: their AMC twins rank 2nd and 1st, against 83rd and
 47th). Held out (subject folds): cross-subject AP 0.792 against 0.766 with heights from the lab's
 origin (``floor="none"``, the earlier default), mean AP 0.776 against 0.785 (climbing onto a
-platform looks like standing on one), F1 0.778 against 0.740; chosen on the folds 17 of 18 times
-(docs/generalisation.md). ``floor="clip"`` (or True) measures from the clip's floor instead.
+platform looks like standing on one); chosen on the folds 17 of 18 times (not when subject 03,
+the one who walks over uneven ground, is held out; docs/generalisation.md). ``floor="clip"`` (or True) measures from the clip's floor instead.
 
 Hub correction (``hub=0.25``, two_way.py): each clip's two-way score is lowered in rank by how
 well library pieces match it in general (its hubness), so a long clip holding many actions, or a
@@ -56,8 +56,8 @@ Match decisions (``match_scale=0.5``): a clip matches when its forward cost is a
 threshold times (spread / 0.15 m) ** 0.5, the spread being how much the searched query's pose
 varies (:func:`pose_spread`). A kick's true matches cost more than a walk's, so one threshold in
 meters flags too few of one and too many of the other. Held out (subject folds, the power and the
-threshold chosen on the training subjects): F1 0.778 against 0.696 with one threshold
-(docs/generalisation.md, bench/match_rules.py). ``match_scale=0`` is the thesis's one global threshold.
+threshold chosen on the training subjects): F1 0.715 against 0.695 with one threshold, and
+0.759 with the power fixed at 0.5 (docs/generalisation.md, bench/match_rules.py). ``match_scale=0`` is the thesis's one global threshold.
 """
 
 import numpy as np
@@ -99,16 +99,16 @@ class DTW3D(DTWTechnique):
                   ("none", True, 6): 0.1173, ("none", False, 6): 0.1410}
     # With the limb chains at canonical lengths (the default) the F1-best threshold over the pooled
     # query sets of all 18 shared subjects (tsv, clips, windows; docs/generalisation.md), per
-    # ``floor``; chosen on folds it gives held-out F1 0.68 (floor "none") and 0.696 ("local").
-    LIMBS_THRESHOLDS = {("none", "motion", False, 1): 0.1040, ("local", "motion", False, 1): 0.1035}
+    # ``floor``; chosen on folds it gives held-out F1 0.68 (floor "none") and 0.695 ("local").
+    LIMBS_THRESHOLDS = {("none", "motion", False, 1): 0.1040, ("local", "motion", False, 1): 0.1033}
     threshold = LIMBS_THRESHOLDS[("local", "motion", False, 1)]
     # With ``match_scale`` a (the default 0.5) the threshold is for a query of spread
     # SPREAD_REFERENCE and scales with (spread / SPREAD_REFERENCE) ** a (:meth:`match_limit`);
     # F1-best over the same pooled pairs of all 18 subjects (tuned figures: F1 0.771 for floor
-    # "none", 0.778 for "local"; with a and the threshold chosen on folds held-out F1 0.740 and
-    # 0.778, bench/match_rules.py).
+    # "none", 0.767 for "local"; held out, with a and the threshold chosen on folds, 0.740 and
+    # 0.715, and 0.764 and 0.759 with a fixed at 0.5: bench/match_rules.py).
     SCALED_THRESHOLDS = {("limbs", "none", "motion", False, 1, 0.5): 0.1147,
-                         ("limbs", "local", "motion", False, 1, 0.5): 0.1164}
+                         ("limbs", "local", "motion", False, 1, 0.5): 0.1148}
     # Whole-clip mode: the thesis's regression (section 4.1) fitted on the same pairs
     # (bench/dtw_ap.py dtw_3d --fit-whole), threshold (Y+ + Y-) / 2 as in the thesis.
     whole_coefficients = np.array([116.04494, 38.9434, 9.60839, 0.2427, 44.97548])

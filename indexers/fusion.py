@@ -111,6 +111,13 @@ class Fusion(Technique):
     def stored_techniques(self):
         return list(self.members)
 
+    def warm(self, prepared, joints=None, progress=None, stop=None):
+        """Every member's :meth:`warm` on its own prepared view (dtw_3d's two-way values); the
+        number of clips computed, summed over the members."""
+        p = self.prepared(prepared, joints)
+        return sum(m.warm(view, joints, progress=progress, stop=stop)
+                   for m, view in zip(self.members, p.state or []) if hasattr(m, "warm"))
+
     def cache_key(self):
         return {"members": [[m.name, m.cache_key()] for m in self.members]}
 

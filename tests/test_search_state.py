@@ -177,3 +177,18 @@ def test_a_build_that_warms_reports_it_and_a_cancelled_warm_keeps_the_index(lib)
     assert report.warmed == 0 and "cancelled" in report.warm_note and "cancelled" in report.headline()
     assert len(index.entries(other, update=False)) == 8
     assert known(index, other) == (0, 0)
+
+
+def test_fusion_warms_and_stores_its_members_values(lib):
+    root, cache = lib
+    fusion, alone = technique("fusion"), technique("dtw_3d")
+    cold = ranking(LibraryIndex(str(root), cache=str(cache) + "-cold"), fusion)
+    report = LibraryIndex(str(root), cache=str(cache)).update([fusion], workers=1, warm=True)
+    assert report.warmed == 8 and "search values of 8 clip(s) prepared" in report.headline()
+    later = LibraryIndex(str(root), cache=str(cache))
+    views = later.prepare(fusion, later.entries(fusion)).state
+    member = views[[m.name for m in fusion.members].index("dtw_3d")].state.two_way
+    assert np.isfinite(member.mu).all() and np.isfinite(member.hub).all()   # read back, not computed
+    assert known(later, alone) == (8, 8)         # the member's file is dtw_3d's own
+    assert ranking(later, fusion) == cold
+    assert LibraryIndex(str(root), cache=str(cache)).warm(fusion) == 0

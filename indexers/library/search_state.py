@@ -22,6 +22,17 @@ def _state(prepared):
     return getattr(getattr(prepared, "state", None), "two_way", None)
 
 
+def holders(technique, prepared):
+    """The (technique, prepared) pairs whose states hold such values: the technique itself, or a
+    fusion's members with their own prepared views (their files are the members' own, shared
+    with the member searched alone)."""
+    members = getattr(technique, "members", None)
+    state = getattr(prepared, "state", None)
+    if members is not None and isinstance(state, list) and len(state) == len(members):
+        return list(zip(members, state))
+    return [(technique, prepared)]
+
+
 def state_path(cache_dir, technique, prepared):
     """(the two-way state of ``prepared``, its file) or (state or None, None) when it has none
     or cannot be keyed."""
@@ -35,7 +46,12 @@ def state_path(cache_dir, technique, prepared):
 
 
 def load(cache_dir, technique, prepared):
-    """Fill ``prepared``'s two-way state from its stored file, when there is one that reads."""
+    """Fill ``prepared``'s two-way states (:func:`holders`) from their stored files, when there
+    are ones that read; True when one was read."""
+    return any([_load(cache_dir, t, p) for t, p in holders(technique, prepared)])
+
+
+def _load(cache_dir, technique, prepared):
     state, path = state_path(cache_dir, technique, prepared)
     if path is None or not os.path.isfile(path) or os.path.getsize(path) > MAX_BYTES:
         return False
@@ -47,8 +63,12 @@ def load(cache_dir, technique, prepared):
 
 
 def save(cache_dir, technique, prepared):
-    """Store ``prepared``'s two-way values when a search computed new ones; a failed write is
-    left for the next search (the old file, if any, stays whole)."""
+    """Store ``prepared``'s two-way values (:func:`holders`) when a search computed new ones; a
+    failed write is left for the next search (the old file, if any, stays whole)."""
+    return any([_save(cache_dir, t, p) for t, p in holders(technique, prepared)])
+
+
+def _save(cache_dir, technique, prepared):
     state = _state(prepared)
     if state is None or not state.dirty:  # most searches: nothing new, no fingerprint to compute
         return False

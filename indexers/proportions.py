@@ -156,14 +156,16 @@ def _sliding(x, h):
     return sliding_window_view(np.pad(x, h, mode="edge"), 2 * h + 1)
 
 
-def above_ground(positions, names, fps, seconds=GROUND_SECONDS):
+def above_ground(positions, names, fps, whole=None, offset=0):
     """Positions with heights measured from the ground under the actor (:func:`ground_heights`),
     frame by frame: a walk over uneven ground, up a step or on a platform compares as a walk on
     level ground, and no lab's origin or converter's root offset counts. A jump keeps its
     flight; a long time with both feet off the ground (hanging from a bar) looks grounded.
+    ``whole``: the positions of a longer motion these frames were cut from at row ``offset``,
+    whose ground they stand on (measured on all of it, so the cut's ends do not change it).
     Unchanged when the clip has no foot joints."""
     p = np.array(positions, np.float64)
-    g = ground_heights(p, names, fps, seconds)
+    g = ground_heights(p if whole is None else whole, names, fps)
     if g is not None:
-        p[..., 2] -= g[:, None]
+        p[..., 2] -= g[offset:offset + len(p), None]
     return p

@@ -67,8 +67,7 @@ from .technique import DTWTechnique, weight_param
 from .dtw_quat import mirror_names
 from . import local_costs as lc
 from ...io_amc.errors import ParameterError
-from ..proportions import (above_floor, above_ground, body_scale, canonical_positions, ground_heights,
-                           limb_positions)
+from ..proportions import above_floor, above_ground, body_scale, canonical_positions, limb_positions
 
 SPREAD_REFERENCE = 0.15   # meters: the spread a threshold is given for (near the shared clips' median)
 SPREAD_FLOOR = 0.01       # meters: a motionless query's spread counts as this much
@@ -179,14 +178,9 @@ class DTW3D(DTWTechnique):
         p, names = redraw(data), list(data.joint_names)
         if self.params["floor"] == "clip":
             return above_floor(p, names)
-        if self.params["floor"] == "local":
-            if data.whole is None:
-                return above_ground(p, names, data.fps)
-            # a segment (a long query's searched part) stands on the ground its whole motion shows
-            g = ground_heights(redraw(data.whole), names, data.fps)
-            if g is not None:
-                p = np.array(p, np.float64)
-                p[..., 2] -= g[data.offset:data.offset + len(p), None]
+        if self.params["floor"] == "local":  # a segment (a long query's searched part) stands on
+            whole = None if data.whole is None else redraw(data.whole)   # its whole motion's ground
+            return above_ground(p, names, data.fps, whole, data.offset)
         return p
 
     def _query_positions(self, qdata, mirror):

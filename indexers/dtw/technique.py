@@ -226,7 +226,8 @@ class DTWTechnique(Technique):
         state = p.state.two_way if p.state is not None else None
         if state is None or self._two_way_weight() <= 0:
             return 0
-        a = self._hub_weight()
+        a, r = self._hub_weight(), self._two_way_weight()
+        seconds = float(self.params.get("max_query_seconds") or 0.0)
         todo = [k for k in range(len(p.entries)) if np.isnan(state.mu[k]) or (a > 0 and np.isnan(state.hub[k]))]
         done = 0
         for i in range(0, len(todo), WARM_BATCH):
@@ -234,7 +235,7 @@ class DTWTechnique(Technique):
                 break
             batch = todo[i:i + WARM_BATCH]
             if a > 0:
-                state.hubness(self, batch, self._two_way_weight(), float(self.params.get("max_query_seconds") or 0.0))
+                state.hubness(self, batch, r, seconds)
             else:
                 state.statistics(self, batch)
             done += len(batch)

@@ -133,7 +133,7 @@ def _spread(costs):
 CHUNK_CELLS = 4_000_000   # local costs per batch of best_costs (32 MB of float64)
 
 
-def _batched(matrices_of, keys, chunk=CHUNK_CELLS):
+def _batched(matrices_of, keys):
     """best_costs over the matrices ``matrices_of(k)`` for every k of ``keys``, batched by size:
     one array of costs per key."""
     out, batch, cells = [], [], 0
@@ -143,7 +143,7 @@ def _batched(matrices_of, keys, chunk=CHUNK_CELLS):
         batch.append(len(mats))
         out.extend(mats)
         cells += sum(m.size for m in mats)
-        if cells >= chunk or i == len(keys) - 1:
+        if cells >= CHUNK_CELLS or i == len(keys) - 1:
             costs = best_costs(out)
             yield from np.split(costs, np.cumsum(batch)[:-1])
             out, batch, cells = [], [], 0
@@ -221,7 +221,8 @@ class TwoWayState:
         todo = [k for k in dict.fromkeys(int(k) for k in ks) if np.isnan(self.hub[k])]
         if not todo:
             return
-        self.statistics(tech, todo)
+        parts = {k: self.active(tech, k) for k in todo}   # cut once, for the statistics and below
+        self.statistics(tech, todo, parts)
         sd = self.seeds(tech)
         edges, n = sd["edges"], sd["sizes"]
         rs = r * np.minimum(1.0, n / (seconds * self.fps)) if seconds > 0 else np.full(len(n), r)
@@ -231,7 +232,7 @@ class TwoWayState:
                 self.hub[k] = 0.0
                 continue
             # clip k's active part searched in every piece
-            side, rw = self.active(tech, k)
+            side, rw = parts[k]
             R = _weighted(tech.side_cost(side, sd["side"]), rw)
             back = best_costs([R[:, a:b] for a, b in zip(edges[:-1], edges[1:])])
             rev = rs * (back - self.mu[k]) / self.sd[k]

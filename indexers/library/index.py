@@ -531,8 +531,7 @@ class LibraryIndex:
         ``warm=True`` then computes and stores the techniques' search values (:meth:`warm`; its
         progress is reported with the clip ``"search values"``); a cancel there keeps the index."""
         t0 = time.perf_counter()
-        techniques = list(techniques)
-        asked = list(techniques)
+        asked = techniques = list(techniques)   # as asked; stored techniques below (fusion's members)
         report = BuildReport([t.name for t in techniques])
         techniques = _stored(techniques, self.fps)
         store = self.store

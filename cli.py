@@ -200,9 +200,10 @@ def _parser():
 
     sp = sub.add_parser("index", help="build or update the index of a library")
     common(sp)
-    sp.add_argument("--warm", action="store_true",
+    sp.add_argument("--warm", action=argparse.BooleanOptionalAction, default=True,
                     help="also compute the per-clip values searches need (dtw_3d's two-way statistics "
-                         "and hubness), so no later search pays for them")
+                         "and hubness), so no later search pays for them, as the panel's Build Index "
+                         "does (default); --no-warm leaves them to the searches that meet the clips")
     sp.set_defaults(run=cmd_index)
 
     sp = sub.add_parser("search", help="rank the library's clips against a query")

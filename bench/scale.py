@@ -330,7 +330,7 @@ def main(argv=None):
                     help="copies: 29 warped/mirrored/noisy copies of each clip; spliced: every clip 3-6 random "
                          "pieces of different clips, each warped, mirrored or not, turned, with noise")
     ap.add_argument("--warm", action="store_true",
-                    help="compute every clip's search values before the queries (as `index --warm`) and time it")
+                    help="compute every clip's search values before the queries (as `index` does) and time it")
     ap.add_argument("--one", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     skip = set(filter(None, args.skip.split(",")))

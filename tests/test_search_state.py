@@ -127,14 +127,21 @@ def test_warm_computes_every_clip_once_and_later_searches_rank_the_same(lib):
     assert ranking(later, tech) == cold
 
 
-def test_the_index_command_warms_on_request(lib):
+def test_the_index_command_warms_unless_told_not_to(lib):
     import subprocess
     import sys
     root, cache = lib
-    r = subprocess.run([sys.executable, "-m", "motion_index", "index", "--library", str(root), "--cache", str(cache),
-                        "--technique", "dtw_3d", "--warm"], capture_output=True, text=True, timeout=300)
-    assert r.returncode == 0, r.stderr
-    assert "search values of 8 clip(s) prepared" in r.stdout
+
+    def index(*extra):
+        r = subprocess.run([sys.executable, "-m", "motion_index", "index", "--library", str(root), "--cache",
+                            str(cache), "--technique", "dtw_3d", *extra], capture_output=True, text=True, timeout=300)
+        assert r.returncode == 0, r.stderr
+        return r.stdout
+    out = index("--no-warm")
+    assert "search values" not in out
+    assert known(LibraryIndex(str(root), cache=str(cache)), technique("dtw_3d")) == (0, 0)
+    out = index()                                    # the default: as the panel's Build Index
+    assert "search values of 8 clip(s) prepared" in out
     assert known(LibraryIndex(str(root), cache=str(cache)), technique("dtw_3d")) == (8, 8)
 
 

@@ -60,6 +60,9 @@ threshold chosen on the training subjects): F1 0.715 against 0.695 with one thre
 0.759 with the power fixed at 0.5 (docs/generalisation.md, bench/match_rules.py). ``match_scale=0`` is the thesis's one global threshold.
 """
 
+import contextlib
+import threading
+
 import numpy as np
 
 from ..registry import register
@@ -131,6 +134,10 @@ class DTW3D(DTWTechnique):
         self.threshold = self.SCALED_THRESHOLDS.get((self.params["proportions"], self.params["floor"]) + key + (a,),
                                                     self.threshold)
 
+    def search(self, query, prepared, top=10, joints=None):
+        with one_search():
+            return super().search(query, prepared, top, joints)
+
     def match_limit(self, qdata, idx):
         """The threshold on this query's normalised cost: the global threshold times
         (spread / SPREAD_REFERENCE) ** match_scale, with the spread (:func:`pose_spread`) of the
@@ -163,7 +170,9 @@ class DTW3D(DTWTechnique):
         return np.full(len(names), 1.0 / len(names))
 
     def _query_clouds(self, qdata, idx, mirror):
-        return self._clouds(self._query_positions(qdata, mirror), self.query_indices(qdata, idx))
+        cols = self.query_indices(qdata, idx)
+        return _kept(self, qdata, ("clouds", bool(mirror), tuple(int(c) for c in cols)),
+                                    lambda: self._clouds(self._query_positions(qdata, mirror), cols))
 
     def _clouds(self, positions, idx):
         return lc.window_clouds(np.asarray(positions, np.float64)[:, idx], self.params["rho"],
@@ -184,10 +193,12 @@ class DTW3D(DTWTechnique):
         return p
 
     def _query_positions(self, qdata, mirror):
-        p = self._positions(qdata)
-        if mirror:
-            p = p[:, mirror_names(qdata.joint_names)] * np.array([-1.0, 1.0, 1.0])
-        return p
+        """The query's positions as :meth:`_positions` gives them (mirrored); computed once per
+        search (:func:`one_search`), though a search asks for them once per candidate it rescores."""
+        def make():
+            p = self._positions(qdata)
+            return p[:, mirror_names(qdata.joint_names)] * np.array([-1.0, 1.0, 1.0]) if mirror else p
+        return _kept(self, qdata, ("positions", bool(mirror)), make)
 
     def library_operands(self, features, idx, w):
         return lc.cloud_operands(self._clouds(features["positions"], idx), lc.cloud_weights(w, self.params["rho"]), Z0)
@@ -259,6 +270,40 @@ class DTW3D(DTWTechnique):
                                   self._clouds(features["positions"], idx), cw)
 
 
+_SEARCH = threading.local()  # per thread: {key: (query motion, array)} while a search runs
+
+
+@contextlib.contextmanager
+def one_search():
+    """While a search runs, the arrays computed from its query's motion are kept (read-only) and
+    reused: rescoring 30 candidate clips would otherwise draw the query's limbs, find its ground
+    and build its clouds 30 times. Nested scopes share the outer one; outside any, nothing is
+    kept, so a query edited between searches is always computed afresh."""
+    outer = getattr(_SEARCH, "items", None)
+    if outer is None:
+        _SEARCH.items = {}
+    try:
+        yield
+    finally:
+        if outer is None:
+            _SEARCH.items = None
+
+
+def _kept(tech, qdata, key, make):
+    """``make()`` for (technique, query motion, key), once per :func:`one_search` scope."""
+    items = getattr(_SEARCH, "items", None)
+    if items is None:
+        return make()
+    k = (id(tech), id(qdata)) + tuple(key)
+    hit = items.get(k)
+    if hit is not None and hit[0] is qdata and hit[1] is tech:
+        return hit[2]
+    value = np.asarray(make())
+    value.setflags(write=False)
+    items[k] = (qdata, tech, value)
+    return value
+
+
 def pose_spread(points):
     """How much a motion's pose varies, in meters: the root mean square over frames and joints of
     each joint's distance from its mean place relative to the first joint (the root, for the
@@ -296,7 +341,7 @@ def cloud_distance_f64(ca, cb, w):
 
     def parts(c):
         c = np.asarray(c, np.float64)
-        x, y, z = (np.ascontiguousarray(c[:, :, d]) for d in range(3))
+        x, y, z = (c[:, :, d].copy() for d in range(3))
         x -= (x @ w)[:, None]
         y -= (y @ w)[:, None]
         return x, y, z, (x * x + y * y + z * z) @ w

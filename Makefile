@@ -37,7 +37,8 @@ build: venv
 bench-deps: venv
 	$(VENV)/bin/pip install --quiet tslearn dtaidistance "numpy<2"
 
-# Every benchmark; each prints its figures and ratios (README "Speed" gives the output and timings).
+# The benchmarks the docs quote; each prints its figures and ratios (docs/speed.md and
+# docs/generalisation.md give the output, the timings and what was measured on which data).
 DATA ?= $(or $(MOTION_INDEX_DATA),../shared/cmu)
 bench: bench-deps
 	$(PY) bench/parse.py
@@ -49,6 +50,12 @@ bench: bench-deps
 	$(PY) bench/library_cache.py
 	$(PY) bench/library_scale.py
 	$(PY) bench/scale.py
+	$(PY) bench/find_similar.py --compare-kept
+	$(PY) bench/generalisation.py
+	$(PY) bench/match_rules.py
+	$(PY) bench/fusion_tradeoff.py
+	$(PY) bench/other_lab.py
+	$(PY) bench/bvh_twins.py
 
 clean:
 	rm -rf $(VENV) dist wheels demo.blend

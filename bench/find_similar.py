@@ -10,6 +10,10 @@ for two passes over the clips: in the first, each search also measures the refer
 hubness of the candidates it meets for the first time (dtw_3d's two-way scores; kept for the session
 and beside the feature cache for later sessions), in the second every clip has them. ``--forget``
 first removes the stored values (a library's first session); without it a later session reads them.
+
+``--compare-kept`` (dtw_3d) times every query twice more, in alternating order: as shipped (the
+query's limbs, ground and clouds computed once per search, ``dtw_3d.one_search``) and with them
+computed for each candidate clip again, the earlier behaviour; it prints both totals and their ratio.
 """
 
 import argparse
@@ -34,6 +38,8 @@ def main(argv=None):
     ap.add_argument("--cache", default="/tmp/motion_index_features")
     ap.add_argument("--top", type=int, default=10)
     ap.add_argument("--forget", action="store_true", help="remove the stored two-way values first")
+    ap.add_argument("--compare-kept", action="store_true",
+                    help="also time each query with its arrays kept per search and computed per candidate")
     args = ap.parse_args(argv)
     index = LibraryIndex(str(DATA / "asfamc"), cache=args.cache, labels=str(DATA / "labels.tsv"))
     tech = technique(args.technique)
@@ -64,7 +70,31 @@ def main(argv=None):
               f"{sum(1 for s in secs if s < 1.0)} under 1 s")
         for s, clip, n, _ in sorted(rows, reverse=True)[:3]:
             print(f"  {clip:8s} {n:5d} rows at 30 frames/s  {s:.3f} s")
+    if args.compare_kept:
+        compare_kept(index, tech, entries, args.top)
     return 0
+
+
+def compare_kept(index, tech, entries, top):
+    """Seconds per search with the query's arrays kept for the search and computed per candidate
+    (dtw_3d.one_search replaced by a scope that keeps nothing), alternating which runs first."""
+    import contextlib
+    from motion_index.indexers.dtw import dtw_3d
+    kept = dtw_3d.one_search
+    secs = {True: [], False: []}
+    try:
+        for i, clip in enumerate(sorted(index.clips())):
+            q = index.query(clip)
+            for keep in ((True, False) if i % 2 else (False, True)):
+                dtw_3d.one_search = kept if keep else contextlib.nullcontext
+                t0 = time.perf_counter()
+                index.search(q, tech, top=top + 1, entries=entries)
+                secs[keep].append(time.perf_counter() - t0)
+    finally:
+        dtw_3d.one_search = kept
+    a, b = sum(secs[True]), sum(secs[False])
+    print(f"query arrays kept per search: {a:.2f} s in all, median {statistics.median(secs[True]):.3f} s; "
+          f"computed per candidate: {b:.2f} s, median {statistics.median(secs[False]):.3f} s; ratio {b / a:.2f}")
 
 
 if __name__ == "__main__":

@@ -11,8 +11,8 @@ hubness of the candidates it meets for the first time (dtw_3d's two-way scores; 
 and beside the feature cache for later sessions), in the second every clip has them. ``--forget``
 first removes the stored values (a library's first session); without it a later session reads them.
 
-``--compare-kept`` (dtw_3d) times every query twice more, in alternating order: as shipped (the
-query's limbs, ground and clouds computed once per search, ``dtw_3d.one_search``) and with them
+``--compare-kept`` (dtw_3d, dtw_quat) times every query twice more, in alternating order: as shipped (the
+query's limbs, ground and clouds computed once per search, ``dtw.per_search.one_search``) and with them
 computed for each candidate clip again, the earlier behaviour; it prints both totals and their ratio.
 """
 
@@ -77,21 +77,21 @@ def main(argv=None):
 
 def compare_kept(index, tech, entries, top):
     """Seconds per search with the query's arrays kept for the search and computed per candidate
-    (dtw_3d.one_search replaced by a scope that keeps nothing), alternating which runs first."""
+    (the DTW searches' one_search replaced by a scope that keeps nothing), alternating which runs first."""
     import contextlib
-    from motion_index.indexers.dtw import dtw_3d
-    kept = dtw_3d.one_search
+    from motion_index.indexers.dtw import technique as dtw_search
+    kept = dtw_search.one_search
     secs = {True: [], False: []}
     try:
         for i, clip in enumerate(sorted(index.clips())):
             q = index.query(clip)
             for keep in ((True, False) if i % 2 else (False, True)):
-                dtw_3d.one_search = kept if keep else contextlib.nullcontext
+                dtw_search.one_search = kept if keep else contextlib.nullcontext
                 t0 = time.perf_counter()
                 index.search(q, tech, top=top + 1, entries=entries)
                 secs[keep].append(time.perf_counter() - t0)
     finally:
-        dtw_3d.one_search = kept
+        dtw_search.one_search = kept
     a, b = sum(secs[True]), sum(secs[False])
     print(f"query arrays kept per search: {a:.2f} s in all, median {statistics.median(secs[True]):.3f} s; "
           f"computed per candidate: {b:.2f} s, median {statistics.median(secs[False]):.3f} s; ratio {b / a:.2f}")

@@ -37,6 +37,7 @@ import numpy as np
 
 from ..io_amc.errors import MotionIndexError, ParameterError
 from .base import Match, Prepared, Query, Technique
+from .dtw.per_search import one_search
 from .entries import frame_range
 from .motion_data import INDEX_FPS
 from .registry import TECHNIQUES, load_all, register
@@ -144,6 +145,10 @@ class Fusion(Technique):
         return self._search(query, prepared, top, joints, complete=False)
 
     def _search(self, query, prepared, top, joints, complete):
+        with one_search():  # the members' query arrays are computed once for the whole fusion
+            return self._fused_search(query, prepared, top, joints, complete)
+
+    def _fused_search(self, query, prepared, top, joints, complete):
         p = self.prepared(prepared, joints)
         entries = p.entries
         if not entries:

@@ -426,31 +426,42 @@ def test_a_long_querys_searched_part_stands_on_the_ground_of_the_whole_query(amc
     assert np.allclose(tech._positions(inner), tech._positions(qd)[inner.offset:inner.offset + 41], atol=1e-12)
 
 
-def test_a_search_draws_its_query_once_and_an_edited_query_afresh(real_entries, monkeypatch):
-    from motion_index.indexers.dtw import dtw_3d
+@pytest.mark.parametrize("tname", ["dtw_3d", "dtw_quat"])
+def test_a_search_draws_its_query_once_and_an_edited_query_afresh(real_entries, monkeypatch, tname):
+    from motion_index.indexers.dtw import dtw_3d, dtw_quat, per_search
     (techs, clips) = real_entries
-    entries = techs["dtw_3d"][1]
-    tech = technique("dtw_3d")
+    entries = techs[tname][1]
+    tech = technique(tname)
     qd = motion_data(clips["35_01"], 30, 41, 280)
     drawn = []
-    plain_positions = dtw_3d.DTW3D._positions
-    monkeypatch.setattr(dtw_3d.DTW3D, "_positions", lambda self, data: drawn.append(data) or plain_positions(self, data))
+    if tname == "dtw_3d":       # the limbs redrawn and the ground found
+        plain = dtw_3d.DTW3D._positions
+        monkeypatch.setattr(dtw_3d.DTW3D, "_positions", lambda self, data: drawn.append(data is qd) or plain(self, data))
+    else:                       # the joints' rotations relative to their parents
+        plain = dtw_quat.relative_rotations
+        monkeypatch.setattr(dtw_quat, "relative_rotations", lambda world, parents: drawn.append(world is qd.world)
+                            or plain(world, parents))
     first = tech.search(Query(qd), entries, top=10)
     assert len(first) == 10 and len(entries) > 10
-    # the query's own motion: once for the searched positions; the two-way sides take the
-    # features dict (float32, as the library's) once per side; every candidate reused them
-    assert sum(d is qd for d in drawn) <= 3
-    with dtw_3d.one_search():
-        kept = tech._query_positions(qd, False)
-        assert kept is tech._query_positions(qd, False)
+    # once for the searched arrays (dtw_3d: once more for the two-way side's features dict);
+    # every candidate's rescoring reused them (without the scope: once per candidate, 19 here)
+    assert 1 <= sum(drawn) <= 2
+    with per_search.one_search():
+        kept = tech._query_positions(qd, False) if tname == "dtw_3d" else tech._query_quats(qd, [0, 1], False)
+        again = tech._query_positions(qd, False) if tname == "dtw_3d" else tech._query_quats(qd, [0, 1], False)
+        assert kept is again
         with pytest.raises(ValueError):
             kept[0, 0, 0] = 1.0                      # read-only: no caller can change the kept copy
-    assert tech._query_positions(qd, False) is not tech._query_positions(qd, False)  # no scope: afresh
-    # the same query object edited between searches (in place) is searched as edited: the
-    # result equals that of a fresh technique (nothing kept from the first search)
-    qd.positions[:, :, 2] += 0.3
-    qd.positions[:, :, 0] *= -1.0
+    outside = (lambda: tech._query_positions(qd, False)) if tname == "dtw_3d" else (lambda: tech._query_quats(qd, [0, 1], False))
+    assert outside() is not outside()                # no scope: computed afresh
+    # the same query object edited in place between searches is searched as edited: the result
+    # equals that of a fresh technique (nothing kept from the first search)
+    if tname == "dtw_3d":
+        qd.positions[:, :, 2] += 0.3
+        qd.positions[:, :, 0] *= -1.0
+    else:
+        qd.world[:, :, 1:] *= -1.0                   # every rotation inverted
     again = tech.search(Query(qd), entries, top=10)
-    fresh = technique("dtw_3d").search(Query(qd), entries, top=10)
+    fresh = technique(tname).search(Query(qd), entries, top=10)
     assert [(m.clip, m.score, m.start, m.end) for m in again] == [(m.clip, m.score, m.start, m.end) for m in fresh]
     assert [m.score for m in again] != [m.score for m in first]

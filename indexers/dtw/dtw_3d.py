@@ -60,13 +60,11 @@ threshold chosen on the training subjects): F1 0.715 against 0.695 with one thre
 0.759 with the power fixed at 0.5 (docs/generalisation.md, bench/match_rules.py). ``match_scale=0`` is the thesis's one global threshold.
 """
 
-import contextlib
-import threading
-
 import numpy as np
 
 from ..registry import register
 from .technique import DTWTechnique, weight_param
+from .per_search import kept
 from .dtw_quat import mirror_names
 from . import local_costs as lc
 from ...io_amc.errors import ParameterError
@@ -134,10 +132,6 @@ class DTW3D(DTWTechnique):
         self.threshold = self.SCALED_THRESHOLDS.get((self.params["proportions"], self.params["floor"]) + key + (a,),
                                                     self.threshold)
 
-    def search(self, query, prepared, top=10, joints=None):
-        with one_search():
-            return super().search(query, prepared, top, joints)
-
     def match_limit(self, qdata, idx):
         """The threshold on this query's normalised cost: the global threshold times
         (spread / SPREAD_REFERENCE) ** match_scale, with the spread (:func:`pose_spread`) of the
@@ -171,7 +165,7 @@ class DTW3D(DTWTechnique):
 
     def _query_clouds(self, qdata, idx, mirror):
         cols = self.query_indices(qdata, idx)
-        return _kept(self, qdata, ("clouds", bool(mirror), tuple(int(c) for c in cols)),
+        return kept(self, qdata, ("clouds", bool(mirror), tuple(int(c) for c in cols)),
                                     lambda: self._clouds(self._query_positions(qdata, mirror), cols))
 
     def _clouds(self, positions, idx):
@@ -194,11 +188,11 @@ class DTW3D(DTWTechnique):
 
     def _query_positions(self, qdata, mirror):
         """The query's positions as :meth:`_positions` gives them (mirrored); computed once per
-        search (:func:`one_search`), though a search asks for them once per candidate it rescores."""
+        search (:func:`per_search.one_search`), though a search asks for them once per candidate it rescores."""
         def make():
             p = self._positions(qdata)
             return p[:, mirror_names(qdata.joint_names)] * np.array([-1.0, 1.0, 1.0]) if mirror else p
-        return _kept(self, qdata, ("positions", bool(mirror)), make)
+        return kept(self, qdata, ("positions", bool(mirror)), make)
 
     def library_operands(self, features, idx, w):
         return lc.cloud_operands(self._clouds(features["positions"], idx), lc.cloud_weights(w, self.params["rho"]), Z0)
@@ -268,40 +262,6 @@ class DTW3D(DTWTechnique):
         cw = lc.cloud_weights(w, self.params["rho"])
         return cloud_distance_f64(self._query_clouds(qdata, idx, mirror),
                                   self._clouds(features["positions"], idx), cw)
-
-
-_SEARCH = threading.local()  # per thread: {key: (query motion, array)} while a search runs
-
-
-@contextlib.contextmanager
-def one_search():
-    """While a search runs, the arrays computed from its query's motion are kept (read-only) and
-    reused: rescoring 30 candidate clips would otherwise draw the query's limbs, find its ground
-    and build its clouds 30 times. Nested scopes share the outer one; outside any, nothing is
-    kept, so a query edited between searches is always computed afresh."""
-    outer = getattr(_SEARCH, "items", None)
-    if outer is None:
-        _SEARCH.items = {}
-    try:
-        yield
-    finally:
-        if outer is None:
-            _SEARCH.items = None
-
-
-def _kept(tech, qdata, key, make):
-    """``make()`` for (technique, query motion, key), once per :func:`one_search` scope."""
-    items = getattr(_SEARCH, "items", None)
-    if items is None:
-        return make()
-    k = (id(tech), id(qdata)) + tuple(key)
-    hit = items.get(k)
-    if hit is not None and hit[0] is qdata and hit[1] is tech:
-        return hit[2]
-    value = np.asarray(make())
-    value.setflags(write=False)
-    items[k] = (qdata, tech, value)
-    return value
 
 
 def pose_spread(points):

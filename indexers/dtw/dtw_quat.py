@@ -19,6 +19,7 @@ With ``weighting="motion"`` (default) the query frames are weighted by how much 
 import numpy as np
 
 from ..registry import register
+from .per_search import kept
 from .technique import DTWTechnique
 from . import local_costs as lc
 from ...io_amc.errors import ParameterError
@@ -105,8 +106,14 @@ class DTWQuat(DTWTechnique):
         return np.full(len(names), 1.0 / len(names))
 
     def _query_quats(self, qdata, idx, mirror):
-        world = mirror_world(qdata.world, qdata.joint_names) if mirror else qdata.world
-        return relative_rotations(world, qdata.parents)[:, self.query_indices(qdata, idx)]
+        """The query's rotations relative to their parents (mirrored), columns of ``idx``;
+        computed once per search (:func:`per_search.one_search`)."""
+        cols = self.query_indices(qdata, idx)
+
+        def make():
+            world = mirror_world(qdata.world, qdata.joint_names) if mirror else qdata.world
+            return relative_rotations(world, qdata.parents)[:, cols]
+        return kept(self, qdata, ("quats", bool(mirror), tuple(int(c) for c in cols)), make)
 
     def library_operands(self, features, idx, w):
         q = np.asarray(features["quat"])[:, idx]

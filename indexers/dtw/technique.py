@@ -11,6 +11,7 @@ from ._kernels import (WEIGHTINGS, Blocks, _row_weighted, accumulate, backtrack,
                        subsequence_search, whole_row)
 from ...io_amc.errors import ParameterError
 from ..motion_data import INDEX_FPS
+from .per_search import one_search
 from .two_way import TwoWayState
 
 
@@ -253,6 +254,10 @@ class DTWTechnique(Technique):
         return len(next(iter(v for k, v in entry.features.items() if k != "joint_names")))
 
     def search(self, query, prepared, top=10, joints=None):
+        with one_search():  # the query's arrays are computed once for the whole search
+            return self._search(query, prepared, top, joints)
+
+    def _search(self, query, prepared, top, joints):
         joints = self.measured_joints(query.data, joints)
         whole = query
         query = self.active_part(query)

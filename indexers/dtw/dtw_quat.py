@@ -14,6 +14,11 @@ each joint's geodesic angle theta_b, and one matrix product per block of library
 sum_b w_b 2/pi theta_b (exact, but an arccos per joint and cell: about 20 times slower at scale).
 With ``weighting="motion"`` (default) the query frames are weighted by how much the query moves
 (:func:`dtw.motion_weights`).
+
+A query longer than 8 s is searched by its most active 8 s (``max_query_seconds=8``, as dtw_3d):
+on held-out subject folds mean AP 0.767 either way and cross-subject AP 0.581 against 0.579 for
+the whole query, fusion 0.812 / 0.709 against 0.815 / 0.711, while a long Find Similar costs a
+fifth (docs/generalisation.md). ``max_query_seconds=0`` searches the whole query (the thesis).
 """
 
 import numpy as np
@@ -79,7 +84,7 @@ class DTWQuat(DTWTechnique):
     title = "DTW, quaternion distance"
     summary = "Dynamic time warping on joint rotations"
     defaults = {"mode": "subsequence", "band": None, "distance": "rms_chordal", "mirror": False,
-                "weighting": "motion", "max_query_seconds": 0.0, "two_way": 0.0}
+                "weighting": "motion", "max_query_seconds": 8.0, "two_way": 0.0}
     default_joints = QUAT_JOINTS
     # One global threshold per distance and weighting on the normalised cost (DTW cost / query
     # frames), the F1-best over all 7 x 94 (query, clip) pairs of the shared labels

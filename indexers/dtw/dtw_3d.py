@@ -166,7 +166,7 @@ class DTW3D(DTWTechnique):
     def _query_clouds(self, qdata, idx, mirror):
         cols = self.query_indices(qdata, idx)
         return kept(self, qdata, ("clouds", bool(mirror), tuple(int(c) for c in cols)),
-                                    lambda: self._clouds(self._query_positions(qdata, mirror), cols))
+                    lambda: self._clouds(self._query_positions(qdata, mirror), cols))
 
     def _clouds(self, positions, idx):
         return lc.window_clouds(np.asarray(positions, np.float64)[:, idx], self.params["rho"],
@@ -187,8 +187,8 @@ class DTW3D(DTWTechnique):
         return p
 
     def _query_positions(self, qdata, mirror):
-        """The query's positions as :meth:`_positions` gives them (mirrored); computed once per
-        search (:func:`per_search.one_search`), though a search asks for them once per candidate it rescores."""
+        """The query's positions as :meth:`_positions` gives them (mirrored): a search asks for
+        them once per candidate it rescores and computes them once (:func:`per_search.one_search`)."""
         def make():
             p = self._positions(qdata)
             return p[:, mirror_names(qdata.joint_names)] * np.array([-1.0, 1.0, 1.0]) if mirror else p

@@ -17,8 +17,8 @@ With ``weighting="motion"`` (default) the query frames are weighted by how much 
 
 A query longer than 8 s is searched by its most active 8 s (``max_query_seconds=8``, as dtw_3d):
 on held-out subject folds mean AP 0.767 either way and cross-subject AP 0.581 against 0.579 for
-the whole query, fusion 0.812 / 0.709 against 0.815 / 0.711, while a long Find Similar costs a
-fifth (docs/generalisation.md). ``max_query_seconds=0`` searches the whole query (the thesis).
+the whole query, fusion 0.812 / 0.709 against 0.815 / 0.711, while fusion's slowest Find Similar
+on the shared clips went from 17.8 s to 6.9 s (docs/generalisation.md). ``max_query_seconds=0`` searches the whole query (the thesis).
 """
 
 import numpy as np

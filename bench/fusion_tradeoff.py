@@ -36,7 +36,8 @@ def own_clips(view):
 
 def hubness(view, name, neighbours=5):
     """Each clip's mean of its ``neighbours`` best goodness over the other clips' middles."""
-    g = np.where(np.isfinite(view.seed_good(name)), view.seed_good(name), -np.inf).astype(np.float64)
+    g = np.array(view.seed_good(name), np.float64)
+    g[~np.isfinite(g)] = -np.inf
     np.fill_diagonal(g, -np.inf)
     best = -np.sort(-g, axis=0)[:neighbours]
     return np.nan_to_num(np.nanmean(np.where(np.isfinite(best), best, np.nan), axis=0))

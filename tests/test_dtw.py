@@ -443,9 +443,9 @@ def test_a_search_draws_its_query_once_and_an_edited_query_afresh(real_entries, 
                             or plain(world, parents))
     first = tech.search(Query(qd), entries, top=10)
     assert len(first) == 10 and len(entries) > 10
-    # once for the searched arrays (dtw_3d: once more for the two-way side's features dict);
-    # every candidate's rescoring reused them (without the scope: once per candidate, 19 here)
-    assert 1 <= sum(drawn) <= 2
+    # once: every candidate's rescoring and dtw_3d's two-way side reused the searched arrays
+    # (without the scope: once per candidate, 17 here)
+    assert sum(drawn) == 1
     with per_search.one_search():
         kept = tech._query_positions(qd, False) if tname == "dtw_3d" else tech._query_quats(qd, [0, 1], False)
         again = tech._query_positions(qd, False) if tname == "dtw_3d" else tech._query_quats(qd, [0, 1], False)

@@ -157,7 +157,9 @@ class DTW3D(DTWTechnique):
         return pose_spread(self._query_positions(qdata, False)[:, cols])
 
     def features(self, data):
-        p = self._positions(data)
+        """The positions as float32 (a library clip's, or, in a search, the query's two-way side:
+        the positions the search already drew, :meth:`_query_positions`)."""
+        p = self._query_positions(data, False)
         return {"positions": p.astype(np.float32), "joint_names": np.array(data.joint_names)}
 
     def joint_weights(self, names):

@@ -1,10 +1,10 @@
 """What every technique shares: parameters, the match record and queries (the registry is registry.py)."""
 
-import math
 from dataclasses import dataclass, asdict
 
 
 from ..io_amc.errors import ParameterError
+from . import params as checks
 from .body_parts import resolve_joints
 
 
@@ -75,6 +75,10 @@ class Technique:
     title = ""      # the name people read (panel, report)
     summary = ""    # one line on what it compares (the panel's tooltip)
     defaults: dict = {}
+    # parameter checks (params.py): {name: (low, high)} for numbers, inclusive; {name: kind} where
+    # the default's type does not say what a value may be
+    limits: dict = {}
+    kinds: dict = {}
     localises = False
     higher_is_better = False
 
@@ -83,10 +87,8 @@ class Technique:
         if unknown:
             raise ParameterError(f"{self.name}: unknown parameter(s) {', '.join(sorted(unknown))}; "
                              f"known: {', '.join(sorted(self.defaults))}")
-        bad = sorted(k for k, v in params.items() if isinstance(v, float) and not math.isfinite(v))
-        if bad:  # NaN compares false with everything: it would rank silently wrong, never fail
-            raise ParameterError(f"{self.name}: parameter(s) {', '.join(bad)} must be finite numbers, not "
-                                 f"{', '.join(str(params[k]) for k in bad)}")
+        for k in sorted(params):  # types and ranges (params.py); NaN would rank silently wrong
+            checks.check(self.name, k, params[k], self.defaults[k], self.kinds.get(k), self.limits.get(k))
         self.params = {**self.defaults, **params}
 
     def stored_techniques(self):

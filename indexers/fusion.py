@@ -85,6 +85,7 @@ class Fusion(Technique):
     # is plain reciprocal rank fusion
     defaults = {"members": DEFAULT_MEMBERS, "k": 10.0, "feedback": 1, "feedback_weight": 1.0,
                 "feedback_seconds": 4.0, "decisions": "best"}
+    limits = {"k": (0, 1e6), "feedback": (0, 10), "feedback_weight": (0, 100), "feedback_seconds": (0.1, 600)}
     threshold = None  # decisions are a member's or the members' majority, not a threshold on the fused score
     # Members by the F1 of their match decisions on held-out subject folds, best first
     # (docs/generalisation.md): ``decisions="best"`` takes the first of them that is a member.

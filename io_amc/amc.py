@@ -220,9 +220,10 @@ def _parse_exact(body, numbers, expected, path, keep_complete, optional=None):
             if complete_frames and n <= complete_frames[-1]:
                 raise AcclaimError(path, number, f"frame number {n} does not follow frame {complete_frames[-1]}")
             if complete_frames and n != complete_frames[-1] + 1:
-                raise AcclaimError(path, number, f"frame number {n} follows frame {complete_frames[-1]}: frames "
-                                                 f"{complete_frames[-1] + 1}-{n - 1} are missing (frame numbers "
-                                                 "must be consecutive)")
+                first, last = complete_frames[-1] + 1, n - 1
+                gap = f"frame {first} is" if first == last else f"frames {first}-{last} are"
+                raise AcclaimError(path, number, f"frame number {n} follows frame {complete_frames[-1]}: {gap} "
+                                                 "missing (frame numbers must be consecutive)")
             current = (n, number, {})
             continue
         if current is None:

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import AcclaimError
+from .frame_rate import MAX_FPS, MIN_FPS
 from .rotations import euler_matrix
 
 MAX_BYTES = 2_000_000_000
@@ -256,6 +257,9 @@ def _parse_header(lines, i, path):
         raise AcclaimError(path, i - 1, "negative frame count")
     if not (np.isfinite(vals["frame time"]) and vals["frame time"] > 0):
         raise AcclaimError(path, i, "Frame Time must be a positive number")
+    if not 1.0 / MAX_FPS <= vals["frame time"] <= 1.0 / MIN_FPS:
+        raise AcclaimError(path, i, f"Frame Time {vals['frame time']:g} s is {1.0 / vals['frame time']:.3g} frames/s, "
+                           f"outside {MIN_FPS:g}-{MAX_FPS:g}")
     return vals["frames"], vals["frame time"], i
 
 

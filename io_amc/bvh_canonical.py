@@ -50,6 +50,9 @@ class Mapping:
         return ", ".join(f"{bvh.joints[j].name}->{c}" for c, j in self.joints.items())
 
 
+LISTED_JOINTS = 40  # unmatched joints an error names (a file may have thousands)
+
+
 def _depths(bvh):
     d = []
     for j in bvh.joints:
@@ -107,8 +110,11 @@ def map_skeleton(bvh):
     if missing:
         got = ", ".join(f"{bvh.joints[j].name}->{c}" for c, j in joints.items()) or "nothing"
         unmatched = [bvh.joints[j].name for j in range(len(bvh.joints)) if j not in joints.values()]
+        listed = ", ".join(unmatched[:LISTED_JOINTS]) or "no other joint"
+        if len(unmatched) > LISTED_JOINTS:
+            listed += f" and {len(unmatched) - LISTED_JOINTS} more"
         raise AcclaimError(bvh.path, None, f"unknown skeleton: no joint found for {', '.join(missing)}; "
-                                           f"matched {got}; no match for {', '.join(unmatched) or 'no other joint'} "
+                                           f"matched {got}; no match for {listed} "
                                            "(see docs/bvh.md for the name table)")
     used = set(joints.values())
     return Mapping(dict(sorted(joints.items(), key=lambda kv: _INDEX[kv[0]])),
@@ -386,8 +392,9 @@ def cmu_axes():
     return np.stack([euler_matrix(np.radians(cn.REST[n][3]), "XYZ") for n in cn.JOINTS])
 
 
-def detect_unit(pos):
-    """(unit name, meters per file unit): the unit that makes femur + tibia + spine an adult's."""
+def detect_unit(pos, path=None):
+    """(unit name, meters per file unit): the unit that makes femur + tibia + spine an adult's;
+    an AcclaimError naming ``path`` when the skeleton has no size (every OFFSET zero)."""
     i = _INDEX
 
     def seg(a, b):
@@ -400,7 +407,7 @@ def detect_unit(pos):
         ["upperback", "thorax", "lowerneck", "upperneck", "head"]))
     size = float(np.median(legs + spine))
     if not size > 0:
-        raise ValueError("zero-size skeleton")
+        raise AcclaimError(path, None, "the skeleton has no size: its legs and spine measure 0 (are all OFFSETs zero?)")
     name = min(UNITS, key=lambda u: abs(np.log(size * UNITS[u] / BODY_M)))
     return name, UNITS[name], size
 
@@ -485,7 +492,7 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
     if absent:
         fill_absent(pos, start, absent, world_b[:, mapping.joints["root"]] @ A[0], ratio)
     if unit is None:
-        unit, scale, _ = detect_unit(pos)
+        unit, scale, _ = detect_unit(pos, getattr(bvh, "path", None))
     else:
         scale = UNITS[unit]
     frames = len(heads)

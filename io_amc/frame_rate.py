@@ -9,7 +9,12 @@ one, so CMU trial numbers (``35_30.amc``: subject 35, trial 30) are never read a
 import os
 import re
 
+from .errors import AcclaimError
+
 DEFAULT_FPS = 120.0
+# rates a file may state: below 1 frame/s the index's 30 frames/s would multiply the frames (a
+# stated 0.01 made a 300-frame clip nearly a million rows), above 10000 no capture runs
+MIN_FPS, MAX_FPS = 1.0, 10000.0
 NAME_RATES = frozenset((24, 25, 30, 48, 50, 60, 100, 120, 200, 240, 250, 300, 480, 500, 960, 1000))
 _NUMBER = r"(\d+(?:\.\d+)?)"
 _DOC = re.compile(rf"(?<![a-z])(?:fps|frame[ _-]?rate)\s*[:=]?\s*{_NUMBER}|{_NUMBER}\s*fps(?![a-z])", re.I)
@@ -21,8 +26,10 @@ def documented_fps(skeleton):
         m = _DOC.search(text)
         if m:
             fps = float(m.group(1) or m.group(2))
-            if 0 < fps <= 10000:
-                return fps, f"{os.path.basename(skeleton.path)} line {number} ({m.group(0).strip()})"
+            if not MIN_FPS <= fps <= MAX_FPS:
+                raise AcclaimError(skeleton.path, number, f"frame rate {fps:g} frames/s ({m.group(0).strip()!r}) "
+                                   f"is outside {MIN_FPS:g}-{MAX_FPS:g}")
+            return fps, f"{os.path.basename(skeleton.path)} line {number} ({m.group(0).strip()})"
     return None
 
 

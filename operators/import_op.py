@@ -8,6 +8,7 @@ from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProp
 from bpy_extras.io_utils import ImportHelper, poll_file_object_drop
 
 from ..io_amc import AcclaimError
+from ..io_amc.errors import MotionIndexError
 from ..io_amc.symlinks import own_asf
 from . import importer
 
@@ -21,6 +22,9 @@ def group_files(paths):
     other = [p for p in paths if p not in asfs and p not in amcs]
     if other:
         raise AcclaimError(other[0], None, "not an .asf or .amc file")
+    gone = [p for p in paths if not os.path.isfile(p)]
+    if gone:
+        raise AcclaimError(gone[0], None, "no such file" if not os.path.exists(gone[0]) else "not a file")
     groups = {os.path.abspath(a): [] for a in asfs}
     listings = {}
     for amc in amcs:
@@ -52,7 +56,8 @@ class IMPORT_ANIM_OT_asf_amc(bpy.types.Operator, ImportHelper):
                ('CUSTOM', "Custom", "Blender units per file unit")))
     custom_scale: FloatProperty(name="Scale Factor", default=1.0, min=1e-6, max=1e6,
                                 description="Blender units per file unit")
-    frame_start: IntProperty(name="Start Frame", default=1, description="Frame of the first key")
+    frame_start: IntProperty(name="Start Frame", default=1, min=-1048574, max=1048574,
+                             description="Frame of the first key")
     fps_mode: EnumProperty(
         name="Frame Rate", default='CLIP',
         items=(('CLIP', "Clip", "Keep the clip's rate: the ASF's :documentation (fps:30), else an "
@@ -128,7 +133,7 @@ class IMPORT_ANIM_OT_asf_amc(bpy.types.Operator, ImportHelper):
             except BaseException:
                 created.rollback()
                 raise
-        except AcclaimError as e:
+        except MotionIndexError as e:  # a file, a setting or the scene: the message says which
             self.report({'ERROR'}, str(e))
             return {'CANCELLED'}
         except Exception as e:  # never leave half an import; say what failed

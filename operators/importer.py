@@ -21,6 +21,8 @@ from ..io_amc.rotations import euler_matrix, make_continuous, matrix_to_quat, qu
 from ..io_amc.skeleton import Y_UP_TO_Z_UP as G
 from . import anim_compat as ac
 
+MAX_FRAME = 1048574  # Blender's last frame (MAXFRAME)
+
 
 # ---------------------------------------------------------------- building (bpy)
 
@@ -30,8 +32,20 @@ class Created:
     def __init__(self):
         self.objects, self.armatures, self.actions, self.tracks = [], [], [], []
         self.restore = []  # (object, previous action, previous slot)
+        self.scenes = []   # (scene, its frame rate and range before the import changed them)
+
+    def keep_scene(self, scene):
+        """Remember ``scene``'s frame rate and range (once) before the import changes them."""
+        if not any(s == scene for s, _ in self.scenes):
+            self.scenes.append((scene, (scene.render.fps, scene.render.fps_base, scene.frame_start, scene.frame_end)))
 
     def rollback(self):
+        for scene, (fps, base, start, end) in reversed(self.scenes):
+            try:
+                scene.render.fps, scene.render.fps_base = fps, base
+                scene.frame_start, scene.frame_end = start, end
+            except (ReferenceError, RuntimeError, AttributeError):
+                pass
         for obj, track in self.tracks:
             try:
                 obj.animation_data.nla_tracks.remove(track)
@@ -227,6 +241,10 @@ def build_import(context, skeleton, parsed, *, scale=None, frame_start=1, fps=No
     brest = BlenderRest(rest, _scale_for(skeleton, scale))
     prepared = [prepare_clip(clip, motion, brest, float(fps or clip.fps), rotation_mode)
                 for clip, motion in parsed]
+    last = int(frame_start) + max((p.n_frames for p in prepared), default=1) - 1
+    if not (-MAX_FRAME <= int(frame_start) and last <= MAX_FRAME):
+        raise SceneError(f"Start Frame {int(frame_start)}: the keys would span frames {int(frame_start)}-{last}, "
+                         f"outside Blender's frames -{MAX_FRAME}..{MAX_FRAME}")
     own = created is None
     created = created or Created()
     try:
@@ -247,6 +265,7 @@ def build_import(context, skeleton, parsed, *, scale=None, frame_start=1, fps=No
                 track, _ = ac.park_on_nla(obj, action, frame_start, slot)
                 created.tracks.append((obj, track))
         if set_scene_fps and prepared:
+            created.keep_scene(context.scene)
             _set_scene_rate(context.scene, prepared[0].fps, frame_start,
                             max(p.n_frames for p in prepared))
     except BaseException:
@@ -260,7 +279,7 @@ def _set_scene_rate(scene, fps, frame_start, n_frames):
     whole = max(1, int(round(fps)))
     scene.render.fps = whole
     scene.render.fps_base = whole / fps
-    scene.frame_start = int(frame_start)
+    scene.frame_start = max(0, int(frame_start))  # a scene's range starts at 0 or later
     scene.frame_end = max(scene.frame_end, int(frame_start + n_frames - 1))
 
 

@@ -146,3 +146,13 @@ def test_evaluate_on_subject_folds(cmu, tmp_path, toy_cache):
     assert again.returncode == 0, again.stderr
     assert json.loads((tmp_path / "b" / "report.json").read_text())["heldout"]["rows"] == held["rows"]
     _error(run(*args[:-4], "--folds", "1", "--out", tmp_path / "c", toy=True), "--folds")
+
+
+def test_evaluate_refuses_an_out_that_is_a_file_before_it_indexes(cmu, tmp_path):
+    out = tmp_path / "report"
+    out.write_text("a user's file\n")
+    cache = tmp_path / "cache"
+    r = run("evaluate", "--library", cmu / "asfamc", "--technique", "features", "--labels", cmu / "labels.tsv",
+            "--queries", cmu / "queries.tsv", "--out", out, "--cache", cache)
+    _error(r, str(out), "is not a folder")
+    assert out.read_text() == "a user's file\n" and not cache.exists()   # refused before any indexing

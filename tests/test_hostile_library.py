@@ -191,6 +191,12 @@ def test_read_only_cache_searches_and_a_changed_clip_gives_one_line(lib, public,
         r = cli("search", "--library", library, "--technique", "toy_mean", "--cache", cache, "--query", "07_09",
                 "--workers", "1", user=OTHER)
         assert r.returncode == 0 and "07_09" in r.stdout and not r.stderr, (r.stdout, r.stderr)
+        # a clip touched, its content the same: the read-only cache is still current
+        touched = library / "07" / "07_11.amc"
+        os.utime(touched, ns=(touched.stat().st_atime_ns, touched.stat().st_mtime_ns + 10 ** 9))
+        r = cli("search", "--library", library, "--technique", "toy_mean", "--cache", cache, "--query", "07_09",
+                "--workers", "1", user=OTHER)
+        assert r.returncode == 0 and "07_09" in r.stdout and not r.stderr, (r.stdout, r.stderr)
         amc = library / "07" / "07_10.amc"
         os.chmod(amc, 0o644)
         with open(amc, "a") as f:

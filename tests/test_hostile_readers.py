@@ -67,6 +67,10 @@ def test_skipping_frame_numbers_are_rejected_with_the_gap(s07):
     (folder / "07_01.amc").write_text("\n".join(cut) + "\n")
     err = rejected(load_clip, folder / "07_01.amc", line=heads[5] + 1, words=("frames 6-7 are missing",))
     assert block == 30 and err.path == str(folder / "07_01.amc")
+    # one frame missing is named as one frame
+    cut = lines[:heads[5]] + lines[heads[6]:heads[20]]
+    (folder / "07_01.amc").write_text("\n".join(cut) + "\n")
+    rejected(load_clip, folder / "07_01.amc", line=heads[5] + 1, words=("follows frame 5: frame 6 is missing",))
 
 
 def test_superscript_digit_frame_number_names_file_and_line(s07):

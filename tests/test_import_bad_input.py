@@ -237,3 +237,40 @@ def test_message_regex_file_line_reason(good):
     with pytest.raises(AcclaimError) as info:
         load_clip(path, folder / "07.asf")
     assert re.fullmatch(rf".*07_fmt\.amc:{k + 1}: 'one' is not a number \(bone 'rtibia'\)", str(info.value))
+
+
+def scene_timing():
+    s = bpy.context.scene
+    return (s.render.fps, round(s.render.fps_base, 9), s.frame_start, s.frame_end)
+
+
+def test_a_failed_import_of_several_skeletons_restores_the_scene_rate_and_range(cmu, tmp_path, scene):
+    """The first skeleton's clips set the scene's rate and range; the second's clip does not fit
+    Blender's frames, so the import fails: bpy.data and the scene's timing are as before."""
+    for subject, clip in (("07", "07_01"), ("09", "09_12")):
+        (tmp_path / subject).mkdir()
+        for name in (f"{subject}.asf", f"{clip}.amc"):
+            shutil.copy(cmu / "asfamc" / subject / name, tmp_path / subject / name)
+    short = load_clip(tmp_path / "07" / "07_01.amc").frame_count
+    start = importer.MAX_FRAME - short - 10       # 07_01 fits, 09_12 (16 s) does not
+    before, timing = snapshot(), scene_timing()
+    with pytest.raises(RuntimeError) as info:
+        bpy.ops.import_anim.asf_amc(directory=str(tmp_path), frame_start=start, set_scene_fps=True,
+                                    fps_mode='CUSTOM', fps=120.0,
+                                    files=[{"name": "07/07_01.amc"}, {"name": "09/09_12.amc"}])
+    assert "Start Frame" in str(info.value) and "outside Blender's frames" in str(info.value)
+    assert "SceneError" not in str(info.value)   # a message for the user, not a type name
+    assert snapshot() == before and scene_timing() == timing
+    # the same import at Start Frame 1 works and sets the rate and range
+    assert bpy.ops.import_anim.asf_amc(directory=str(tmp_path), frame_start=1, set_scene_fps=True,
+                                       files=[{"name": "07/07_01.amc"}, {"name": "09/09_12.amc"}]) == {'FINISHED'}
+    assert scene_timing()[0] == 120 and scene_timing()[3] >= load_clip(tmp_path / "09" / "09_12.amc").frame_count
+
+
+def test_a_selected_file_that_does_not_exist_is_named_as_missing(good, scene):
+    folder, _, _ = good
+    before = snapshot()
+    with pytest.raises(RuntimeError) as info:
+        bpy.ops.import_anim.asf_amc(directory=str(folder), files=[{"name": "07.asf"}, {"name": "07_99.amc"}])
+    assert "07_99.amc: no such file" in str(info.value)
+    assert snapshot() == before

@@ -72,6 +72,17 @@ def test_register_unregister_twice(registered):
             if isinstance(value, (bool, int, float, str)) and value not in ("subsequence", "whole"):
                 assert getattr(group, key) == pytest.approx(value) if isinstance(value, float) else \
                     getattr(group, key) == value, (name, key)
+    # a number field holds only what its technique accepts: its range is the technique's limits
+    for name in ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d", "fusion"):
+        group, cls = getattr(settings, "params_" + name), TECHNIQUES[name]
+        assert cls.limits or name == "features"
+        for key, (low, high) in cls.limits.items():
+            prop = group.bl_rna.properties.get(key)
+            if prop is None or prop.type not in ("INT", "FLOAT"):
+                continue
+            assert prop.hard_min == pytest.approx(low), (name, key)
+            if high < 1e30:
+                assert prop.hard_max == pytest.approx(high), (name, key)
 
 
 # ---------------------------------------------------------------- properties and state

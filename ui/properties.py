@@ -105,16 +105,20 @@ def _param_changed(self, context):
         _technique_changed(settings, context)
 
 
-def _param_property(key, value):
+def _param_property(key, value, limits=None):
     # most defaults are the thesis's, some are later improvements: docs/techniques.md says which
     kw = dict(name=key.replace("_", " ").title(), default=value,
               description=f"Default: {value!r} (docs/techniques.md says what it does)", update=_param_changed)
     if isinstance(value, bool):
         return BoolProperty(**kw)
+    # the technique's own range (its ``limits``), so the field cannot hold a value it refuses
+    low, high = limits or (None, None)
     if isinstance(value, int):
-        return IntProperty(**kw)
+        bounds = {k: int(v) for k, v in (("min", low), ("max", high)) if v is not None and abs(v) < 2 ** 31}
+        return IntProperty(**kw, **bounds)
     if isinstance(value, float):
-        return FloatProperty(precision=4, **kw)
+        bounds = {k: float(v) for k, v in (("min", low), ("max", high)) if v is not None and abs(v) < 1e30}
+        return FloatProperty(precision=4, **kw, **bounds)
     if isinstance(value, str):
         return StringProperty(**kw)
     return None  # tuples, None, ...: left at the technique's default, not editable here
@@ -128,13 +132,15 @@ def technique_defaults():
 def make_param_groups():
     """One PropertyGroup class per technique with a property per editable default."""
     groups = {}
+    classes = registered_techniques()
     for name, defaults in technique_defaults().items():
         ann = {}
+        limits = getattr(classes.get(name), "limits", {})
         for key, value in defaults.items():
             if key == "mode" and value in ("subsequence", "whole"):
                 continue  # the panel's Mode (whole clip / subsequence) sets it
             if key.isidentifier() and not key.startswith("_"):
-                prop = _param_property(key, value)
+                prop = _param_property(key, value, limits.get(key))
                 if prop is not None:
                     ann[key] = prop
         cls = type(f"MOTIONINDEX_PG_params_{name}", (PropertyGroup,), {"__annotations__": ann,

@@ -22,6 +22,8 @@ import heapq
 
 import numpy as np
 
+from ...io_amc.errors import ParameterError
+
 
 INF = np.inf
 
@@ -80,10 +82,26 @@ def whole_band(n, m, r):
     return lo, hi
 
 
+MAX_BAND_CELLS = 1 << 26  # layers of banded subsequence DTW kept at once (512 MB of float64)
+
+
+def _band(C, r):
+    """The band r as far as a path through C can use it."""
+    return min(int(r), max(C.shape) - 1)
+
+
 def _accumulate_subsequence_banded(C, r):
     """Layers D[i, j, o] (n, m, 2r+1): the best cost of a path ending at (i, j) whose column is
-    o - r away from the diagonal through its start."""
+    o - r away from the diagonal through its start. A path cannot drift further than max(n, m) - 1
+    from that diagonal, so a wider band is that band; one whose layers would exceed
+    MAX_BAND_CELLS is refused."""
     n, m = C.shape
+    asked, r = int(r), _band(C, r)
+    if n * m * (2 * r + 1) > MAX_BAND_CELLS:
+        widest = max(0, (MAX_BAND_CELLS // (n * m) - 1) // 2)
+        raise ParameterError(f"band={asked}: banded subsequence DTW of a {n}-row query in a {m}-row clip would keep "
+                             f"{n * m * (2 * r + 1) * 8 / 2 ** 30:.1f} GB of costs; use a band of at most {widest} "
+                             f"frames (or none)")
     w = 2 * r + 1
     D = np.full((n, m, w), INF)
     D[0, :, r] = C[0]
@@ -128,7 +146,9 @@ def backtrack(D, subsequence=False, end=None):
 
 def backtrack_banded(C, r):
     """(cost, path) of banded subsequence DTW, backtracking through the offset layers."""
-    L = _accumulate_subsequence_banded(np.asarray(C, np.float64), r)
+    C = np.asarray(C, np.float64)
+    r = _band(C, r)
+    L = _accumulate_subsequence_banded(C, r)
     n, m, w = L.shape
     j, o = np.unravel_index(int(np.argmin(L[-1])), (m, w))
     cost = float(L[-1, j, o])

@@ -62,6 +62,7 @@ threshold chosen on the training subjects): F1 0.715 against 0.695 with one thre
 
 import numpy as np
 
+from .. import params as checks
 from ..registry import register
 from .technique import DTWTechnique, weight_param
 from .per_search import kept
@@ -89,6 +90,9 @@ class DTW3D(DTWTechnique):
                 "proportions": "limbs", "floor": "local", "weighting": "motion", "max_query_seconds": 8.0,
                 "two_way": 0.5, "match_scale": 0.5, "hub": 0.25}
     default_joints = CLOUD_JOINTS
+    kinds = {**DTWTechnique.kinds, "floor": checks.BOOL_OR_TEXT}
+    # rho: frames either side in a cloud (15: half a second at 30 frames/s)
+    limits = {**DTWTechnique.limits, "rho": (0, 15), "window_step": (1, 30), "match_scale": (0, 2), "hub": (0, 2)}
     # Global threshold on the normalised cost (mean RMS distance in meters per query frame), the
     # F1-best over all (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds),
     # per (weighting of the query frames, mirror, window_step); measured for window_step 1 and 6,

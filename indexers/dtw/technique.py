@@ -1,9 +1,11 @@
 """The search shared by the two DTW techniques (``DTWTechnique``), over the kernels of ``_kernels``."""
 
+import math
 from dataclasses import replace
 
 import numpy as np
 
+from .. import params as checks
 from ..base import Match, Query, Technique, entries_of
 from ..entries import frame_range
 from ._kernels import (WEIGHTINGS, Blocks, _row_weighted, accumulate, backtrack, backtrack_banded, bound_query,
@@ -58,6 +60,10 @@ class DTWTechnique(Technique):
 
     localises = True
     threshold = 1.0          # global match threshold on the normalised cost (set by subclasses)
+    # band: frames either side of the diagonal; subsequence mode keeps 2 band + 1 layers of the
+    # accumulated costs, so a wide band is refused by its memory (_kernels.MAX_BAND_CELLS)
+    kinds = {"band": checks.OPTIONAL_INT}
+    limits = {"band": (0, math.inf), "max_query_seconds": (0, 3600), "two_way": (0, 1)}
     whole_coefficients = np.array([1.0, 0.0, 0.0, 0.0, 0.0])
     whole_threshold = 50.0
 

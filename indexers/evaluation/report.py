@@ -190,6 +190,8 @@ def _written_by_us(path):
 def check_report_folder(out_dir):
     """(report.json, report.html) paths in ``out_dir``; raises :class:`ReportError` when either
     exists and is not an earlier report (``evaluate`` checks before it runs, and again on writing)."""
+    if os.path.lexists(out_dir) and not os.path.isdir(out_dir):
+        raise ReportError("is not a folder; --out names the folder for report.json and report.html", out_dir)
     paths = (os.path.join(out_dir, "report.json"), os.path.join(out_dir, "report.html"))
     for path in paths:
         if os.path.lexists(path) and (not os.path.isfile(path) or os.path.islink(path) or not _written_by_us(path)):

@@ -19,6 +19,7 @@ import ast
 import hashlib
 import json
 import os
+import zipfile
 from dataclasses import dataclass
 
 import numpy as np
@@ -169,10 +170,16 @@ def save_table(path, table):
 
 
 def load_table(path):
+    """The table saved at ``path``; ValueError when its arrays do not fit one another."""
     with np.load(path, allow_pickle=False) as z:
         segs = [Segment(str(a), str(b), int(c), int(d)) for a, b, c, d in z["segments"]]
-        return ScoreTable(str(z["technique"]), [str(c) for c in z["clips"]], segs, z["good"].copy(),
-                          z["match"].copy(), float(z["seconds"]))
+        table = ScoreTable(str(z["technique"]), [str(c) for c in z["clips"]], segs, z["good"].copy(),
+                           z["match"].copy(), float(z["seconds"]))
+    shape = (len(table.segments), len(table.clips))
+    if table.good.shape != shape or table.match.shape != shape:
+        raise ValueError(f"{path}: scores of shape {table.good.shape} and decisions of shape "
+                         f"{table.match.shape} for {shape[0]} queries and {shape[1]} clips")
+    return table
 
 
 def cached_table(cache_dir, label, params, entries, segments, compute):
@@ -185,8 +192,8 @@ def cached_table(cache_dir, label, params, entries, segments, compute):
     if os.path.exists(path):
         try:
             return load_table(path)
-        except (OSError, ValueError, KeyError):
-            pass  # unreadable: computed again and replaced
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
+            pass  # unreadable or damaged: computed again and replaced
     table = compute()
     os.makedirs(cache_dir, exist_ok=True)
     save_table(path, table)

@@ -489,7 +489,14 @@ class LibraryIndex:
                 row.frames, row.fps = old.frames, old.fps
             rows[clip] = row
             changed.append(row)
-        store.put_clips(changed)
+        # a file whose times changed but not its content (touched, copied back): its new stat
+        # only saves hashing it next time, so a cache that cannot be written is still current
+        touched = {r.clip for r in changed if r.clip in known and known[r.clip].content == r.content}
+        store.put_clips([r for r in changed if r.clip not in touched])
+        try:
+            store.put_clips([r for r in changed if r.clip in touched])
+        except CacheError:
+            pass
         # clips that cannot be read now (or are in a folder that cannot) are not "removed": they stay
         hidden = [s.path for s in self.skipped if s.folder]
         gone = [c for c, r in known.items()

@@ -21,6 +21,7 @@ method; the defaults are the configuration that ranked best on the shared CMU la
 
 import numpy as np
 
+from .. import params as checks
 from ..base import Match, Technique
 from ..registry import register
 from ..entries import frame_range
@@ -43,6 +44,7 @@ class RelationalFeatures(Technique):
         "weighting": "segments",      # ranked: every query segment alike, or "frames" (by duration)
         "care": None,                 # fuzzy/ranked: feature names to match (None = all of the part)
     }
+    kinds = {"care": checks.OPTIONAL_NAMES}
     # One global match threshold for ranked scores (mean mismatch fraction) per feature set, never
     # per query: the value maximising the mean over the shared CMU queries of the F1 of
     # "score <= t" (default weighting), as printed by bench/features_map.py --sweep, rounded.

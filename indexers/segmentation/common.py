@@ -106,6 +106,10 @@ def summarise(x, boundaries, components):
     }
 
 
+# largest diagonal term of a query's segment models below which the query counts as not moving:
+# identical frames give 5e-27 (rounding); the stillest segment of the 95 shared clips gives 0.64
+STILL_VARIANCE = 1e-12
+
 class Segment:
     """A segment's model restricted to some dims: n, mean, eigenvalues (desc), orthonormal basis U,
     total variance (scatter trace, exact) and the reduced dimension r at ``tau``."""
@@ -234,6 +238,9 @@ class SegmentTechnique(Technique):
             raise ParameterError(f"{self.name}: the query has {data.frame_count} frame(s) at {data.fps:g} frames/s; "
                              f"at least {self.min_query_rows} are needed to model it")
         qf = self.features(data)
+        if not np.any(np.asarray(qf["diag"], np.float64) > STILL_VARIANCE):
+            raise ParameterError(f"{self.name}: the query does not move (every frame holds the same pose), and "
+                                 f"a behaviour without motion has no principal components to compare")
         qnames = [str(n) for n in qf["joint_names"]]
         chosen = qnames
         if joints is not None:

@@ -154,6 +154,10 @@ class PcaSvd(SegmentTechnique):
                 "similarity": "subspace", "equal_tol": 0.02}
     threshold = 2.4  # global match threshold on the subspace distance, pooled-F1 optimum (bench/segmentation.py --ap)
 
+    # frame counts at 120 frames/s, fractions and factors
+    limits = {"k": (2, 10 ** 6), "tau": (1e-6, 1), "l": (1, 10 ** 6), "i0": (1, 10 ** 6), "k_sigma": (0, 100),
+              "warmup": (0, 10 ** 6), "equal_tol": (0, 1)}
+
     def __init__(self, **params):
         super().__init__(**params)
         if self.params["similarity"] not in ("subspace", "information"):

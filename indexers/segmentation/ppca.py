@@ -116,6 +116,10 @@ class Ppca(SegmentTechnique):
                 "similarity": "mahalanobis", "equal_tol": 0.02}
     threshold = 2.9  # global match threshold on the Mahalanobis log ratio, pooled-F1 optimum (bench/segmentation.py --ap)
 
+    # frame counts at 120 frames/s, fractions and factors
+    limits = {"k": (2, 10 ** 6), "T": (1, 10 ** 6), "tau": (1e-6, 1), "delta": (1, 10 ** 6), "r_divisor": (1e-6, 1e6),
+              "equal_tol": (0, 1)}
+
     def __init__(self, **params):
         super().__init__(**params)
         if self.params["similarity"] not in ("mahalanobis", "information"):

@@ -1,0 +1,232 @@
+"""Values that pass a reader's or a technique's first look but would have broken later (found by
+probing the CLI): implausible frame rates, parameters of the wrong type or size, a skeleton without
+size, a motionless query, a damaged score table. Each is refused with one line that names the file
+and line or the parameter, before any large allocation."""
+
+import math
+import shutil
+
+import numpy as np
+import pytest
+
+from motion_index.indexers import technique
+from motion_index.indexers.base import Query
+from motion_index.indexers.dtw import _kernels
+from motion_index.indexers.evaluation import score_table
+from motion_index.indexers.registry import TECHNIQUES, load_all
+from motion_index.io_amc import AcclaimError, load_clip
+from motion_index.io_amc.bvh import read_bvh
+from motion_index.io_amc.bvh_canonical import LISTED_JOINTS, canonical_motion
+from motion_index.io_amc.errors import ParameterError
+from motion_index.indexers.motion_data import motion_data
+
+load_all()
+
+
+# ---- frame rates a file states -----------------------------------------------------------------
+
+@pytest.mark.parametrize("frame_time, words", [("100", "0.01 frames/s"), ("5e-324", "outside 1-10000"),
+                                               ("1e300", "outside 1-10000"), ("1e-300", "outside 1-10000")])
+def test_a_bvh_frame_time_outside_1_to_10000_frames_per_second_is_refused_with_its_line(cmu, tmp_path, frame_time, words):
+    lines = (cmu / "bvh" / "07_01.bvh").read_text(encoding="latin-1").splitlines()
+    at = next(i for i, s in enumerate(lines) if s.startswith("Frame Time"))
+    lines[at] = f"Frame Time:\t{frame_time}"
+    path = tmp_path / "07_01.bvh"
+    path.write_text("\n".join(lines) + "\n", encoding="latin-1")
+    with pytest.raises(AcclaimError) as info:
+        read_bvh(path)
+    assert info.value.line == at + 1 and str(path) in str(info.value) and words in str(info.value)
+
+
+def test_the_edges_of_the_bvh_frame_rate_range_are_read(cmu, tmp_path):
+    text = (cmu / "bvh" / "07_01.bvh").read_text(encoding="latin-1")
+    for frame_time, fps in (("1", 1.0), ("0.0001", 10000.0)):
+        path = tmp_path / f"r{fps:g}.bvh"
+        path.write_text("\n".join(f"Frame Time:\t{frame_time}" if s.startswith("Frame Time") else s
+                                  for s in text.splitlines()) + "\n", encoding="latin-1")
+        assert read_bvh(path).fps == fps
+
+
+@pytest.mark.parametrize("rate", ["0.01", "0", "20000"])
+def test_an_asf_stating_an_implausible_frame_rate_is_refused_with_its_line(cmu, tmp_path, rate):
+    asf = (cmu / "asfamc" / "07" / "07.asf").read_text(encoding="latin-1").splitlines()
+    at = next(i for i, s in enumerate(asf) if s.startswith(":documentation"))
+    asf[at] = f":documentation fps:{rate}"
+    (tmp_path / "07.asf").write_text("\n".join(asf) + "\n", encoding="latin-1")
+    shutil.copy(cmu / "asfamc" / "07" / "07_01.amc", tmp_path / "07_01.amc")
+    with pytest.raises(AcclaimError) as info:
+        load_clip(tmp_path / "07_01.amc")
+    assert info.value.line == at + 1 and "07.asf" in str(info.value) and "outside 1-10000" in str(info.value)
+
+
+def test_a_bvh_whose_offsets_are_all_zero_is_refused_naming_the_file(cmu, tmp_path):
+    text = (cmu / "bvh" / "07_01.bvh").read_text(encoding="latin-1").splitlines()
+    text = [s.split("OFFSET")[0] + "OFFSET 0 0 0" if s.strip().startswith("OFFSET") else s for s in text]
+    path = tmp_path / "flat.bvh"
+    path.write_text("\n".join(text) + "\n", encoding="latin-1")
+    with pytest.raises(AcclaimError) as info:
+        canonical_motion(read_bvh(path))
+    assert "flat.bvh" in str(info.value) and "no size" in str(info.value)
+
+
+def test_an_unknown_bvh_skeleton_names_a_bounded_number_of_its_joints(tmp_path):
+    joints = 500
+    body = "".join(f"\tJOINT Bone{i}\n\t{{\n\t\tOFFSET 0 1 0\n\t\tCHANNELS 3 Zrotation Xrotation Yrotation\n"
+                   f"\t\tEnd Site\n\t\t{{\n\t\t\tOFFSET 0 1 0\n\t\t}}\n\t}}\n" for i in range(joints))
+    text = ("HIERARCHY\nROOT Hips\n{\n\tOFFSET 0 0 0\n\tCHANNELS 6 Xposition Yposition Zposition Zrotation "
+            "Xrotation Yrotation\n" + body + "}\nMOTION\nFrames: 1\nFrame Time: 0.0333333\n"
+            + " ".join(["0"] * (6 + 3 * joints)) + "\n")
+    path = tmp_path / "wide.bvh"
+    path.write_text(text)
+    with pytest.raises(AcclaimError) as info:
+        canonical_motion(read_bvh(path))
+    msg = str(info.value)
+    assert "unknown skeleton" in msg and "Bone0" in msg and f"Bone{joints - 1}," not in msg
+    assert f"and {joints - LISTED_JOINTS} more" in msg and len(msg) < 2000
+
+
+# ---- technique parameters: one check over every technique ---------------------------------------
+
+def _wrong_values(name, key, default):
+    """Values of the wrong kind for parameter ``key`` (whose default is ``default``)."""
+    cls = TECHNIQUES[name]
+    if key in cls.kinds:
+        return [[1, 2], {"a": 1}] if cls.kinds[key] != "optional names" else [1, 0.5, True, "walk"]
+    if isinstance(default, bool):
+        return [1, "yes", [True]]
+    if isinstance(default, str):
+        return [1, [default], None]
+    if isinstance(default, (int, float)):
+        out = ["x", [1], None, True, {}]
+        if isinstance(default, int):
+            out.append(float(default) + 0.5)
+        low, high = cls.limits.get(key, (-math.inf, math.inf))
+        out += [v for v in (low - 1, high * 10 + 1, 1e308, -1e308) if math.isfinite(v) and not low <= v <= high]
+        return out
+    return []
+
+
+# the package's techniques (other test modules register toys of their own)
+SHIPPED = sorted(n for n, cls in TECHNIQUES.items() if cls.__module__.startswith("motion_index.indexers."))
+CASES = [(n, k, v) for n in SHIPPED for k, d in sorted(TECHNIQUES[n].defaults.items())
+         for v in _wrong_values(n, k, d)]
+
+
+def test_every_technique_is_checked():
+    assert {n for n, _, _ in CASES} == set(SHIPPED) >= {"pca_svd", "ppca", "features", "dtw_quat", "dtw_3d", "fusion"}
+    assert len(CASES) > 100
+
+
+@pytest.mark.parametrize("name, key, value", CASES, ids=[f"{n}-{k}-{v!r}"[:60] for n, k, v in CASES])
+def test_a_parameter_of_the_wrong_kind_or_size_is_refused_naming_it(name, key, value):
+    with pytest.raises(ParameterError) as info:
+        technique(name, **{key: value})
+    assert f"{name}: " in str(info.value) and key in str(info.value)
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_every_default_passes_its_own_check(name):
+    t = technique(name, **TECHNIQUES[name].defaults)
+    assert t.params == {**TECHNIQUES[name].defaults}
+
+
+def test_the_limits_name_only_parameters_that_exist():
+    for name, cls in [(n, TECHNIQUES[n]) for n in SHIPPED]:
+        assert set(cls.limits) <= set(cls.defaults), name
+        assert set(cls.kinds) <= set(cls.defaults), name
+
+
+# ---- the band of banded subsequence DTW ---------------------------------------------------------
+
+def _brute_banded(C, r):
+    """Subsequence DTW cost where a path's column may drift at most r from the diagonal through
+    its start: every start column s, a plain DP over cells with |j - s - i| <= r."""
+    n, m = C.shape
+    best = np.inf
+    for s in range(m):
+        D = np.full((n, m), np.inf)
+        for i in range(n):
+            for j in range(s, m):
+                if abs((j - s) - i) > r:
+                    continue
+                if i == 0 and j == s:
+                    D[i, j] = C[i, j]
+                    continue
+                prev = min(D[i - 1, j - 1] if i and j > s else np.inf, D[i - 1, j] if i else np.inf,
+                           D[i, j - 1] if j > s else np.inf)
+                D[i, j] = C[i, j] + prev
+        best = min(best, D[-1].min())
+    return best
+
+
+def test_a_band_wider_than_any_path_can_drift_is_that_band():
+    rng = np.random.default_rng(3)
+    C = rng.random((6, 9))
+    for r in (0, 1, 3, 8, 50, 10 ** 9):
+        cost, path = _kernels.backtrack_banded(C, r)
+        assert cost == pytest.approx(_brute_banded(C, min(r, 8)))
+        assert sum(C[i, j] for i, j in path) == pytest.approx(cost)
+    assert _kernels.backtrack_banded(C, 10 ** 9)[0] == pytest.approx(_kernels.dtw(C, subsequence=True)[0])
+
+
+def test_a_band_whose_layers_would_not_fit_in_memory_is_refused_naming_it(monkeypatch):
+    monkeypatch.setattr(_kernels, "MAX_BAND_CELLS", 1000)
+    C = np.ones((10, 20))
+    assert np.isfinite(_kernels.backtrack_banded(C, 1)[0])    # 10 x 20 x 3 = 600 cells
+    with pytest.raises(ParameterError) as info:
+        _kernels.backtrack_banded(C, 5)                       # 10 x 20 x 11 = 2200 cells
+    assert "band=5" in str(info.value) and "at most 2 frames" in str(info.value)
+
+
+# ---- a query without motion ---------------------------------------------------------------------
+
+@pytest.mark.parametrize("name", ["pca_svd", "ppca"])
+def test_a_motionless_query_is_refused_by_the_segmentation_techniques(amc_path, name):
+    data = motion_data(load_clip(amc_path("07_01")))
+    still = type(data)(data.joint_names, np.repeat(data.positions[:1], 200, axis=0),
+                       np.repeat(data.world[:1], 200, axis=0), np.repeat(data.local[:1], 200, axis=0),
+                       data.fps, np.arange(1, 201), data.rest_offsets, "still", data.parents)
+    tech = technique(name)
+    library = [score_table_entry(tech, data)]
+    with pytest.raises(ParameterError) as info:
+        tech.search(Query(still), library, top=3)
+    assert "does not move" in str(info.value)
+    assert tech.search(Query(data), library, top=3)   # the moving clip is searched as before
+
+
+def score_table_entry(tech, data):
+    from motion_index.indexers.entries import Entry
+    return Entry("07_01", "07_01.amc", tech.features(data), data.frame_map, data.frame_count)
+
+
+# ---- a damaged score table ----------------------------------------------------------------------
+
+SEGS = [score_table.Segment("q1", "07_01", 1, 30)]
+
+
+def _table():
+    return score_table.ScoreTable("toy", ["07_01", "07_02"], SEGS, np.array([[1.0, 0.5]]),
+                                  np.array([[True, False]]), 0.1)
+
+
+@pytest.mark.parametrize("damage", ["truncate", "shape"])
+def test_a_damaged_score_table_is_computed_again(tmp_path, damage):
+    entries = [type("E", (), {"clip": c})() for c in ("07_01", "07_02")]
+    calls = []
+
+    def compute():
+        calls.append(1)
+        return _table()
+
+    first = score_table.cached_table(str(tmp_path), "toy", {}, entries, SEGS, compute)
+    (path,) = tmp_path.glob("toy-*.npz")
+    if damage == "truncate":
+        path.write_bytes(path.read_bytes()[:300])
+    else:
+        bad = _table()
+        bad.good = bad.good[:, :1]
+        score_table.save_table(str(path), bad)
+    again = score_table.cached_table(str(tmp_path), "toy", {}, entries, SEGS, compute)
+    assert len(calls) == 2 and np.array_equal(again.good, first.good)
+    assert score_table.cached_table(str(tmp_path), "toy", {}, entries, SEGS, compute).good.shape == (1, 2)
+    assert len(calls) == 2   # the replaced table is read

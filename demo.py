@@ -9,6 +9,8 @@ import os
 import pathlib
 import sys
 
+from .indexers.registry import DEFAULT_TECHNIQUE
+
 ROOT = pathlib.Path(__file__).resolve().parent
 DEFAULT_CLIPS = ("35_01", "35_02", "16_15", "07_01")
 
@@ -26,8 +28,8 @@ def main(argv=None):
     parser.add_argument("--data", help="CMU library folder holding asfamc/ (default $MOTION_INDEX_DATA "
                                        "or ../shared/cmu)")
     parser.add_argument("--clips", nargs="+", default=list(DEFAULT_CLIPS), help="clip names, e.g. 35_01")
-    parser.add_argument("--technique", default="features",
-                        help="technique for the demo search (default features, the fastest to index)")
+    parser.add_argument("--technique", default=DEFAULT_TECHNIQUE,
+                        help=f"technique for the demo search (default {DEFAULT_TECHNIQUE}, the panel's)")
     parser.add_argument("--no-search", action="store_true",
                         help="only import; skip indexing the library and finding clips like the first one")
     args = parser.parse_args(argv)

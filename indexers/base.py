@@ -104,6 +104,17 @@ class Technique:
         """Per-clip arrays to store: ``{name: ndarray}`` from :class:`MotionData`."""
         raise NotImplementedError
 
+    def require_joints(self, data, names):
+        """Refuse a clip whose skeleton lacks joints of ``names`` (the CMU joints the technique
+        compares), naming them: the library skips that clip with the reason, rather than one clip
+        of another skeleton stopping every search of the library."""
+        missing = [n for n in names if n not in data.joint_names]
+        if missing:
+            shown = ", ".join(missing[:8]) + (f" and {len(missing) - 8} more" if len(missing) > 8 else "")
+            raise ParameterError(f"{self.name}: the skeleton{' of ' + data.name if data.name else ''} has no "
+                                 f"joint(s) {shown}; {self.name} compares the CMU body's joints "
+                                 "(docs/formats.md, docs/bvh.md)")
+
     state_depends_on_joints = False  # whether build_state's result differs between body parts
 
     def prepare_key(self, joints=None):

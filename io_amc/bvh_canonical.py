@@ -84,6 +84,13 @@ def map_skeleton(bvh):
         slots = cn.TABLE[cls][0]
         for slot, j in zip(slots, sorted(js, key=lambda k: (depth[k], k))):
             joints[slot.format(s=side)] = j
+    pelvis = found.get(("pelvis", None), [])
+    if len(pelvis) > 1:  # a floor-level "Root" above "Hips", or "Bip01" above "Bip01 Pelvis": the
+        # pelvis is the deepest of them that the thighs hang from
+        thighs = [joints[t] for t in ("lfemur", "rfemur") if t in joints]
+        under = [p for p in pelvis if thighs and all(p in _ancestors(bvh, t) for t in thighs)]
+        if under:
+            joints["root"] = max(under, key=lambda k: (depth[k], -k))
     # the chest is where the arms branch: the deepest common ancestor of the two arms
     arms = [joints.get(f"{s}{b}") for s in "lr" for b in ("clavicle", "humerus")]
     left = next((a for a in arms[:2] if a is not None), None)
@@ -102,8 +109,17 @@ def map_skeleton(bvh):
             if head is not None:
                 above = [a for a in reversed(_ancestors(bvh, bvh.joints[head].parent))
                          if a in spine and depth[a] > depth[chest]]
-                for slot, j in zip(["lowerneck", "upperneck"], above):
-                    joints[slot] = j
+            else:  # a neck without a joint named like the head (Neck -> Neck1 -> End Site): the
+                # neck joints hanging from the chest, one below the other; the chain's tip is the head's
+                above, j = [], chest
+                while True:
+                    nxt = [c for c, joint in enumerate(bvh.joints) if joint.parent == j and classes[c][0] == "neck"]
+                    if len(nxt) != 1:
+                        break
+                    j = nxt[0]
+                    above.append(j)
+            for slot, j in zip(["lowerneck", "upperneck"], above):
+                joints[slot] = j
     missing = [c for c in cn.REQUIRED if c not in joints]
     if sum(c in joints for c in ("lfemur", "rfemur", "thorax")) < 2:
         missing += [c for c in ("lfemur", "rfemur", "thorax") if c not in joints and c not in missing]

@@ -391,3 +391,40 @@ def test_lower_body_bvh_query_is_searched_on_the_joints_it_has(tmp_path, name):
     amc = index.query("35_01")
     assert amc.data.absent == ()
     index.close()
+
+
+@pytest.mark.parametrize("above", ["Root", "Bip01"])
+def test_a_joint_named_like_the_pelvis_above_the_hips_is_not_taken_for_the_pelvis(cmu, tmp_path, above):
+    """Game-engine exports put a floor-level "Root" above the hips; with the hips' motion under it,
+    the canonical motion is the original file's (before, "Root" was taken as the pelvis: the body
+    stood with its pelvis on the floor)."""
+    text = (cmu / "bvh" / "07_01.bvh").read_text(encoding="latin-1")
+    head, motion = text.split("MOTION", 1)
+    body = head.replace("HIERARCHY\n", "", 1).replace("ROOT hip", "JOINT hip", 1)
+    wrapped = (f"HIERARCHY\nROOT {above}\n{{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition "
+               "Zrotation Yrotation Xrotation\n" + body + "}\n")
+    lines = motion.strip("\n").split("\n")
+    rows = [("0 0 0 0 0 0 " + s) if i >= 2 and s.strip() else s for i, s in enumerate(lines)]
+    path = tmp_path / "wrapped.bvh"
+    path.write_text(wrapped + "MOTION\n" + "\n".join(rows) + "\n", encoding="latin-1")
+    original = canonical_motion(read_bvh(cmu / "bvh" / "07_01.bvh"))
+    got = canonical_motion(read_bvh(path))
+    assert got.mapping.joints["root"] != 0 and above in [j for j in got.mapping.ignored]
+    assert got.unit == original.unit and np.abs(got.positions - original.positions).max() < 1e-9
+
+
+def test_a_neck_chain_without_a_head_joint_keeps_the_head_at_its_tip(cmu, tmp_path):
+    """Neck -> Neck2 with no joint named like the head (as video-to-BVH tools write it): the neck
+    joints are the neck and the chain's tip is the head, where the same file with its joint named
+    "head" puts it (before, neck and head were dropped and the head sat on the chest)."""
+    text = (cmu / "bvh" / "07_01.bvh").read_text(encoding="latin-1")
+    path = tmp_path / "headless.bvh"
+    path.write_text(text.replace("JOINT head", "JOINT neck2", 1), encoding="latin-1")
+    original = canonical_motion(read_bvh(cmu / "bvh" / "07_01.bvh"))
+    got = canonical_motion(read_bvh(path))
+    names = [j.name for j in read_bvh(path).joints]
+    assert got.mapping.joints["lowerneck"] == names.index("neck")
+    assert got.mapping.joints["upperneck"] == names.index("neck2")
+    head, thorax = cn.JOINTS.index("head"), cn.JOINTS.index("thorax")
+    assert np.abs(got.positions[:, head] - original.positions[:, head]).max() < 1e-9
+    assert np.linalg.norm(got.positions[:, head] - got.positions[:, thorax], axis=1).min() > 0.1

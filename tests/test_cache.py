@@ -190,3 +190,24 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
     assert target.read_bytes() == b"old" and sorted(p.name for p in tmp_path.iterdir()) == ["a.npz"]
     atomic_write(target, lambda f: f.write("new"), binary=False, mode=0o644)
     assert target.read_text() == "new" and (target.stat().st_mode & 0o777) == 0o644
+
+
+def test_features_stored_by_other_code_are_computed_again_and_their_files_removed(built, monkeypatch):
+    """An upgrade that changes how features are computed, with the same parameters: the stored
+    features are not read back as this code's; the earlier version's files of that technique go,
+    those of other parameters stay."""
+    from motion_index.indexers import code_version
+    index, tech, direct = built
+    other = toy.ToyMean(scale=2.0)
+    assert len(LibraryIndex(index.library, cache=index.cache_dir).update([other], workers=1).computed) == 3
+    arrays = pathlib.Path(index.cache_dir) / "arrays"
+    mine = {p for p in arrays.rglob("*.npz") if p.parent.name == technique_key(tech, index.fps)[0][:16]}
+    theirs = set(arrays.rglob("*.npz")) - mine
+    assert len(mine) == 3 and len(theirs) == 3
+    monkeypatch.setattr(code_version, "_DIGEST", "0123456789abcdef")   # another version of the code
+    report = LibraryIndex(index.library, cache=index.cache_dir).update([tech], workers=1)
+    assert sorted(report.computed) == sorted(CLIPS) and report.reused == 0
+    assert_complete(index, tech, direct)
+    assert not any(p.exists() for p in mine) and all(p.exists() for p in theirs)
+    again = LibraryIndex(index.library, cache=index.cache_dir).update([tech], workers=1)
+    assert again.reused == 3 and not again.computed

@@ -230,3 +230,64 @@ def test_a_damaged_score_table_is_computed_again(tmp_path, damage):
     assert len(calls) == 2 and np.array_equal(again.good, first.good)
     assert score_table.cached_table(str(tmp_path), "toy", {}, entries, SEGS, compute).good.shape == (1, 2)
     assert len(calls) == 2   # the replaced table is read
+
+
+# ---- a clip of another skeleton in a CMU library ------------------------------------------------
+
+HAND_ASF = """:version 1.10
+:name hand
+:units
+  mass 1.0
+  length 0.45
+  angle deg
+:root
+   order TX TY TZ RX RY RZ
+   axis XYZ
+   position 0 0 0
+   orientation 0 0 0
+:bonedata
+  begin
+     id 1
+     name rwrist
+     direction -1 0 0
+     length 1.7
+     axis 0 0 0 XYZ
+    dof ry
+  end
+  begin
+     id 2
+     name rhand
+     direction -1 0 0
+     length 0.6
+     axis 0 0 0 XYZ
+    dof rx rz
+  end
+:hierarchy
+  begin
+    root rwrist
+    rwrist rhand
+  end
+"""
+
+
+@pytest.mark.parametrize("name", ["dtw_3d", "dtw_quat", "pca_svd", "ppca", "features", "fusion"])
+def test_a_clip_of_another_skeleton_is_skipped_naming_its_missing_joints_and_the_rest_is_searched(cmu, tmp_path, name):
+    """A hand skeleton beside CMU clips: before, dtw_3d and dtw_quat stopped every search of the
+    library with an IndexError, pca_svd and ppca refused every search."""
+    from motion_index.indexers.library.index import LibraryIndex
+    lib = tmp_path / "lib"
+    (lib / "07").mkdir(parents=True)
+    for f in ("07.asf", "07_01.amc", "07_02.amc"):
+        shutil.copy(cmu / "asfamc" / "07" / f, lib / "07" / f)
+    (lib / "hand").mkdir()
+    (lib / "hand" / "hand.asf").write_text(HAND_ASF)
+    frames = "".join(f"{k}\nroot 0 {k} 0 0 0 0\nrwrist {5 * k}\nrhand {k} {k}\n" for k in range(1, 41))
+    (lib / "hand" / "hand_01.amc").write_text(":FULLY-SPECIFIED\n:DEGREES\n" + frames)
+    index = LibraryIndex(lib, cache=tmp_path / "cache")
+    tech = technique(name)
+    report = index.update([tech], workers=1)
+    (skip,) = [s for s in report.skipped if "hand_01" in s.path]
+    assert "has no joint(s)" in skip.reason or "CMU bones" in skip.reason, skip.reason
+    assert "Error:" not in skip.reason          # a reason for the user, not an exception's type
+    got = index.search("07_01", tech, top=3)
+    assert {m.clip for m in got} == {"07_01", "07_02"}

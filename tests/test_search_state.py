@@ -199,3 +199,16 @@ def test_fusion_warms_and_stores_its_members_values(lib):
     assert known(later, alone) == (8, 8)         # the member's file is dtw_3d's own
     assert ranking(later, fusion) == cold
     assert LibraryIndex(str(root), cache=str(cache)).warm(fusion) == 0
+
+
+def test_values_stored_by_other_code_are_not_read(lib, monkeypatch):
+    """After an upgrade the stored two-way values are computed again (they depend on the code as
+    much as on the parameters), and rank as a fresh computation does."""
+    from motion_index.indexers import code_version
+    root, cache = lib
+    tech = technique("dtw_3d")
+    first = ranking(LibraryIndex(str(root), cache=str(cache)), tech)
+    assert known(LibraryIndex(str(root), cache=str(cache)), tech) == (8, 8)
+    monkeypatch.setattr(code_version, "_DIGEST", "0123456789abcdef")
+    assert known(LibraryIndex(str(root), cache=str(cache)), tech) == (0, 0)
+    assert ranking(LibraryIndex(str(root), cache=str(cache)), tech) == first

@@ -163,6 +163,7 @@ class DTW3D(DTWTechnique):
     def features(self, data):
         """The positions as float32 (a library clip's, or, in a search, the query's two-way side:
         the positions the search already drew, :meth:`_query_positions`)."""
+        self.require_joints(data, self.default_joints)
         p = self._query_positions(data, False)
         return {"positions": p.astype(np.float32), "joint_names": np.array(data.joint_names)}
 

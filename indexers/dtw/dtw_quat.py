@@ -104,6 +104,7 @@ class DTWQuat(DTWTechnique):
         self.threshold = self.THRESHOLDS[(self.params["distance"], self.params["weighting"])]
 
     def features(self, data):
+        self.require_joints(data, self.default_joints)
         return {"quat": relative_rotations(data.world, data.parents).astype(np.float32),
                 "joint_names": np.array(data.joint_names)}
 

@@ -36,6 +36,7 @@ import json
 
 import numpy as np
 
+from ..code_version import code_version
 from ._kernels import _row, most_active_window, motion_weights
 
 REFERENCE_CLIPS = 16
@@ -264,7 +265,7 @@ class TwoWayState:
         ks = self.ranked[:max(REFERENCE_CLIPS, HUB_SEEDS)]
         if any(not getattr(self.entries[k], "content", "") for k in ks):
             return None
-        text = json.dumps({"version": STATE_VERSION, "technique": tech.name,
+        text = json.dumps({"version": STATE_VERSION, "code": code_version(), "technique": tech.name,
                            "params": {k: repr(v) for k, v in sorted(tech.params.items())},
                            "joints": [str(n) for n in (getattr(self.idx, "names", None) or list(self.idx))],
                            "weights": [float(x) for x in np.ravel(self.w)], "fps": float(self.fps),

@@ -25,6 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..base import Query
+from ..code_version import ROOT as CODE_ROOT, source_files
 from ...io_amc.errors import ParameterError
 
 WINDOW_SECONDS = (2.0, 6.0)
@@ -119,15 +120,9 @@ def code_digest():
     change of a comment or a docstring keeps the tables."""
     global _CODE_DIGEST
     if _CODE_DIGEST is None:
-        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
-        paths = []
-        for top in ("io_amc", "indexers"):
-            for folder, dirs, files in os.walk(os.path.join(root, top)):
-                dirs[:] = [d for d in dirs if d not in ("evaluation", "__pycache__")]
-                paths += [os.path.join(folder, f) for f in files if f.endswith(".py")]
         h = hashlib.sha256()
-        for path in sorted(paths):
-            h.update(os.path.relpath(path, root).encode() + b"\0")
+        for path in source_files():   # the files the feature cache's code_version covers
+            h.update(os.path.relpath(path, CODE_ROOT).encode() + b"\0")
             with open(path, "rb") as f:
                 h.update(_code_of(f.read()))
         _CODE_DIGEST = h.hexdigest()[:16]

@@ -36,6 +36,7 @@ import numpy as np
 from ...io_amc.errors import MotionIndexError
 from ...io_amc.textfile import not_regular, open_regular
 from ..atomic import atomic_write
+from ..code_version import code_version
 
 # 2: Auto scale and per-file frame rates (io_amc.units, io_amc.frame_rate)
 # 3: failures name the file that failed (the ASF or the AMC)
@@ -146,9 +147,11 @@ def canonical_json(obj):
 
 
 def technique_key(technique, fps):
-    """(key hash, canonical JSON) of everything that changes a technique's stored features."""
+    """(key hash, canonical JSON) of everything that changes a technique's stored features: its
+    name and parameters, the rate, the store format and the code (:func:`code_version`)."""
     text = canonical_json({"technique": technique.name, "params": technique.cache_key(), "fps": float(fps),
-                           "feature_version": getattr(technique, "version", 0), "format": FORMAT_VERSION})
+                           "feature_version": getattr(technique, "version", 0), "format": FORMAT_VERSION,
+                           "code": code_version()})
     return hashlib.sha256(text.encode()).hexdigest(), text
 
 
@@ -437,6 +440,26 @@ class FeatureStore:
                 continue
             out += [os.path.join(ARRAYS, d, f) for f in sorted(names) if _OWN_FILE.fullmatch(f)]
         return out
+
+    def drop_superseded(self, key_jsons):
+        """Forget the features of the techniques of ``key_jsons`` ({key: key JSON}) stored by other
+        code (an earlier version: the same JSON but for ``code``), whose files collect_garbage
+        then deletes; returns how many keys went. Other techniques and parameters stay."""
+        def same_but_code(text):
+            try:
+                d = json.loads(text)
+            except ValueError:
+                return None
+            d.pop("code", None)
+            return canonical_json(d)
+
+        current = {same_but_code(t) for t in key_jsons.values()}
+        rows = self.conn.execute("SELECT DISTINCT key, key_json FROM features").fetchall()
+        old = [k for k, t in rows if k not in key_jsons and same_but_code(t) in current]
+        if old:
+            with self._guard("writing the catalogue"), self.conn:
+                self.conn.executemany("DELETE FROM features WHERE key=?", [(k,) for k in old])
+        return len(old)
 
     def collect_garbage(self, min_age=3600.0):
         """Delete array files of this store's naming that no catalogue row points to (and stale

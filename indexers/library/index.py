@@ -283,6 +283,8 @@ def _compute(clip_id, amc, asf, jobs, fps):
                                                      "(NaN or infinite): the clip's numbers are out of range",
                         False)
             out[key] = feats
+    except MotionIndexError as e:   # a technique that cannot take this clip says why
+        return ("error", clip_id, amc, None, str(e), False)
     except Exception as e:  # a technique failing on one clip must not stop the build
         return ("error", clip_id, amc, None, f"features failed: {type(e).__name__}: {e}", False)
     return ("ok", clip_id, frames, clip.fps, data.frame_map, out)
@@ -616,6 +618,10 @@ class LibraryIndex:
             self._run_pool(tasks, workers, finish, cancel, report)
         report.clips = len(rows) - len(unreadable)
         if not report.cancelled:
+            try:
+                store.drop_superseded(key_json)   # features an earlier version stored: files go below
+            except CacheError:
+                pass                              # a read-only cache keeps them
             store.collect_garbage()
             if warm and report.clips:
                 self._warm_after_build(asked, report, progress, cancel)

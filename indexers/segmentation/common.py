@@ -14,6 +14,7 @@ import numpy as np
 from ..base import Match, Technique, entries_of
 from ..entries import frame_range
 from ..body_parts import resolve_joints
+from ...io_amc.canonical import JOINTS as CMU_JOINTS
 from ...io_amc.errors import ParameterError
 
 THESIS_FPS = 120.0  # the thesis's frame parameters (k, l, i0, T, Delta) are counts at 120 frames/s
@@ -211,6 +212,7 @@ class SegmentTechnique(Technique):
         raise NotImplementedError
 
     def features(self, data):
+        self.require_joints(data, CMU_JOINTS[1:])   # every clip's frame holds the same joints
         x, idx = quaternion_frames(data.local)
         bnd = self.segment_rows(x, data.fps)
         feats = summarise(x, bnd, self.components)

@@ -216,7 +216,11 @@ class BuildJob:
 
 
 def _settings_of(scene_name):
+    """The scene of the build: by its name, else (renamed since the build began) the scene whose
+    settings say a build runs (one build runs at a time)."""
     scene = bpy.data.scenes.get(scene_name)
+    if scene is None or not scene.motion_index.is_building:
+        scene = next((s for s in bpy.data.scenes if s.motion_index.is_building), scene)
     return (scene, scene.motion_index) if scene is not None else (None, None)
 
 
@@ -244,6 +248,8 @@ def _poll_job():
     if job is None:
         return None
     scene, settings = _settings_of(job.scene_name)
+    if scene is not None:
+        job.scene_name = scene.name
     wm = bpy.context.window_manager
     finished = None
     while True:

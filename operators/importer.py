@@ -326,7 +326,8 @@ def clip_from_action(action, armature_obj, skeleton, frame_start=None, frame_end
         mode = pb.rotation_mode
         if mode == 'QUATERNION':
             r = channel(path + ".rotation_quaternion", 4, (1.0, 0.0, 0.0, 0.0))
-            r = r / np.linalg.norm(r, axis=1, keepdims=True)
+            with np.errstate(invalid="ignore", divide="ignore"):   # a zero key: NaN, refused by the caller
+                r = r / np.linalg.norm(r, axis=1, keepdims=True)
             r_mat = None
         elif mode in ('XYZ', 'XZY', 'YXZ', 'YZX', 'ZXY', 'ZYX'):
             e = channel(path + ".rotation_euler", 3, (0.0, 0.0, 0.0))
@@ -344,7 +345,8 @@ def clip_from_action(action, armature_obj, skeleton, frame_start=None, frame_end
             head = np.array(bone.head_local, dtype=np.float64)
             world = loc @ p.T + head
             translation = (world / scale) @ G  # G^-1 = G^T, row form
-    rotations = make_continuous(rotations / np.linalg.norm(rotations, axis=-1, keepdims=True))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rotations = make_continuous(rotations / np.linalg.norm(rotations, axis=-1, keepdims=True))
     if fps is None:
         fps = float(action.get("frame_rate", CMU_FPS))
     return Clip(action.name, skeleton, rest, translation, rotations, float(fps),

@@ -17,6 +17,9 @@ from .results_shared import ResultOperator, result_track
 from .state import report_error, settings_of
 
 
+PREVIEWED = "motion_index_previewed"  # custom property of the armature a preview moved
+
+
 def _can_play(context):
     return not bpy.app.background and getattr(context, "screen", None) is not None
 
@@ -34,6 +37,7 @@ def save_state(context, settings, obj):
         "tracks": {t.name: [bool(t.mute), bool(t.is_solo)] for t in adt.nla_tracks} if adt else {},
     }
     settings.preview_state = json.dumps(state)
+    obj[PREVIEWED] = True   # finds it again if the user renames it during the preview
     return state
 
 
@@ -44,7 +48,11 @@ def restore_state(context, settings):
     state = json.loads(settings.preview_state)
     scene = context.scene
     obj = bpy.data.objects.get(state.get("object", ""))
+    if obj is None or not obj.get(PREVIEWED):
+        obj = next((o for o in bpy.data.objects if o.get(PREVIEWED)), obj)
     if obj is not None:
+        if PREVIEWED in obj:
+            del obj[PREVIEWED]
         adt = obj.animation_data
         if adt is not None:
             tracks = state.get("tracks", {})
@@ -135,7 +143,7 @@ class MOTIONINDEX_OT_preview(ResultOperator, bpy.types.Operator):
 
     bl_idname = "motion_index.preview"
     bl_label = "Preview Result"
-    bl_options = {"REGISTER"}
+    bl_options = {"REGISTER", "UNDO"}  # it changes the scene: range, frame, tracks, placement
 
     def execute(self, context):
         settings = context.scene.motion_index
@@ -162,7 +170,7 @@ class MOTIONINDEX_OT_stop_preview(bpy.types.Operator):
 
     bl_idname = "motion_index.stop_preview"
     bl_label = "Stop Preview"
-    bl_options = {"REGISTER"}
+    bl_options = {"REGISTER", "UNDO"}  # it changes the scene: range, frame, tracks, placement
 
     @classmethod
     def poll(cls, context):

@@ -19,7 +19,7 @@ from ..io_amc.symlinks import own_asf
 from . import anim_compat as ac
 from . import bvh_blender
 from . import preview
-from .results_shared import ResultOperator, action_frame
+from .results_shared import ResultOperator, action_frame, leave_tweak_mode
 from .state import USER_ERRORS, SceneError, report_error, settings_of
 
 RESULTS_NAME = "Motion Index Results"
@@ -39,19 +39,23 @@ def _real(path):
 # ---------------------------------------------------------------- importing results
 
 def _keep_selection(context):
+    """The active object (with its mode: the import below needs Object mode), and the selection."""
     view_layer = context.view_layer
     active = view_layer.objects.active
     selected = [o for o in view_layer.objects if o.select_get()]
-    return active, selected
+    return (active, active.mode if active is not None else None), selected
 
 
 def _restore_selection(context, active, selected):
     view_layer = context.view_layer
+    active, mode = active
     for o in view_layer.objects:
         o.select_set(o in selected)
     try:
         view_layer.objects.active = active
-    except ReferenceError:
+        if active is not None and mode not in (None, "OBJECT") and active.mode != mode:
+            bpy.ops.object.mode_set(mode=mode)   # back to the Pose or Edit mode the user was in
+    except (ReferenceError, RuntimeError):
         pass
 
 
@@ -194,6 +198,8 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
     Tracks are stacked so rank 1 is the top track in the NLA editor. Returns (results armature,
     [warning lines]); results whose clip cannot be imported stay in the list without a track
     (their warning says why)."""
+    for other in results_armatures(context):
+        leave_tweak_mode(other)   # a result strip the user tweaks (Tab): the action is read-only then
     preview.stop_preview(context, settings)
     warnings = []
     if not matches:

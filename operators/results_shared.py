@@ -49,7 +49,25 @@ def result_track(settings, index):
     track = obj.animation_data.nla_tracks.get(item.track_name) if item.track_name else None
     if track is None or not len(track.strips):
         raise SceneError(f"Result {item.clip} has no NLA track (it could not be imported)")
+    if track.strips[0].action is None:
+        raise SceneError(f"Result {item.clip} has lost its action (deleted?): search again")
     return obj, track, track.strips[0]
+
+
+def leave_tweak_mode(obj):
+    """Leave NLA tweak mode on ``obj`` (one of the add-on's results armatures), whose active
+    action cannot be changed while a strip is being tweaked."""
+    adt = obj.animation_data
+    if adt is not None and adt.use_tweak_mode:
+        adt.use_tweak_mode = False
+
+
+def refuse_tweak_mode(obj, what):
+    """SceneError when the user's armature ``obj`` is in NLA tweak mode (its action is read-only
+    then; leaving the mode is the user's choice)."""
+    adt = obj.animation_data
+    if adt is not None and adt.use_tweak_mode:
+        raise SceneError(f"{obj.name!r} is in NLA tweak mode: leave it (Tab in the NLA editor) to {what}")
 
 
 class ResultOperator:

@@ -21,6 +21,10 @@ from . import build_index, bvh_blender, results_nla, root_motion
 from .results_shared import source_frame
 from .state import SceneError, report_error, settings_of
 
+# longest strip or action searched: it is sampled on the main thread (a strip dragged to a million
+# frames took 25 s with features and over 300 s with pca_svd); a clip file is bounded by its size
+MAX_QUERY_SECONDS = 600
+
 _SKELETONS = {}  # asf path -> (mtime_ns, Skeleton)
 
 
@@ -93,16 +97,26 @@ def query_data(context, obj, action, slot, a0, a1):
     # an action keyed by hand has no frame_rate property: it plays at the scene's rate
     render = context.scene.render
     fps = float(action.get("frame_rate") or render.fps / render.fps_base)
+    if (a1 - a0 + 1) / fps > MAX_QUERY_SECONDS:   # sampled on the main thread: it must stay short
+        raise SceneError(f"{action.name!r} frames {a0}-{a1} last {(a1 - a0 + 1) / fps / 60:.0f} min at {fps:g} "
+                         f"frames/s; a query may last {MAX_QUERY_SECONDS // 60} min: pick a strip of the part to find")
     if not obj.get("asf_path") and bvh_blender.is_bvh_armature(obj):
         canon = bvh_blender.canonical_from_armature(obj, action, a0, a1, slot, fps=fps)
-        return canonical_data(canon, INDEX_FPS)
-    skeleton = skeleton_for(obj, action)
-    if not animated_cmu_bones(action, skeleton, slot):
-        raise SceneError(f"Action {action.name!r} animates none of the CMU bones of {obj.name!r} "
-                         "(nothing to compare)")
-    from .importer import clip_from_action
-    clip = clip_from_action(action, obj, skeleton, a0, a1, fps=fps)
-    return motion_data(clip, INDEX_FPS)
+        sampled = (canon.positions,)
+        data = canonical_data(canon, INDEX_FPS)
+    else:
+        skeleton = skeleton_for(obj, action)
+        if not animated_cmu_bones(action, skeleton, slot):
+            raise SceneError(f"Action {action.name!r} animates none of the CMU bones of {obj.name!r} "
+                             "(nothing to compare)")
+        from .importer import clip_from_action
+        clip = clip_from_action(action, obj, skeleton, a0, a1, fps=fps)
+        sampled = (clip.translation, clip.rotations)   # every frame, before the index rate drops some
+        data = motion_data(clip, INDEX_FPS)
+    if not all(np.isfinite(a).all() for a in (data.positions, data.local, *sampled)):
+        raise SceneError(f"Action {action.name!r} has keys that are not numbers (NaN or infinite) or rotations of "
+                         f"length zero in frames {a0}-{a1}: fix those keys to search with it")
+    return data
 
 
 def armature_query(context, settings, index):

@@ -18,7 +18,8 @@ from . import bvh_blender
 from . import root_motion
 from . import preview
 from .results_nla import RESULT_MARK, place_strip
-from .results_shared import ResultOperator, result_track
+from .importer import MAX_FRAME
+from .results_shared import ResultOperator, refuse_tweak_mode, result_track
 from .state import SceneError, report_error
 
 SPLICE_MARK = "motion_index_splice"
@@ -38,7 +39,7 @@ def same_skeleton(source_obj, target, clip):
     only onto an armature of the same BVH skeleton (same joints and offsets: its keys are relative to
     that skeleton's rest bones), an ASF/AMC result only onto an ASF-built armature."""
     src, dst = bvh_blender.armature_signature(source_obj), bvh_blender.armature_signature(target)
-    if src == dst:
+    if src and src == dst:
         return
     if src and dst:
         raise SceneError(f"{clip} is a BVH clip of another skeleton than {target.name!r} (different joints or "
@@ -46,8 +47,13 @@ def same_skeleton(source_obj, target, clip):
     if src:
         raise SceneError(f"{clip} is a BVH clip and {target.name!r} is not an armature of its skeleton "
                          f"(it was not imported from a BVH file with the same joints): splice needs the same skeleton")
-    raise SceneError(f"{clip} is an ASF/AMC clip and {target.name!r} is a BVH armature: splice needs the same "
-                     "skeleton (an armature imported from ASF)")
+    if dst:
+        raise SceneError(f"{clip} is an ASF/AMC clip and {target.name!r} is a BVH armature: splice needs the same "
+                         "skeleton (an armature imported from ASF)")
+    if "motion_index_skeleton" not in target.data:   # made by Blender's BVH importer or by hand: its
+        # bones have other rest axes, so the keys of an ASF bone would turn them wrongly
+        raise SceneError(f"{clip} is an ASF/AMC clip and {target.name!r} was not imported from an ASF file: "
+                         "splice needs an armature of the Acclaim importer (File > Import > Acclaim)")
 
 
 def part_bones(part, obj=None):
@@ -166,8 +172,12 @@ def splice(context, settings, index, frame=None):
         raise SceneError(f"{target.name!r} has none of the bones {source.name!r} animates")
     part = settings.splice_part
     part_bones(part)  # validate before changing anything
+    refuse_tweak_mode(target, "splice onto it")
     frame = context.scene.frame_current if frame is None else frame
     a0, a1 = source_strip.action_frame_start, source_strip.action_frame_end
+    if frame + (a1 - a0) > MAX_FRAME or frame < -MAX_FRAME:
+        raise SceneError(f"a strip at frame {frame:.0f} would end at frame {frame + a1 - a0:.0f}, past Blender's last "
+                         f"frame {MAX_FRAME}: splice at an earlier frame")
     notes = []
     if part != "all" or settings.align_root:
         tag = part if part != "all" else "aligned"

@@ -211,3 +211,21 @@ def test_features_stored_by_other_code_are_computed_again_and_their_files_remove
     assert not any(p.exists() for p in mine) and all(p.exists() for p in theirs)
     again = LibraryIndex(index.library, cache=index.cache_dir).update([tech], workers=1)
     assert again.reused == 3 and not again.computed
+
+
+def test_a_catalogue_damaged_while_open_is_one_line_then_made_again(built):
+    """The catalogue overwritten while an index holds it open (found by probing the panel: an
+    internal DatabaseError): the next read says so in one line, the one after opens it again,
+    rebuilt, and the index is complete."""
+    from motion_index.indexers.library.cache import CacheError
+    index, tech, direct = built
+    assert len(index.entries(tech, update=False)) == 3          # open and in use
+    path = os.path.join(index.cache_dir, CATALOGUE)
+    with open(path, "r+b") as f:
+        f.write(b"this is not a database" * 64)
+    with pytest.raises(CacheError) as info:
+        index.entries(tech, update=False)
+    assert "damaged while in use" in str(info.value) and index.cache_dir in str(info.value)
+    report = index.update([tech], workers=1)
+    assert sorted(report.computed) == sorted(CLIPS)
+    assert_complete(index, tech, direct)

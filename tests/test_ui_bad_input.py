@@ -196,3 +196,64 @@ def test_result_operators_need_results(registered, small_library, small_cache, a
     # an unknown technique parameter value is reported by the technique
     settings.params_features.mode = "telepathy"
     fails(bpy.ops.motion_index.build_index, "features: mode must be exact, fuzzy or ranked")
+
+
+def test_states_found_by_probing_the_panel(registered, small_library, small_cache, amc_path):
+    """Tweak mode, a lost result action, a non-ASF target, a strip past Blender's frames, a query
+    with NaN keys or far too long: each one clear message and no change (before: internal errors,
+    a cleared results list, or a splice that turned the limbs wrongly)."""
+    settings = fresh(small_library, small_cache)
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    arm = import_clip(amc_path("35_01"))
+    settings.query_source = "ACTION"
+    settings.top_k = 2
+    bpy.context.view_layer.objects.active = arm
+    bpy.ops.object.mode_set(mode="POSE")
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    assert arm.mode == "POSE"   # the results armature was made in Object mode; the user's mode is back
+    bpy.ops.object.mode_set(mode="OBJECT")
+    res = settings.results_object
+    # the user tabbed into a result strip: Find Similar leaves tweak mode and searches
+    res.animation_data.nla_tracks[0].strips[0].select = True
+    res.animation_data.use_tweak_mode = True
+    bpy.context.view_layer.objects.active = arm
+    assert bpy.ops.motion_index.search() == {"FINISHED"} and len(settings.results) == 2
+    assert not res.animation_data.use_tweak_mode
+    # splicing onto an armature in tweak mode: refused, nothing made
+    settings.splice_target = arm
+    arm.animation_data.action = None
+    track = arm.animation_data.nla_tracks.new()
+    track.strips.new("mine", 1, bpy.data.actions["35_01"]).select = True
+    arm.animation_data.use_tweak_mode = True
+    fails(bpy.ops.motion_index.splice, "tweak mode", index=0)
+    arm.animation_data.use_tweak_mode = False
+    # a target Blender's own importer or a hand made: another rest skeleton
+    data = bpy.data.armatures.new("stick")
+    stick = bpy.data.objects.new("stick", data)
+    bpy.context.scene.collection.objects.link(stick)
+    settings.splice_target = stick
+    fails(bpy.ops.motion_index.splice, "was not imported from an ASF file", index=0)
+    # past Blender's last frame
+    settings.splice_target = arm
+    bpy.context.scene.frame_current = 1048574
+    fails(bpy.ops.motion_index.splice, "past Blender's last frame", index=0)
+    bpy.context.scene.frame_current = 1
+    # a result whose action was deleted
+    strip = res.animation_data.nla_tracks[settings.results[1].track_name].strips[0]
+    bpy.data.actions.remove(strip.action)
+    fails(bpy.ops.motion_index.splice, "has lost its action", index=1)
+    # a query with a NaN key, and one far too long
+    from motion_index.operators import anim_compat as ac
+    bpy.context.view_layer.objects.active = arm
+    arm.animation_data.nla_tracks.remove(track)
+    action = bpy.data.actions["35_01"]
+    arm.animation_data.action = action
+    fc = ac.find_fcurve(ac.fcurves(action, arm.animation_data.action_slot), 'pose.bones["lfemur"].rotation_quaternion', 1)
+    fc.keyframe_points[5].co[1] = float("nan")
+    fails(bpy.ops.motion_index.search, "not numbers")
+    fc.keyframe_points[5].co[1] = 0.0
+    settings.query_source = "STRIP"
+    long = arm.animation_data.nla_tracks.new().strips.new("long", 1, action)
+    long.action_frame_end = 1048000
+    long.select = True
+    fails(bpy.ops.motion_index.search, "a query may last 10 min")

@@ -170,8 +170,11 @@ def test_whole_flow(cmu, amc_path, registered, cache_base, labels, tmp_path):
     # choosing a row in the list previews it (auto preview), stopping restores again
     settings.results_index = 1
     assert settings.preview_state and res_obj.animation_data.nla_tracks[settings.results[1].track_name].is_solo
+    name = res_obj.name
+    res_obj.name = "renamed during the preview"   # Stop Preview still finds the armature it moved
     assert bpy.ops.motion_index.stop_preview() == {"FINISHED"}
-    assert nla_state(res_obj) == before[4]
+    assert nla_state(res_obj) == before[4] and [list(r) for r in res_obj.matrix_world] == before[5]
+    res_obj.name = name
 
     # splice result 0 onto the 35_01 armature at frame 200
     scene.frame_set(200)

@@ -65,7 +65,7 @@ def test_register_unregister_twice(registered):
     bpy.ops.wm.read_factory_settings(use_empty=True)
     settings = bpy.context.scene.motion_index
     # per-technique parameters come from each technique's defaults (the thesis's values)
-    from motion_index.indexers import TECHNIQUES
+    from motion_index.indexers import TECHNIQUES, technique
     for name in ("features", "dtw_3d", "pca_svd"):
         group = getattr(settings, "params_" + name)
         for key, value in TECHNIQUES[name].defaults.items():
@@ -83,6 +83,9 @@ def test_register_unregister_twice(registered):
             assert prop.hard_min == pytest.approx(low), (name, key)
             if high < 1e30:
                 assert prop.hard_max == pytest.approx(high), (name, key)
+            for edge in (prop.hard_min, prop.hard_max):   # what the field stores at its ends is accepted
+                setattr(group, key, edge)
+                technique(name, **{key: getattr(group, key)})
 
 
 # ---------------------------------------------------------------- properties and state
@@ -338,7 +341,9 @@ def test_a_build_in_the_worker_thread_prepares_the_searches(registered, small_li
     settings = fresh(small_library, tmp_path / "cache")
     settings.technique = "dtw_3d"
     assert bpy.ops.motion_index.build_index(threaded=True, workers=1) == {"FINISHED"}
+    bpy.context.scene.name = "Shot 010"    # renamed while it builds: the build still finds its scene
     assert build_index.wait_for_build(timeout=300)
+    assert not settings.is_building and settings.build_progress == 1.0
     n = settings.index_clips
     assert n >= 3 and f"search values of {n} clip(s) prepared" in settings.index_message, settings.index_message
     assert len(list((tmp_path / "cache").rglob("search_state/two_way-*.npz"))) == 1
@@ -394,3 +399,12 @@ def test_cache_folder_choice(registered, monkeypatch, tmp_path):
     assert build_index.cache_dir(settings, str(tmp_path)).startswith(str(tmp_path / "env"))
     settings.cache_path = str(tmp_path / "mine")
     assert build_index.cache_dir(settings, str(tmp_path)).startswith(str(tmp_path / "mine"))
+
+
+def test_every_operator_that_changes_the_scene_can_be_undone(registered):
+    for name in ("import_anim.asf_amc", "motion_index.search", "motion_index.splice", "motion_index.preview",
+                 "motion_index.stop_preview", "motion_index.import_result", "motion_index.clear_results"):
+        group, op = name.split(".")
+        rna = getattr(getattr(bpy.ops, group), op).get_rna_type()
+        cls = bpy.types.Operator.bl_rna_get_subclass_py(rna.identifier)
+        assert "UNDO" in cls.bl_options, name

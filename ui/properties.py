@@ -7,6 +7,7 @@ so the panel always offers exactly the parameters the technique accepts.
 """
 
 import bpy
+import numpy as np
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 from bpy.types import PropertyGroup
@@ -117,11 +118,21 @@ def _param_property(key, value, limits=None):
         bounds = {k: int(v) for k, v in (("min", low), ("max", high)) if v is not None and abs(v) < 2 ** 31}
         return IntProperty(**kw, **bounds)
     if isinstance(value, float):
-        bounds = {k: float(v) for k, v in (("min", low), ("max", high)) if v is not None and abs(v) < 1e30}
+        bounds = {k: _inside_float32(v, k == "min") for k, v in (("min", low), ("max", high))
+                  if v is not None and abs(v) < 1e30}
         return FloatProperty(precision=4, **kw, **bounds)
     if isinstance(value, str):
         return StringProperty(**kw)
     return None  # tuples, None, ...: left at the technique's default, not editable here
+
+
+def _inside_float32(bound, up):
+    """``bound`` as the nearest float32 on its inner side (a FloatProperty holds float32: 1e-6 as a
+    minimum is stored as 9.99999997e-07, which the technique refuses)."""
+    f = np.float32(bound)
+    if (up and float(f) < bound) or (not up and float(f) > bound):
+        f = np.nextafter(f, np.float32(np.inf if up else -np.inf))
+    return float(f)
 
 
 def technique_defaults():

@@ -95,8 +95,8 @@ def storage_error(root, action, e):
 class _Guard:
     """``with self._guard("writing"):`` turns storage failures into one CacheError line."""
 
-    def __init__(self, root, action):
-        self.root, self.action = root, action
+    def __init__(self, root, action, store=None):
+        self.root, self.action, self.store = root, action, store
 
     def __enter__(self):
         return self
@@ -104,6 +104,11 @@ class _Guard:
     def __exit__(self, kind, value, tb):
         if kind is not None and issubclass(kind, (OSError, sqlite3.OperationalError)):
             raise storage_error(self.root, self.action, value) from None
+        if kind is not None and issubclass(kind, sqlite3.DatabaseError):   # damaged since it was opened
+            if self.store is not None:
+                self.store.damaged = True
+            raise CacheError(f"{self.action} failed ({value}): the catalogue was damaged while in use; it is "
+                             "made again at the next Build Index or search", self.root) from None
         return False
 
 @dataclass
@@ -232,8 +237,10 @@ class FeatureStore:
                 if reason:
                     self.reset(reason)
 
+    damaged = False   # a catalogue found damaged while open: LibraryIndex opens (and rebuilds) it again
+
     def _guard(self, action):
-        return _Guard(self.root, action)
+        return _Guard(self.root, action, self)
 
     # -- owning the folder ------------------------------------------------------------------
     def _claim(self, library):
@@ -339,8 +346,9 @@ class FeatureStore:
 
     # -- clips ------------------------------------------------------------------------------
     def clips(self):
-        rows = self.conn.execute("SELECT clip, path, asf, size, mtime_ns, asf_size, asf_mtime_ns, content, "
-                                 "frames, fps FROM clips").fetchall()
+        with self._guard("reading the catalogue"):
+            rows = self.conn.execute("SELECT clip, path, asf, size, mtime_ns, asf_size, asf_mtime_ns, content, "
+                                     "frames, fps FROM clips").fetchall()
         return {r[0]: ClipRow(*r) for r in rows}
 
     def put_clips(self, rows):
@@ -370,8 +378,9 @@ class FeatureStore:
     # -- failures (unreadable clips, remembered by file stats so they are not re-read) -------
     def failures(self):
         """{clip path: (stat, line, reason, failing file)}; the failing file may be the clip's ASF."""
-        return {r[0]: (r[1], r[2], r[3], r[4] or r[0]) for r in
-                self.conn.execute("SELECT path, stat, line, reason, file FROM failures")}
+        with self._guard("reading the catalogue"):
+            rows = self.conn.execute("SELECT path, stat, line, reason, file FROM failures").fetchall()
+        return {r[0]: (r[1], r[2], r[3], r[4] or r[0]) for r in rows}
 
     def put_failure(self, path, stat, line, reason, file=None):
         with self._guard("writing the catalogue"), self.conn:
@@ -384,8 +393,9 @@ class FeatureStore:
 
     # -- features ---------------------------------------------------------------------------
     def feature_rows(self, key):
-        rows = self.conn.execute("SELECT clip, key, technique, content, file, nbytes FROM features "
-                                 "WHERE key=? AND version=?", (key, FORMAT_VERSION)).fetchall()
+        with self._guard("reading the catalogue"):
+            rows = self.conn.execute("SELECT clip, key, technique, content, file, nbytes FROM features "
+                                     "WHERE key=? AND version=?", (key, FORMAT_VERSION)).fetchall()
         return {r[0]: FeatureRow(*r) for r in rows}
 
     def row_is_intact(self, row):

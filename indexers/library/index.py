@@ -431,6 +431,9 @@ class LibraryIndex:
 
     @property
     def store(self):
+        if self._store is not None and self._store.damaged:   # opened again: a damaged catalogue is rebuilt
+            self._store.close()
+            self._store = None
         if self._store is None:
             self._store = FeatureStore(self.cache_dir, library=self.library)
         return self._store

@@ -11,7 +11,7 @@ import time
 import warnings
 
 from .io_amc.errors import MotionIndexError
-from .io_amc.textfile import TextEncodingWarning
+from .io_amc.errors import FileWarning
 from .indexers.registry import DEFAULT_TECHNIQUE, TECHNIQUES
 from .indexers import names
 from .indexers.library.labels import read_labels, read_queries
@@ -275,7 +275,7 @@ def main(argv=None):
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
     """The project's own warnings (a file read as Latin-1) as one plain line; others as Python prints them."""
-    if issubclass(category, TextEncodingWarning):
+    if issubclass(category, FileWarning):
         print(f"motion_index: warning: {message}", file=sys.stderr)
     else:
         print(warnings.formatwarning(message, category, filename, lineno, line), end="", file=sys.stderr)

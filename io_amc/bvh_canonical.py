@@ -17,13 +17,14 @@ out. BVH files are taken as Y-up (as Blender's importer does by default).
 """
 
 import os
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import canonical as cn
 from .bvh import end_points, forward_kinematics, local_transforms
-from .errors import AcclaimError
+from .errors import AcclaimError, SkeletonWarning
 from .rotations import euler_matrix, make_continuous, matrix_to_quat
 from .skeleton import Y_UP_TO_Z_UP
 
@@ -466,6 +467,7 @@ class CanonicalMotion:
     complete: bool = True
     joint_names: list = field(default_factory=lambda: list(cn.JOINTS))
     absent: tuple = ()
+    warnings: tuple = ()   # what the reader doubts (a size no unit makes a person's, a Z-up skeleton)
 
     @property
     def parents(self):
@@ -507,10 +509,22 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
     A = rest_alignment(rpos[0], {k: v[0] for k, v in rstart.items()})
     if absent:
         fill_absent(pos, start, absent, world_b[:, mapping.joints["root"]] @ A[0], ratio)
+    notes = []
     if unit is None:
-        unit, scale, _ = detect_unit(pos, getattr(bvh, "path", None))
+        unit, scale, size = detect_unit(pos, getattr(bvh, "path", None))
+        if not BODY_M / 2 <= size * scale <= 2 * BODY_M:
+            notes.append(f"{bvh.path}: the skeleton's legs and spine measure {size * scale:.2f} m read in {unit}, "
+                         f"far from a person's {BODY_M} m (none of {', '.join(UNITS)} fits): positions are out of "
+                         "scale against other clips")
     else:
         scale = UNITS[unit]
+    spine = pos[:, _INDEX["head"]] - pos[:, _INDEX["root"]]   # file axes, Y up
+    length = np.linalg.norm(spine, axis=1)
+    upright = spine[:, 1] > 0.5 * length                      # within 60 degrees of Y
+    if len(upright) and np.all(np.isfinite(spine)) and upright.mean() < 0.5:
+        notes.append(f"{bvh.path}: the figure's spine is more than 60 degrees from upright in most frames; BVH is "
+                     "read Y-up (as Blender's importer does): a Z-up file lies down and compares badly with "
+                     "upright clips")
     frames = len(heads)
     keep = slice(1, None) if drop and frames > 1 else slice(None)
     frame_map = np.arange(1, frames + 1)[keep]
@@ -541,6 +555,8 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
     name = name or os.path.splitext(os.path.basename(bvh.path))[0]
     if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(world)) and np.all(np.isfinite(local))):
         raise AcclaimError(bvh.path, None, "the skeleton's joints cannot be placed (degenerate offsets or values)")
+    for text in notes:
+        warnings.warn(SkeletonWarning(text), stacklevel=2)
     return CanonicalMotion(name, bvh.path, bvh.fps, scale * (pos @ G.T), world, local, frame_map,
                            rest_offsets, frames, unit, scale, bool(drop and frames > 1), mapping, bvh.complete,
-                           absent=tuple(n for _, chain in absent for n in chain))
+                           absent=tuple(n for _, chain in absent for n in chain), warnings=tuple(notes))

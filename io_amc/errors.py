@@ -29,3 +29,11 @@ class AcclaimError(MotionIndexError, ValueError):
 
 class ParameterError(MotionIndexError, ValueError):
     """A bad technique parameter, body part, query or other argument."""
+
+
+class FileWarning(UserWarning):
+    """Something a reader doubts about a file it could read: the CLI prints it as one line."""
+
+
+class SkeletonWarning(FileWarning):
+    """A skeleton read, but likely wrongly: a size no unit makes a person's, a figure lying down."""

@@ -10,7 +10,7 @@ import re
 import stat
 import warnings
 
-from .errors import AcclaimError
+from .errors import AcclaimError, FileWarning
 
 BOM = b"\xef\xbb\xbf"
 
@@ -18,7 +18,7 @@ _KINDS = ((stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISCHR, "a character de
           (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"), (stat.S_ISDIR, "a folder"))
 
 
-class TextEncodingWarning(UserWarning):
+class TextEncodingWarning(FileWarning):
     """A text file that is not UTF-8 and was read as Latin-1."""
 
 

@@ -428,3 +428,46 @@ def test_a_neck_chain_without_a_head_joint_keeps_the_head_at_its_tip(cmu, tmp_pa
     head, thorax = cn.JOINTS.index("head"), cn.JOINTS.index("thorax")
     assert np.abs(got.positions[:, head] - original.positions[:, head]).max() < 1e-9
     assert np.linalg.norm(got.positions[:, head] - got.positions[:, thorax], axis=1).min() > 0.1
+
+
+def _edited_motion(text, edit):
+    """``text`` with ``edit(values)`` applied to every motion line's numbers (a list of floats)."""
+    head, motion = text.split("MOTION", 1)
+    lines = motion.strip("\n").split("\n")
+    rows = [" ".join(f"{v:.6f}" for v in edit([float(x) for x in s.split()])) if i >= 2 and s.strip() else s
+            for i, s in enumerate(lines)]
+    return head + "MOTION\n" + "\n".join(rows) + "\n"
+
+
+def test_a_skeleton_no_unit_makes_person_sized_or_lying_down_is_read_with_a_warning(cmu, tmp_path):
+    """In decimetres (no unit of m, cm, mm, inch makes a person of it) or lying down (a Z-up
+    file read Y-up): read as before, with a warning the CLI and the build report show; the
+    original file gives none."""
+    import re
+    import warnings
+    from motion_index.io_amc.errors import SkeletonWarning
+    src = cmu / "bvh" / "07_01.bvh"
+    text = src.read_text(encoding="latin-1")
+    unit = canonical_motion(read_bvh(src)).unit
+    k = {"m": 1.0, "cm": 0.01, "mm": 0.001, "inch": 0.0254}[unit] / 0.1      # file units -> decimetres
+    scaled = re.sub(r"OFFSET\s+(\S+)\s+(\S+)\s+(\S+)",
+                    lambda m: "OFFSET " + " ".join(f"{float(v) * k:.6f}" for v in m.groups()), text)
+    scaled = _edited_motion(scaled, lambda v: [x * k for x in v[:3]] + v[3:])
+    lying = _edited_motion(text, lambda v: v[:5] + [v[5] + 90.0] + v[6:])   # the root's Xrotation
+    for name, body, words in (("dm", scaled, "far from a person's"), ("lying", lying, "from upright")):
+        path = tmp_path / f"{name}.bvh"
+        path.write_text(body, encoding="latin-1")
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            got = canonical_motion(read_bvh(path))
+        assert any(issubclass(w.category, SkeletonWarning) and words in str(w.message) for w in caught), name
+        assert len(got.warnings) == 1 and words in got.warnings[0] and str(path) in got.warnings[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SkeletonWarning)
+        assert not canonical_motion(read_bvh(src)).warnings
+    from motion_index.indexers import technique
+    from motion_index.indexers.library.index import LibraryIndex
+    report = LibraryIndex(tmp_path, cache=tmp_path.parent / (tmp_path.name + "-cache")).update(
+        [technique("features")], workers=1)
+    assert sum("far from a person's" in w for w in report.warnings) == 1
+    assert sum("from upright" in w for w in report.warnings) == 1

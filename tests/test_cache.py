@@ -229,3 +229,18 @@ def test_a_catalogue_damaged_while_open_is_one_line_then_made_again(built):
     report = index.update([tech], workers=1)
     assert sorted(report.computed) == sorted(CLIPS)
     assert_complete(index, tech, direct)
+
+
+def test_a_cache_folder_removed_during_a_build_is_not_made_again_behind_the_user(built):
+    """Before, the next feature written recreated arrays/ without the marker, and every later build
+    refused the folder as not Motion Index's."""
+    from motion_index.indexers.library.cache import CacheError
+    index, tech, direct = built
+    store = index.store
+    shutil.rmtree(index.cache_dir)
+    with pytest.raises(CacheError, match="removed or emptied while the index was being built"):
+        store.write_features("07_09", "k" * 64, tech.name, "{}", "c" * 64, np.arange(3), {"x": np.zeros(3)})
+    assert not os.path.exists(index.cache_dir)
+    index.close()
+    report = LibraryIndex(index.library, cache=index.cache_dir).update([tech], workers=1)
+    assert sorted(report.computed) == sorted(CLIPS)   # the next build makes the folder afresh

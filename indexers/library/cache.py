@@ -415,6 +415,9 @@ class FeatureStore:
                                 "features must be plain numeric arrays")
             arrays[_FEATURE_PREFIX + name] = value
         rel = os.path.join(ARRAYS, key[:16], f"{_safe(clip)}.{content[:16]}.npz")
+        if not os.path.isfile(os.path.join(self.root, MARKER)):   # never remake a folder behind the user
+            raise CacheError("the cache folder was removed or emptied while the index was being built; build "
+                             "again to make it afresh", self.root)
         with self._guard("writing features"):
             nbytes = _atomic_savez(os.path.join(self.root, rel), arrays)
         old = self.conn.execute("SELECT file FROM features WHERE clip=? AND key=?", (clip, key)).fetchone()

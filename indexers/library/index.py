@@ -12,6 +12,7 @@ import os
 import re
 import sys
 import time
+import warnings
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor, FIRST_COMPLETED, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -25,7 +26,7 @@ from ...io_amc import canonical as bvh_table
 from ...io_amc.bvh import MAX_BYTES as MAX_BVH_BYTES, read_bvh
 from ...io_amc.bvh_canonical import canonical_motion
 from ...io_amc.clip import load_clip
-from ...io_amc.errors import AcclaimError, MotionIndexError, ParameterError
+from ...io_amc.errors import AcclaimError, MotionIndexError, ParameterError, SkeletonWarning
 from ...io_amc.symlinks import own_asf
 from ...io_amc.textfile import not_regular
 from ...io_amc.units import auto_scale, size_warning
@@ -255,12 +256,16 @@ def _stat(path):
 def _compute(clip_id, amc, asf, jobs, fps):
     """Worker: read one clip and compute the features of every (key, technique) in ``jobs``.
 
-    Returns ("ok", clip, frames, src_fps, frame_map, {key: features}) or ("error", clip, path, line,
-    reason, parse_error); never raises, whatever the file holds. Runs in a worker process (or inline
-    when workers=1)."""
+    Returns ("ok", clip, frames, src_fps, frame_map, {key: features}, reader warnings) or ("error",
+    clip, path, line, reason, parse_error); never raises, whatever the file holds. Runs in a worker
+    process (or inline when workers=1)."""
+    notes = ()
     try:
         if is_bvh(amc):
-            clip, data = load_bvh_data(amc, fps)
+            with warnings.catch_warnings():   # given back in the result: the build report lists them
+                warnings.simplefilter("ignore", SkeletonWarning)
+                clip, data = load_bvh_data(amc, fps)
+            notes = clip.warnings
             frames = clip.file_frames
         else:
             clip = load_clip(amc, asf)
@@ -287,7 +292,7 @@ def _compute(clip_id, amc, asf, jobs, fps):
         return ("error", clip_id, amc, None, str(e), False)
     except Exception as e:  # a technique failing on one clip must not stop the build
         return ("error", clip_id, amc, None, f"features failed: {type(e).__name__}: {e}", False)
-    return ("ok", clip_id, frames, clip.fps, data.frame_map, out)
+    return ("ok", clip_id, frames, clip.fps, data.frame_map, out, notes)
 
 
 def _finite(value):
@@ -594,7 +599,8 @@ class LibraryIndex:
             if result[0] == "ok":
                 result = _store_result(store, keys, key_json, rows, result)
             if result[0] == "ok":
-                _, clip, frames, src_fps, frame_map, out = result
+                _, clip, frames, src_fps, frame_map, out, notes = result
+                report.warnings += [n for n in notes if n not in report.warnings]
                 if rows[clip].frames != frames or rows[clip].fps != src_fps:
                     store.set_frames(clip, frames, src_fps)
                     rows[clip].frames, rows[clip].fps = frames, src_fps
@@ -872,7 +878,7 @@ def _too_big(f, size, asf_size):
 def _store_result(store, keys, key_json, rows, result):
     """Write a computed clip's features; a clip whose features cannot be stored (not storage
     trouble, which stops the build) becomes an error result."""
-    _, clip, frames, src_fps, frame_map, out = result
+    _, clip, frames, src_fps, frame_map, out, _ = result
     try:
         for key, feats in out.items():
             tech = next(t for (k, _), t in keys if k == key)

@@ -14,7 +14,7 @@ from .io_amc.errors import MotionIndexError
 from .io_amc.errors import FileWarning
 from .indexers.registry import DEFAULT_TECHNIQUE, TECHNIQUES
 from .indexers import names
-from .indexers.library.labels import read_labels, read_queries
+from .indexers.library.labels import LabelsError, read_labels, read_queries
 from .indexers.library.index import LibraryIndex
 
 EXIT_USAGE = 2
@@ -109,20 +109,23 @@ def cmd_search(args):
 
 
 def cmd_evaluate(args):
-    from .indexers.evaluation.measures import run_evaluation
+    from .indexers.evaluation.measures import evaluation_warnings, run_evaluation
     from .indexers.evaluation.report import check_report_folder, write_report
     check_report_folder(args.out)   # before the run: a user's file there is refused, not replaced
     techs = _techniques(args.technique, args.param)
     labels = read_labels(args.labels)
     queries = read_queries(args.queries)
     index = _index(args)
+    for q in queries:   # before any indexing: each query's clip and frames, named by its line
+        try:
+            index.query(f"{q.clip}:{q.start}-{q.end}")
+        except MotionIndexError as e:
+            raise LabelsError(args.queries, q.line, f"query {q.name}: {e.reason}") from None
     t0 = time.perf_counter()
     report = _update(index, techs, args)
     print(report.summary())
-    known = index.clips()
-    for q in queries:
-        if q.clip not in known:
-            raise CliError(f"{args.queries}: query {q.name} uses clip {q.clip}, which is not in the library")
+    for text in evaluation_warnings(index, labels, queries, args.labels):
+        print(f"motion_index: warning: {text}", file=sys.stderr)
     result = run_evaluation(index, techs, queries, labels)
     if args.folds is not None:
         result["heldout"] = _heldout(args, index, techs, labels, queries)
@@ -153,6 +156,9 @@ def _heldout(args, index, techs, labels, queries):
     tables = Tables(index, labels, queries, cache_dir=args.tables)
     data = {s: tables.labelled(methods, s, seeds="fusion" in methods or len(methods) > 1) for s in sets}
     subjects = data[sets[0]].subjects()
+    if len(subjects) < 2:
+        raise CliError(f"--folds needs labelled clips of at least 2 subjects to hold one out; the library has "
+                       f"{len(subjects)} ({', '.join(sorted(subjects)) or 'none'})")
     if args.folds == 1 or (args.folds > len(subjects)):
         raise CliError(f"--folds must be 0 (leave one subject out) or 2 to {len(subjects)}")
     folds = F.subject_folds(subjects, args.folds or None)

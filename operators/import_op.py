@@ -16,7 +16,12 @@ from . import importer
 def group_files(paths):
     """{asf_path: [amc_paths]} for a selection: one ASF takes every AMC; otherwise each AMC
     finds its ASF with ``find_asf`` (subject number, longest name prefix, only ASF; its folder, then
-    the parent). An ASF without motions gives a rest armature."""
+    the parent). An ASF without motions gives a rest armature. A file selected twice (also as
+    ``./x.amc`` and ``x.amc``) is imported once."""
+    seen = {}
+    for p in paths:
+        seen.setdefault(os.path.normcase(os.path.abspath(p)), p)
+    paths = list(seen.values())
     asfs = [p for p in paths if p.lower().endswith(".asf")]
     amcs = [p for p in paths if p.lower().endswith(".amc")]
     other = [p for p in paths if p not in asfs and p not in amcs]

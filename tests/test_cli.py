@@ -156,3 +156,79 @@ def test_evaluate_refuses_an_out_that_is_a_file_before_it_indexes(cmu, tmp_path)
             "--queries", cmu / "queries.tsv", "--out", out, "--cache", cache)
     _error(r, str(out), "is not a folder")
     assert out.read_text() == "a user's file\n" and not cache.exists()   # refused before any indexing
+
+
+def _tsv(path, header, rows):
+    path.write_text("\t".join(header) + "\n" + "".join("\t".join(map(str, r)) + "\n" for r in rows))
+    return path
+
+
+QUERY_HEADER = ("query", "clip", "start_frame", "end_frame", "class")
+
+
+@pytest.mark.parametrize("rows, words", [
+    ([("w", "07_01", 1, 100, "walk"), ("w", "05_03", 1, 100, "dance_ballet")], ":3: query 'w' is named on line 2"),
+    ([("", "07_01", 1, 100, "walk"), ("", "07_01", 50, 150, "walk")], ":3: query '07_01' is named on line 2"),
+    ([("w", "07_01", 1, 100, "")], ":2: empty class"),
+    ([("w", "07_01", "１", 100, "walk")], ":2: start_frame and end_frame must be whole numbers (digits 0-9)"),
+    ([("w", "07_01", 1, 99999, "walk")], ":2: query w: frame range 1-99999 is outside clip 07_01"),
+])
+def test_evaluate_refuses_bad_queries_naming_the_line_before_it_indexes(cmu, tmp_path, rows, words):
+    """Two queries of one name were searched as one (the second's segment for both): AP 0.71
+    instead of 1.0 without a word."""
+    queries = _tsv(tmp_path / "queries.tsv", QUERY_HEADER, rows)
+    cache = tmp_path / "cache"
+    r = run("evaluate", "--library", cmu / "asfamc", "--technique", "features", "--labels", cmu / "labels.tsv",
+            "--queries", queries, "--out", tmp_path / "out", "--cache", cache)
+    _error(r, str(queries) + words)
+    assert not cache.exists()
+
+
+def test_evaluate_refuses_a_clip_labelled_twice(cmu, tmp_path):
+    text = (cmu / "labels.tsv").read_text().splitlines()
+    labels = tmp_path / "labels.tsv"
+    labels.write_text("\n".join(text + [text[3].replace("walk", "run")]) + "\n")
+    r = run("evaluate", "--library", cmu / "asfamc", "--technique", "features", "--labels", labels,
+            "--queries", cmu / "queries.tsv", "--out", tmp_path / "out", "--cache", tmp_path / "cache")
+    _error(r, f"{labels}:{len(text) + 1}: clip {text[3].split()[0]} is labelled on line 4 too")
+
+
+def test_evaluate_warns_of_unlabelled_clips_and_classes_no_clip_has(cmu, tmp_path, toy_cache):
+    head, *rows = (cmu / "labels.tsv").read_text().splitlines()
+    labels = tmp_path / "labels.tsv"
+    labels.write_text("\n".join([head] + [r for r in rows if not r.startswith("35_")]) + "\n")
+    queries = _tsv(tmp_path / "queries.tsv", QUERY_HEADER, [("w", "07_01", 1, 100, "walk"),
+                                                             ("x", "07_01", 1, 100, "Walk")])
+    r = run("evaluate", "--library", cmu / "asfamc", "--technique", "toy_mean", "--labels", labels,
+            "--queries", queries, "--out", tmp_path / "out", "--cache", toy_cache, toy=True)
+    assert r.returncode == 0, r.stderr
+    assert f"21 of 95 library clips have no row in {labels}" in r.stderr
+    assert "query x: no other labelled clip of the library has class 'Walk'" in r.stderr
+    assert "query w:" not in r.stderr
+
+
+def test_evaluate_folds_need_two_labelled_subjects(cmu, tmp_path):
+    lib = tmp_path / "lib"
+    (lib / "07").mkdir(parents=True)
+    for f in ("07.asf", "07_01.amc", "07_02.amc", "07_03.amc"):
+        (lib / "07" / f).symlink_to(cmu / "asfamc" / "07" / f)
+    queries = _tsv(tmp_path / "queries.tsv", QUERY_HEADER, [("w", "07_01", 1, 100, "walk")])
+    r = run("evaluate", "--library", lib, "--technique", "features", "--labels", cmu / "labels.tsv",
+            "--queries", queries, "--out", tmp_path / "out", "--cache", tmp_path / "cache", "--folds", "0")
+    _error(r, "--folds needs labelled clips of at least 2 subjects", "has 1 (07)")
+
+
+def test_evaluate_folds_of_a_tiny_library_with_every_technique(cmu, tmp_path):
+    """Two subjects, three clips, one query: a training fold without queries has no feedback seed
+    to pick (before: "attempt to get argmax of an empty sequence")."""
+    lib = tmp_path / "lib"
+    for subject, clips in (("02", ("02_01", "02_02")), ("09", ("09_06",))):
+        (lib / subject).mkdir(parents=True)
+        for f in (f"{subject}.asf",) + tuple(f"{c}.amc" for c in clips):
+            (lib / subject / f).symlink_to(cmu / "asfamc" / subject / f)
+    queries = _tsv(tmp_path / "queries.tsv", QUERY_HEADER, [("w", "02_01", 1, 200, "walk")])
+    r = run("evaluate", "--library", lib, "--technique", "all", "--labels", cmu / "labels.tsv",
+            "--queries", queries, "--out", tmp_path / "out", "--cache", tmp_path / "cache", "--folds", "0",
+            "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    assert "held out: 2 subjects in 2 folds" in r.stdout

@@ -259,6 +259,12 @@ def test_operator_menu_file_handler_and_asf_alone(cmu, amc_path, empty):
     assert [o.name for o in bpy.data.objects] == ["35"]
     assert sorted(a.name for a in bpy.data.actions) == ["35_01", "35_02"]
     assert bpy.context.scene.render.fps == 120
+    # a file selected twice, also under another spelling of its path, is imported once
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    assert bpy.ops.import_anim.asf_amc(directory=str(folder), files=[
+        {"name": "35_01.amc"}, {"name": "35_01.amc"}, {"name": "./35_01.amc"}]) == {'FINISHED'}
+    assert [a.name for a in bpy.data.actions] == ["35_01"]
+    bpy.ops.wm.read_factory_settings(use_empty=True)
     # an ASF alone: the armature in rest pose, no action
     bpy.ops.wm.read_factory_settings(use_empty=True)
     assert bpy.ops.import_anim.asf_amc(filepath=str(cmu / "asfamc/12/12.asf")) == {'FINISHED'}

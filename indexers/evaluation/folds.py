@@ -267,7 +267,7 @@ class Fusion:
 
     def apply(self, view):
         fused = self._fused([view.ranks(m) for m in self.members])
-        if self.feedback:
+        if self.feedback and len(view.segments) and len(view.clips):   # a view without either has no seed
             clips = view.clips
             own = np.array([[c == s.clip for c in clips] for s in view.segments])
             first = np.where(own, -np.inf, fused)

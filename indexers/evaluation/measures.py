@@ -124,6 +124,24 @@ def summarise(per_query):
     return base
 
 
+def evaluation_warnings(index, labels, queries, labels_path="labels.tsv"):
+    """What would make an evaluation's figures mean less than they seem, as sentences: library
+    clips without a labels row (left out of every scored ranking) and queries whose class no
+    other labelled clip has (their AP is n/a and left out of the mean)."""
+    out = []
+    clips = sorted(index.clips())
+    missing = [c for c in clips if c not in labels]
+    if missing:
+        shown = ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "")
+        out.append(f"{len(missing)} of {len(clips)} library clips have no row in {labels_path} and are left out "
+                   f"of the scored rankings ({shown})")
+    for q in queries:
+        if not any(q.cls in l.classes for c, l in labels.items() if c != q.clip and c in index.clips()):
+            out.append(f"query {q.name}: no other labelled clip of the library has class {q.cls!r}; its AP is n/a "
+                       "and left out of the mean")
+    return out
+
+
 def run_evaluation(index, techniques, queries, labels, progress=None):
     """Search every query with every technique over ``index`` and score the rankings.
 

@@ -753,6 +753,8 @@ class LibraryIndex:
         if not spec.strip():
             raise ParameterError("the query is empty: give a clip id (35_01), a range (35_01:1-240) or an "
                                  ".amc path")
+        if spec.lower().endswith((".amc", ".bvh")) and (os.sep in spec or "/" in spec) and not os.path.exists(spec):
+            raise LibraryError(f"{spec}: no such file")
         if spec.lower().endswith((".amc", ".bvh")) and os.path.isfile(spec):
             real = os.path.realpath(spec)
             own = next((c.clip for c in self.clips().values() if os.path.realpath(c.path) == real), "")
@@ -772,6 +774,8 @@ class LibraryIndex:
             total, first = clip.frame_count, 1
         start = int(start) if start else first
         end = int(end) if end else total
+        if start > end:
+            raise LibraryError(f"frame range {start}-{end} starts after it ends: give start-end, first frame first")
         if not 1 <= start <= end <= total:
             raise LibraryError(f"frame range {start}-{end} is outside clip {clip_id} (1-{total})")
         if is_bvh(f.path):

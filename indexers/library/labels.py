@@ -35,6 +35,7 @@ class QuerySpec:
     start: int
     end: int
     cls: str
+    line: int | None = None   # of queries.tsv, for messages
 
 
 def _rows(path, required):
@@ -62,9 +63,17 @@ def split_classes(text):
     return tuple(c.strip() for c in text.split(",") if c.strip())
 
 
+def _whole(text, path, number, what):
+    """A whole number written in ASCII digits (int() also takes "1_0" and full-width digits)."""
+    if not (text.isascii() and text.isdigit()):
+        raise LabelsError(path, number, f"{what} must be whole numbers (digits 0-9), not {text[:20]!r}")
+    return int(text)
+
+
 def read_labels(path):
-    """``{clip: Label}`` from a labels.tsv (clip, subject, frames, fps, cmu_description, classes)."""
-    labels = {}
+    """``{clip: Label}`` from a labels.tsv (clip, subject, frames, fps, cmu_description, classes);
+    a clip listed twice is refused (which row would count?)."""
+    labels, lines = {}, {}
     for number, row in _rows(path, ("clip", "classes")):
         try:
             frames = int(row.get("frames") or 0)
@@ -74,6 +83,9 @@ def read_labels(path):
         clip = row["clip"]
         if not clip:
             raise LabelsError(path, number, "empty clip id")
+        if clip in labels:
+            raise LabelsError(path, number, f"clip {clip} is labelled on line {lines[clip]} too: keep one row per clip")
+        lines[clip] = number
         labels[clip] = Label(clip, row.get("subject", ""), frames, fps, row.get("cmu_description", ""),
                              split_classes(row["classes"]))
     return labels
@@ -81,15 +93,22 @@ def read_labels(path):
 
 def read_queries(path):
     """Evaluation queries from a queries.tsv (query, clip, start_frame, end_frame, class)."""
-    queries = []
+    queries, lines = [], {}
     for number, row in _rows(path, ("query", "clip", "start_frame", "end_frame", "class")):
-        try:
-            start, end = int(row["start_frame"]), int(row["end_frame"])
-        except ValueError:
-            raise LabelsError(path, number, "start_frame and end_frame must be whole numbers") from None
+        start = _whole(row["start_frame"], path, number, "start_frame and end_frame")
+        end = _whole(row["end_frame"], path, number, "start_frame and end_frame")
         if not 1 <= start <= end:
             raise LabelsError(path, number, f"bad frame range {start}-{end}")
-        queries.append(QuerySpec(row["query"] or row["clip"], row["clip"], start, end, row["class"]))
+        if not row["clip"]:
+            raise LabelsError(path, number, "empty clip id")
+        if not row["class"]:
+            raise LabelsError(path, number, "empty class: a query needs the class its relevant clips have")
+        name = row["query"] or row["clip"]
+        if name in lines:   # results and the report are keyed by name: one would be searched as the other
+            raise LabelsError(path, number, f"query {name!r} is named on line {lines[name]} too: give each query "
+                                            "its own name (an unnamed query is named after its clip)")
+        lines[name] = number
+        queries.append(QuerySpec(name, row["clip"], start, end, row["class"], number))
     if not queries:
         raise LabelsError(path, None, "no queries")
     return queries

@@ -6,6 +6,7 @@ Errors a user can fix print one line naming the problem and exit with code 2.
 
 import argparse
 import json
+import os
 import sys
 import time
 import warnings
@@ -112,6 +113,9 @@ def cmd_evaluate(args):
     from .indexers.evaluation.measures import evaluation_warnings, run_evaluation
     from .indexers.evaluation.report import check_report_folder, write_report
     check_report_folder(args.out)   # before the run: a user's file there is refused, not replaced
+    tables = getattr(args, "tables", None)
+    if tables and os.path.exists(tables) and not os.path.isdir(tables):
+        raise CliError(f"{tables}: is not a folder; --tables names the folder for the score tables")
     techs = _techniques(args.technique, args.param)
     labels = read_labels(args.labels)
     queries = read_queries(args.queries)

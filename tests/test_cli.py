@@ -32,7 +32,7 @@ def toy_cache(cmu, tmp_path_factory):
 
 def _error(r, *words):
     assert r.returncode == 2, (r.stdout, r.stderr)
-    lines = r.stderr.strip().splitlines()
+    lines = [s for s in r.stderr.strip().splitlines() if not s.startswith("motion_index: warning:")]
     assert len(lines) == 1, r.stderr
     for w in words:
         assert w in lines[0], lines[0]

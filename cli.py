@@ -120,9 +120,10 @@ def cmd_evaluate(args):
     labels = read_labels(args.labels)
     queries = read_queries(args.queries)
     index = _index(args)
+    built = {}
     for q in queries:   # before any indexing: each query's clip and frames, named by its line
         try:
-            index.query(f"{q.clip}:{q.start}-{q.end}")
+            built[q.name] = index.query(f"{q.clip}:{q.start}-{q.end}")
         except MotionIndexError as e:
             raise LabelsError(args.queries, q.line, f"query {q.name}: {e.reason}") from None
     t0 = time.perf_counter()
@@ -130,7 +131,7 @@ def cmd_evaluate(args):
     print(report.summary())
     for text in evaluation_warnings(index, labels, queries, args.labels):
         print(f"motion_index: warning: {text}", file=sys.stderr)
-    result = run_evaluation(index, techs, queries, labels)
+    result = run_evaluation(index, techs, queries, labels, built=built)
     if args.folds is not None:
         result["heldout"] = _heldout(args, index, techs, labels, queries)
     result["seconds"] = time.perf_counter() - t0

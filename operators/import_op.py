@@ -61,7 +61,7 @@ class IMPORT_ANIM_OT_asf_amc(bpy.types.Operator, ImportHelper):
                ('CUSTOM', "Custom", "Blender units per file unit")))
     custom_scale: FloatProperty(name="Scale Factor", default=1.0, min=1e-6, max=1e6,
                                 description="Blender units per file unit")
-    frame_start: IntProperty(name="Start Frame", default=1, min=-1048574, max=1048574,
+    frame_start: IntProperty(name="Start Frame", default=1, min=-importer.MAX_FRAME, max=importer.MAX_FRAME,
                              description="Frame of the first key")
     fps_mode: EnumProperty(
         name="Frame Rate", default='CLIP',

@@ -176,6 +176,9 @@ def test_a_band_whose_layers_would_not_fit_in_memory_is_refused_naming_it(monkey
     with pytest.raises(ParameterError) as info:
         _kernels.backtrack_banded(C, 5)                       # 10 x 20 x 11 = 2200 cells
     assert "band=5" in str(info.value) and "at most 2 frames" in str(info.value)
+    with pytest.raises(ParameterError) as info:               # the band asked for, not the one it is cut to
+        _kernels.backtrack_banded(C, 10 ** 9)
+    assert "band=1000000000" in str(info.value)
 
 
 # ---- a query without motion ---------------------------------------------------------------------

@@ -146,10 +146,9 @@ def backtrack(D, subsequence=False, end=None):
 
 def backtrack_banded(C, r):
     """(cost, path) of banded subsequence DTW, backtracking through the offset layers."""
-    C = np.asarray(C, np.float64)
-    r = _band(C, r)
-    L = _accumulate_subsequence_banded(C, r)
+    L = _accumulate_subsequence_banded(np.asarray(C, np.float64), r)
     n, m, w = L.shape
+    r = (w - 1) // 2   # the band as far as a path can use it (_band)
     j, o = np.unravel_index(int(np.argmin(L[-1])), (m, w))
     cost = float(L[-1, j, o])
     i, path = n - 1, [(n - 1, int(j))]

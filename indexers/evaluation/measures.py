@@ -130,27 +130,29 @@ def evaluation_warnings(index, labels, queries, labels_path="labels.tsv"):
     other labelled clip has (their AP is n/a and left out of the mean)."""
     out = []
     clips = sorted(index.clips())
+    labelled = {c: l for c, l in labels.items() if c in index.clips()}
     missing = [c for c in clips if c not in labels]
     if missing:
         shown = ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "")
         out.append(f"{len(missing)} of {len(clips)} library clips have no row in {labels_path} and are left out "
                    f"of the scored rankings ({shown})")
     for q in queries:
-        if not any(q.cls in l.classes for c, l in labels.items() if c != q.clip and c in index.clips()):
+        if not any(q.cls in l.classes for c, l in labelled.items() if c != q.clip):
             out.append(f"query {q.name}: no other labelled clip of the library has class {q.cls!r}; its AP is n/a "
                        "and left out of the mean")
     return out
 
 
-def run_evaluation(index, techniques, queries, labels, progress=None):
+def run_evaluation(index, techniques, queries, labels, progress=None, built=None):
     """Search every query with every technique over ``index`` and score the rankings.
 
-    ``labels`` {clip: Label}; returns a JSON-ready dict (see report.py for its layout)."""
+    ``labels`` {clip: Label}; ``built`` {query name: Query} already made from ``queries`` (else
+    made here); returns a JSON-ready dict (see report.py for its layout)."""
     classes_of = {c: tuple(l.classes) for c, l in labels.items()}
     result = {"library": index.library, "clips": None, "queries": [], "techniques": {}}
     result["queries"] = [{"name": q.name, "clip": q.clip, "start": q.start, "end": q.end, "class": q.cls}
                          for q in queries]
-    query_objs = {q.name: index.query(f"{q.clip}:{q.start}-{q.end}") for q in queries}
+    query_objs = built or {q.name: index.query(f"{q.clip}:{q.start}-{q.end}") for q in queries}
     for tech in techniques:
         t0 = time.perf_counter()
         entries = index.entries(tech)

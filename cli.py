@@ -9,6 +9,7 @@ import json
 import os
 import sys
 import time
+import traceback
 import warnings
 
 from .io_amc.errors import MotionIndexError
@@ -19,6 +20,7 @@ from .indexers.library.labels import LabelsError, read_labels, read_queries
 from .indexers.library.index import LibraryIndex
 
 EXIT_USAGE = 2
+EXIT_INTERNAL = 70   # EX_SOFTWARE: an internal error
 
 
 class CliError(Exception):
@@ -276,12 +278,13 @@ def main(argv=None):
             return args.run(args) or 0
     except (CliError, MotionIndexError) as e:
         return _fail(str(e))
-    except ValueError as e:  # bad body part names and the like
-        return _fail(str(e))
     except OSError as e:  # an unwritable cache folder, an unreadable file
         return _fail(f"{e.filename or ''}: {e.strerror or e}" if e.filename else str(e))
     except KeyboardInterrupt:
         return _fail("interrupted; the cache keeps the clips finished so far", 130)
+    except Exception:  # a bug, not the user's input: say so, with the traceback to report
+        traceback.print_exc()
+        return _fail("internal error (the traceback above is a bug in motion_index; please report it)", EXIT_INTERNAL)
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):

@@ -21,27 +21,28 @@ PARTS = {
 
 
 def resolve_joints(joint_names, joints):
-    """Indices into ``joint_names`` for a part name, a comma list or a list of bone names.
+    """Indices into ``joint_names`` for a part name, a comma list of part and bone names, or a
+    list of bone names (``"upper,lower"`` is every bone of either part).
 
     None or "all" selects every joint. Unknown names raise ParameterError naming them.
     """
     if joints is None:
         return list(range(len(joint_names)))
-    if isinstance(joints, str):
-        key = joints.strip().lower()
-        if key in PARTS:
-            names = PARTS[key]
-            if names is None:
-                return list(range(len(joint_names)))
-        else:
-            names = [n.strip() for n in joints.split(",") if n.strip()]
-    else:
-        names = list(joints)
+    items = [n.strip() for n in joints.split(",") if n.strip()] if isinstance(joints, str) else list(joints)
+    if any(str(n).lower() == "all" for n in items):
+        return list(range(len(joint_names)))
+    names = []
+    for n in items:
+        part = PARTS.get(str(n).lower())
+        for bone in (part if part is not None else [n]):
+            if bone not in names:
+                names.append(bone)
     index = {n: i for i, n in enumerate(joint_names)}
-    unknown = [n for n in names if n not in index and n not in sum((v or [] for v in PARTS.values()), [])]
+    known = {b for v in PARTS.values() for b in (v or [])}
+    unknown = [n for n in names if n not in index and n not in known]
     if unknown:
-        raise ParameterError(f"unknown body part or bone(s): {', '.join(unknown)}; parts: {', '.join(PARTS)}")
+        raise ParameterError(f"unknown body part or bone(s): {', '.join(map(str, unknown))}; parts: {', '.join(PARTS)}")
     chosen = [index[n] for n in names if n in index]
     if not chosen:
-        raise ParameterError(f"none of the bones {', '.join(names)} is in this skeleton")
+        raise ParameterError(f"none of the bones {', '.join(map(str, names))} is in this skeleton")
     return chosen

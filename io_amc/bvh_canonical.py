@@ -13,7 +13,8 @@ Blender's Z-up world, and rotations that mean the same as an AMC clip's:
 Joints a skeleton lacks are placed on the line between the nearest joints it has, at the CMU
 length ratios, and turn with the joint above them. The length unit is the one (m, cm, mm, inch)
 that gives an adult's size; a T-pose first frame (every joint within 15 degrees of its rest rotation) is left
-out. BVH files are taken as Y-up (as Blender's importer does by default).
+out. BVH files are taken as Y-up (as Blender's importer does by default), unless the figure stands
+along X or Z instead in most frames (a Z-up file): it is then turned upright, with a warning.
 """
 
 import os
@@ -495,11 +496,52 @@ def canonical_motion(bvh, name=None, unit=None, drop_tpose=None):
     return canonical_from_pose(bvh, mapping, world_b, heads, name, unit, drop)
 
 
+# the turns that bring a file's up axis to +Y (X and Z up; a figure upside down is left alone)
+UP_TURNS = {"+Z": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]), "-Z": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),
+            "+X": np.array([[0, -1.0, 0], [1, 0, 0], [0, 0, 1]]), "-X": np.array([[0, 1.0, 0], [-1, 0, 0], [0, 0, 1]])}
+UPRIGHT = 0.5          # cos 60 degrees: a spine within 60 degrees of +Y stands upright
+UP_COS = 0.866         # cos 30 degrees: a spine this close to X or Z (not upright) stands along it
+UP_SHARE = 0.8         # ... in this share of the frames: that axis is the file's up
+Y = np.array([0.0, 1.0, 0.0])
+
+
+def upright_share(spine, axis=Y, cos=UPRIGHT):
+    """The share of frames whose spine (F, 3) lies within acos(``cos``) of ``axis`` (3,)."""
+    length = np.linalg.norm(spine, axis=1)
+    return float(np.mean(spine @ axis > cos * length)) if len(spine) else 1.0
+
+
+def body_axis(pos):
+    """From between the feet to the head, per frame (F, 3) of canonical positions (F, 31, 3): up
+    for a standing person, whatever the spine's lean."""
+    return pos[:, _INDEX["head"]] - 0.5 * (pos[:, _INDEX["lfoot"]] + pos[:, _INDEX["rfoot"]])
+
+
+def up_turn(spine):
+    """(name, turn) of the file's up axis when it is not +Y: a figure (its :func:`body_axis`)
+    upright in fewer than half of its frames and within 30 degrees of one X or Z direction in 80%
+    of them (a Z-up file); (None, None) otherwise (a figure tilted, upside down or rolling, or a
+    four-legged one, is left as it is)."""
+    if not len(spine) or not np.all(np.isfinite(spine)) or upright_share(spine) >= 0.5:
+        return None, None
+    for name, turn in UP_TURNS.items():
+        if upright_share(spine @ turn.T, Y, UP_COS) >= UP_SHARE:
+            return name, turn
+    return None, None
+
+
 def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop=False):
     """:class:`CanonicalMotion` from a skeleton's posed world rotations (F, J, 3, 3) and heads
-    (F, J, 3) in file units and axes (a parsed file's FK, or an armature sampled in Blender)."""
+    (F, J, 3) in file units and axes (a parsed file's FK, or an armature sampled in Blender).
+    A figure that stands along X or Z rather than Y (a Z-up file, :func:`up_turn`) is turned
+    upright first, with a warning saying so."""
     ends = end_points(bvh, world_b, heads)
     pos, start, carrier, absent = canonical_points(bvh, mapping, heads, ends)
+    axis, turn = up_turn(body_axis(pos))
+    if turn is not None:
+        world_b, heads = turn[None, None] @ world_b, heads @ turn.T
+        ends = end_points(bvh, world_b, heads)
+        pos, start, carrier, absent = canonical_points(bvh, mapping, heads, ends)
     rest_heads, rest_ends = _rest_bvh(bvh)
     rpos, rstart, _, _ = canonical_points(bvh, mapping, rest_heads, rest_ends)
     if absent:
@@ -519,11 +561,13 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
     else:
         scale = UNITS[unit]
     spine = pos[:, _INDEX["head"]] - pos[:, _INDEX["root"]]   # file axes, Y up
-    length = np.linalg.norm(spine, axis=1)
-    upright = spine[:, 1] > 0.5 * length                      # within 60 degrees of Y
-    if len(upright) and np.all(np.isfinite(spine)) and upright.mean() < 0.5:
+    if axis is not None:
+        notes.append(f"{bvh.path}: the figure stands along the file's {axis} axis, not +Y, in "
+                     f"{upright_share(body_axis(pos), Y, UP_COS):.0%} of its frames: read as {axis[1]}-up "
+                     "(Blender's own importer reads BVH Y-up)")
+    elif len(spine) and np.all(np.isfinite(spine)) and upright_share(spine) < 0.5:
         notes.append(f"{bvh.path}: the figure's spine is more than 60 degrees from upright in most frames; BVH is "
-                     "read Y-up (as Blender's importer does): a Z-up file lies down and compares badly with "
+                     "read Y-up (as Blender's importer does): a figure lying down compares badly with "
                      "upright clips")
     frames = len(heads)
     keep = slice(1, None) if drop and frames > 1 else slice(None)

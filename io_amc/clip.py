@@ -8,7 +8,7 @@ import numpy as np
 
 from .amc import read_amc
 from .asf import read_asf
-from .errors import AcclaimError
+from .errors import AcclaimError, ParameterError
 from .frame_rate import DEFAULT_FPS, clip_fps
 from .kinematics import forward_kinematics
 from .resample import resample
@@ -69,7 +69,7 @@ class Clip:
     def sliced(self, start, end):
         """Frames start..end, 1-based inclusive, as a new clip."""
         if not (1 <= start <= end <= self.frame_count):
-            raise ValueError(f"frame range {start}-{end} is outside clip {self.name} (1-{self.frame_count})")
+            raise ParameterError(f"frame range {start}-{end} is outside clip {self.name} (1-{self.frame_count})")
         return replace(self, translation=self.translation[start - 1:end], rotations=self.rotations[start - 1:end])
 
 

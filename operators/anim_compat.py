@@ -9,15 +9,34 @@ with ``keyframe_points.add`` + ``foreach_set``, which is two orders of magnitude
 import numpy as np
 
 SLOT_NAME = "Motion"  # one slot name for every clip, so actions swap between armatures
+NLA_NAME_BYTES = 63  # NLA track and strip names, in 4.5 and 5.0 alike
 LINEAR = 1  # enum value of 'LINEAR' in FCurve keyframe interpolation
 
 
+def id_name(name, limit=None):
+    """``name`` fitted to Blender's ID name length (63 bytes in 4.5, 255 in 5.0), cut in the
+    middle, not at the end: clip names that differ only in their last characters (the trial
+    number, usually) stay apart, where Blender would cut both to one prefix."""
+    if limit is None:
+        import bpy
+        limit = 255 if bpy.app.version >= (5, 0, 0) else 63
+    raw = name.encode("utf-8")
+    if len(raw) <= limit:
+        return name
+    mark = "~".encode("utf-8")
+    keep = limit - len(mark)
+    tail = raw[len(raw) - keep // 2:].decode("utf-8", "ignore")
+    head = raw[:keep - len(tail.encode("utf-8"))].decode("utf-8", "ignore")
+    return head + "~" + tail
+
+
 def new_action(bpy_data, name, slot_name=SLOT_NAME):
-    """A new layered action with one object slot, one layer and one keyframe strip.
+    """A new layered action with one object slot, one layer and one keyframe strip, named
+    :func:`id_name` of ``name``.
 
     Returns (action, slot, channelbag).
     """
-    action = bpy_data.actions.new(name)
+    action = bpy_data.actions.new(id_name(name))
     slot = action.slots.new('OBJECT', slot_name)
     layer = action.layers.new("Layer")
     strip = layer.strips.new(type='KEYFRAME')
@@ -124,8 +143,8 @@ def park_on_nla(obj, action, start, slot=None, mute=True):
     """Put ``action`` on its own new NLA track (muted by default) starting at ``start``."""
     adt = obj.animation_data or obj.animation_data_create()
     track = adt.nla_tracks.new()
-    track.name = action.name
-    strip = track.strips.new(action.name, int(start), action)
+    track.name = id_name(action.name, NLA_NAME_BYTES)
+    strip = track.strips.new(track.name, int(start), action)
     slot = action_slot(action, slot)
     if slot is not None and strip.action_slot != slot:
         strip.action_slot = slot

@@ -76,6 +76,7 @@ def _object_mode(context):
 def build_armature(context, name, brest, rotation_mode='QUATERNION', use_limits=False,
                    created=None):
     """An armature object in the active collection with one bone per joint, in rest pose."""
+    name = ac.id_name(name)
     data = bpy.data.armatures.new(name)
     if created is not None:
         created.armatures.append(data)

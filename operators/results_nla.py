@@ -163,6 +163,7 @@ def place_strip(obj, action, name, frame, a_start, a_end, mute=True, prev=None):
     """A new track holding ``action`` cut to action frames a_start..a_end, starting at ``frame``."""
     adt = obj.animation_data or obj.animation_data_create()
     track = adt.nla_tracks.new(prev=prev)
+    name = ac.id_name(name, ac.NLA_NAME_BYTES)
     track.name = name
     strip = track.strips.new(name, int(round(frame)), action)
     slot = ac.action_slot(action)

@@ -74,7 +74,7 @@ def derived_action(source, part, name, obj=None):
     is None)."""
     bones = part_bones(part, obj)
     action = source.copy()
-    action.name = name
+    action.name = ac.id_name(name)
     for key in (RESULT_MARK,):
         if key in action:
             del action[key]
@@ -150,9 +150,9 @@ def push_down(obj):
     slot = adt.action_slot
     top = adt.nla_tracks[-1] if len(adt.nla_tracks) else None
     track = adt.nla_tracks.new(prev=top)
-    track.name = action.name
+    track.name = ac.id_name(action.name, ac.NLA_NAME_BYTES)
     lo, _ = action.frame_range
-    strip = track.strips.new(action.name, int(round(lo)), action)
+    strip = track.strips.new(track.name, int(round(lo)), action)
     if slot is not None and strip.action_slot != slot:
         strip.action_slot = slot
     adt.action = None

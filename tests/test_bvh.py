@@ -440,9 +440,9 @@ def _edited_motion(text, edit):
 
 
 def test_a_skeleton_no_unit_makes_person_sized_or_lying_down_is_read_with_a_warning(cmu, tmp_path):
-    """In decimetres (no unit of m, cm, mm, inch makes a person of it) or lying down (a Z-up
-    file read Y-up): read as before, with a warning the CLI and the build report show; the
-    original file gives none."""
+    """In decimetres (no unit of m, cm, mm, inch makes a person of it) or upside down (no axis
+    is up): read as before, with a warning the CLI and the build report show; the original file
+    gives none."""
     import re
     import warnings
     from motion_index.io_amc.errors import SkeletonWarning
@@ -453,7 +453,7 @@ def test_a_skeleton_no_unit_makes_person_sized_or_lying_down_is_read_with_a_warn
     scaled = re.sub(r"OFFSET\s+(\S+)\s+(\S+)\s+(\S+)",
                     lambda m: "OFFSET " + " ".join(f"{float(v) * k:.6f}" for v in m.groups()), text)
     scaled = _edited_motion(scaled, lambda v: [x * k for x in v[:3]] + v[3:])
-    lying = _edited_motion(text, lambda v: v[:5] + [v[5] + 90.0] + v[6:])   # the root's Xrotation
+    lying = _edited_motion(text, lambda v: v[:5] + [v[5] + 180.0] + v[6:])   # the root's Xrotation: upside down
     for name, body, words in (("dm", scaled, "far from a person's"), ("lying", lying, "from upright")):
         path = tmp_path / f"{name}.bvh"
         path.write_text(body, encoding="latin-1")
@@ -467,7 +467,44 @@ def test_a_skeleton_no_unit_makes_person_sized_or_lying_down_is_read_with_a_warn
         assert not canonical_motion(read_bvh(src)).warnings
     from motion_index.indexers import technique
     from motion_index.indexers.library.index import LibraryIndex
-    report = LibraryIndex(tmp_path, cache=tmp_path.parent / (tmp_path.name + "-cache")).update(
-        [technique("features")], workers=1)
+    cache = tmp_path.parent / (tmp_path.name + "-cache")
+    report = LibraryIndex(tmp_path, cache=cache).update([technique("features")], workers=1)
     assert sum("far from a person's" in w for w in report.warnings) == 1
     assert sum("from upright" in w for w in report.warnings) == 1
+    # a later session's build reuses the clips and still lists their warnings; a clip edited so
+    # that it no longer warns loses its warning
+    again = LibraryIndex(tmp_path, cache=cache).update([technique("features")], workers=1)
+    assert not again.computed and sorted(again.warnings) == sorted(report.warnings)
+    (tmp_path / "lying.bvh").write_text(text, encoding="latin-1")
+    third = LibraryIndex(tmp_path, cache=cache).update([technique("features")], workers=1)
+    assert third.computed == ["lying"] and not any("from upright" in w for w in third.warnings)
+    assert sum("far from a person's" in w for w in third.warnings) == 1
+    assert not any("from upright" in w for w in LibraryIndex(tmp_path, cache=cache).update(
+        [technique("features")], workers=1).warnings)
+
+
+@pytest.mark.parametrize("turn, axis", [("0 0 0 0 0 90", "+Z"), ("0 0 0 0 0 -90", "-Z"), ("0 0 0 -90 0 0", "+X")])
+def test_a_z_up_file_is_turned_upright_with_a_warning(cmu, tmp_path, turn, axis):
+    """07_01.bvh under a root that turns the whole figure (its up along +Z, -Z or +X, as a Z-up
+    exporter writes it) reads back as the original, to 1e-9 m, with a warning naming the axis;
+    the original Y-up file is not turned."""
+    import warnings
+    from motion_index.io_amc.errors import SkeletonWarning
+    text = (cmu / "bvh" / "07_01.bvh").read_text(encoding="latin-1")
+    head, motion = text.split("MOTION", 1)
+    body = "\n".join("  " + s for s in head.split("HIERARCHY", 1)[1].strip("\n").split("\n"))
+    wrapped = ("HIERARCHY\nROOT World\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition "
+               "Zrotation Yrotation Xrotation\n" + body.replace("ROOT", "JOINT", 1) + "\n}\n")
+    lines = motion.strip("\n").split("\n")
+    rows = [(turn + " " + s) if i >= 2 and s.strip() else s for i, s in enumerate(lines)]
+    path = tmp_path / "zup.bvh"
+    path.write_text(wrapped + "MOTION\n" + "\n".join(rows) + "\n", encoding="latin-1")
+    original = canonical_motion(read_bvh(cmu / "bvh" / "07_01.bvh"))
+    assert not original.warnings
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        got = canonical_motion(read_bvh(path))
+    assert any(issubclass(w.category, SkeletonWarning) for w in caught)
+    assert len(got.warnings) == 1 and f"along the file's {axis} axis" in got.warnings[0], got.warnings
+    assert np.abs(got.positions - original.positions).max() < 1e-9
+    assert np.abs(np.abs(np.sum(got.world * original.world, axis=-1)) - 1).max() < 1e-9

@@ -232,3 +232,23 @@ def test_evaluate_folds_of_a_tiny_library_with_every_technique(cmu, tmp_path):
             "--workers", "1")
     assert r.returncode == 0, r.stderr
     assert "held out: 2 subjects in 2 folds" in r.stdout
+
+
+def test_a_bug_is_reported_as_an_internal_error_not_as_the_users_mistake(tmp_path, monkeypatch, capsys):
+    """A plain ValueError from inside (numpy's, say) is not the user's error: the CLI prints the
+    traceback and says it is an internal error, with its own exit code; a user error stays one
+    line with exit code 2."""
+    from motion_index import cli
+
+    def broken(*a, **k):
+        raise ValueError("operands could not be broadcast together with shapes (3,) (4,)")
+
+    monkeypatch.setattr(cli, "LibraryIndex", broken)
+    code = cli.main(["index", "--library", str(tmp_path), "--technique", "dtw_3d", "--cache", str(tmp_path / "cache")])
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_INTERNAL != cli.EXIT_USAGE
+    assert "Traceback" in err and "internal error" in err and "broadcast" in err
+    monkeypatch.undo()
+    code = cli.main(["search", "--library", str(tmp_path / "nothing"), "--query", str(tmp_path / "missing.amc")])
+    err = capsys.readouterr().err
+    assert code == cli.EXIT_USAGE and "Traceback" not in err and len(err.strip().splitlines()) == 1, err

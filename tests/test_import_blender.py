@@ -303,3 +303,26 @@ def test_limit_constraints_clamp_the_amc_angles(amc_path, empty):
         assert np.abs(got - ref[f - 1]).max() < 0.1 * MM, f"frame {f}"
         moved = max(moved, np.abs(got - unclamped[f - 1]).max())
     assert moved > 1 * MM  # the limits did change the pose
+
+
+def test_long_clip_names_stay_apart_within_blenders_name_length(amc_path, empty, tmp_path):
+    """Two clips whose file names differ only after Blender's ID name length (63 bytes in 4.5,
+    255 in 5.0) become two actions whose names still differ and keep the trial number; the NLA
+    tracks too (63 bytes in both)."""
+    import shutil
+    stem = "session_" + "é" * 110 + "_walk_trial"
+    paths = []
+    for n in ("01", "02"):
+        p = tmp_path / f"{stem}_{n}.amc"
+        shutil.copy(amc_path("35_01"), p)
+        paths.append(p)
+    asf = amc_path("35_01").parent / "35.asf"
+    obj, actions = importer.import_clips(bpy.context, asf, paths)
+    names = [a.name for a in actions]
+    assert names[0] != names[1] and names[0].endswith("trial_01") and names[1].endswith("trial_02")
+    assert all(len(n.encode("utf-8")) <= (255 if bpy.app.version >= (5, 0, 0) else 63) for n in names)
+    tracks = [t.name for t in obj.animation_data.nla_tracks]
+    assert len(set(tracks)) == len(tracks) >= 1
+    assert ac.id_name("x" * 10, 63) == "x" * 10
+    cut = ac.id_name("ä" * 40 + "_02", 63)   # a two-byte letter is never split
+    assert cut.endswith("_02") and len(cut.encode("utf-8")) <= 63 and "~" in cut

@@ -247,3 +247,17 @@ def test_missing_bones_are_named():
                          d.frame_map, d.rest_offsets[keep], "handless")
     with pytest.raises(ValueError, match="rwrist.*handless"):
         R.compute(partial)
+
+
+def test_comma_list_of_parts_and_bones_is_their_union():
+    """``"upper,lower"`` selects the bones of both parts (each name is valid alone); a list mixing
+    a part and a bone adds the bone; an unknown name among them is named."""
+    from motion_index.indexers.body_parts import PARTS, resolve_joints
+    from motion_index.io_amc.errors import ParameterError
+    both = {NAMES[i] for i in resolve_joints(NAMES, "upper, lower")}
+    assert both == {NAMES[i] for i in resolve_joints(NAMES, "upper")} | {NAMES[i] for i in resolve_joints(NAMES, "lower")}
+    assert both == {n for n in NAMES if n in PARTS["upper"] or n in PARTS["lower"]}
+    assert {NAMES[i] for i in resolve_joints(NAMES, "legs,head")} == {n for n in NAMES if n in PARTS["legs"]} | {"head"}
+    assert resolve_joints(NAMES, "legs,all") == list(range(len(NAMES)))
+    with pytest.raises(ParameterError, match="nosuchbone"):
+        resolve_joints(NAMES, "legs,nosuchbone")

@@ -62,6 +62,7 @@ CREATE TABLE IF NOT EXISTS features (
     PRIMARY KEY (clip, key));
 CREATE TABLE IF NOT EXISTS failures (
     path TEXT PRIMARY KEY, stat TEXT NOT NULL, line INTEGER, reason TEXT NOT NULL, file TEXT);
+CREATE TABLE IF NOT EXISTS notes (clip TEXT PRIMARY KEY, content TEXT NOT NULL, notes TEXT NOT NULL);
 """
 
 
@@ -372,8 +373,32 @@ class FeatureStore:
                 files += [r[0] for r in self.conn.execute("SELECT file FROM features WHERE clip=?", (clip,))]
                 self.conn.execute("DELETE FROM features WHERE clip=?", (clip,))
                 self.conn.execute("DELETE FROM clips WHERE clip=?", (clip,))
+                self.conn.execute("DELETE FROM notes WHERE clip=?", (clip,))
         for f in files:
             self._unlink(f)
+
+    # -- reader warnings (a BVH read past a problem), so a build that reuses the clip lists them too
+    def notes(self):
+        """{clip: (content hash, [warning lines])} of the clips whose reading warned."""
+        with self._guard("reading the catalogue"):
+            rows = self.conn.execute("SELECT clip, content, notes FROM notes").fetchall()
+        out = {}
+        for clip, content, text in rows:
+            try:
+                lines = json.loads(text)
+            except ValueError:
+                continue                       # a damaged row is only a lost warning
+            if isinstance(lines, list):
+                out[clip] = (content, [str(n) for n in lines])
+        return out
+
+    def set_notes(self, clip, content, notes):
+        """Keep the warnings of reading ``clip`` at ``content`` (none: forget them)."""
+        with self._guard("writing the catalogue"), self.conn:
+            if notes:
+                self.conn.execute("INSERT OR REPLACE INTO notes VALUES (?,?,?)", (clip, content, json.dumps(list(notes))))
+            else:
+                self.conn.execute("DELETE FROM notes WHERE clip=?", (clip,))
 
     # -- failures (unreadable clips, remembered by file stats so they are not re-read) -------
     def failures(self):

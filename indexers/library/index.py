@@ -589,6 +589,10 @@ class LibraryIndex:
                              p not in {r.path for r in rows.values()}])
 
         key_json = {key: text for (key, text), _ in keys}
+        stored_notes = store.notes()   # warnings of reading the clips this build reuses
+        for clip, (content, notes) in sorted(stored_notes.items()):
+            if clip in rows and clip not in todo and clip not in unreadable and content == rows[clip].content:
+                report.warnings += [n for n in notes if n not in report.warnings]
         tasks = [(clip, rows[clip].path, rows[clip].asf, jobs, self.fps) for clip, jobs in todo.items()]
         report.todo = len(tasks)
         done = 0
@@ -601,6 +605,8 @@ class LibraryIndex:
             if result[0] == "ok":
                 _, clip, frames, src_fps, frame_map, out, notes = result
                 report.warnings += [n for n in notes if n not in report.warnings]
+                if notes or clip in stored_notes:
+                    store.set_notes(clip, rows[clip].content, notes)
                 if rows[clip].frames != frames or rows[clip].fps != src_fps:
                     store.set_frames(clip, frames, src_fps)
                     rows[clip].frames, rows[clip].fps = frames, src_fps

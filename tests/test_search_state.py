@@ -52,7 +52,7 @@ def test_a_later_session_reads_the_values_and_ranks_the_same(lib):
 def test_other_parameters_and_a_changed_clip_get_their_own_values(lib):
     root, cache = lib
     ranking(LibraryIndex(str(root), cache=str(cache)), technique("dtw_3d"))
-    ranking(LibraryIndex(str(root), cache=str(cache)), technique("dtw_3d", hub=0.5))
+    ranking(LibraryIndex(str(root), cache=str(cache)), technique("dtw_3d", hub=0.75))
     assert len(files(cache)) == 2
     amc = root / "02" / "02_02.amc"                  # a hub and reference clip here: new content
     amc.write_bytes(b"# edited\n" + amc.read_bytes())

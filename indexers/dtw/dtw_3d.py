@@ -44,13 +44,14 @@ origin (``floor="none"``, the earlier default), mean AP 0.776 against 0.785 (cli
 platform looks like standing on one); chosen on the folds 17 of 18 times (not when subject 03,
 the one who walks over uneven ground, is held out; docs/generalisation.md). ``floor="clip"`` (or True) measures from the clip's floor instead.
 
-Hub correction (``hub=0.25``, two_way.py): each clip's two-way score is lowered in rank by how
+Hub correction (``hub=0.5``, two_way.py): each clip's two-way score is lowered in rank by how
 well library pieces match it in general (its hubness), so a long clip holding many actions, or a
 subject's clip that the same subject's other clips all match, no longer outranks other
-subjects' clips of the query's action. Held out (subject folds, heights from the lab's origin;
-the weight chosen among 0, 0.25, 0.5 and 0.75 on the training subjects): mean AP 0.785 and
-cross-subject AP 0.766, against 0.763 and 0.696 without it; with ``floor="local"``, 0.776 and
-0.792 against 0.747 and 0.703 (docs/generalisation.md). ``hub=0`` turns it off.
+subjects' clips of the query's action. The weight is the one the folds choose (among 0, 0.25,
+0.5, 0.75 and 1 on the training subjects, 0.5 on 16 of 18 folds and on all 18 subjects). Held
+out (leave one subject out, the eighth stop's tables): mean AP 0.771 and cross-subject AP 0.847
+with 0.5, against 0.782 and 0.812 with 0.25 (the earlier default) and 0.757 and 0.716 with
+``hub=0`` (docs/generalisation.md). ``hub=0`` turns it off.
 
 Match decisions (``match_scale=0.5``): a clip matches when its forward cost is at most the
 threshold times (spread / 0.15 m) ** 0.5, the spread being how much the searched query's pose
@@ -88,7 +89,7 @@ class DTW3D(DTWTechnique):
                "subjects among the fast techniques)")
     defaults = {"mode": "subsequence", "band": None, "rho": 0, "window_step": 1, "mirror": False,
                 "proportions": "limbs", "floor": "local", "weighting": "motion", "max_query_seconds": 8.0,
-                "two_way": 0.5, "match_scale": 0.5, "hub": 0.25}
+                "two_way": 0.5, "match_scale": 0.5, "hub": 0.5}
     default_joints = CLOUD_JOINTS
     kinds = {**DTWTechnique.kinds, "floor": checks.BOOL_OR_TEXT}
     # rho: frames either side in a cloud (15: half a second at 30 frames/s)

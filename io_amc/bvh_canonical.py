@@ -469,6 +469,7 @@ class CanonicalMotion:
     joint_names: list = field(default_factory=lambda: list(cn.JOINTS))
     absent: tuple = ()
     warnings: tuple = ()   # what the reader doubts (a size no unit makes a person's, a Z-up skeleton)
+    up: str = "+Y"         # the file's up axis (:func:`up_turn`); positions are upright whatever it is
 
     @property
     def parents(self):
@@ -603,4 +604,5 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
         warnings.warn(SkeletonWarning(text), stacklevel=2)
     return CanonicalMotion(name, bvh.path, bvh.fps, scale * (pos @ G.T), world, local, frame_map,
                            rest_offsets, frames, unit, scale, bool(drop and frames > 1), mapping, bvh.complete,
-                           absent=tuple(n for _, chain in absent for n in chain), warnings=tuple(notes))
+                           absent=tuple(n for _, chain in absent for n in chain), warnings=tuple(notes),
+                           up=axis or "+Y")

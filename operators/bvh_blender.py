@@ -41,8 +41,14 @@ def armature_signature(obj):
     return obj.get(BVH_SIGNATURE, "") if obj is not None else ""
 
 
+# Blender's importer's (axis_forward, axis_up) for each up axis the reader finds (bvh_canonical.up_turn):
+# the same turn the index makes, so a Z-up file stands in the scene as it is searched
+BLENDER_AXES = {"+Y": ("-Z", "Y"), "+Z": ("Y", "Z"), "-Z": ("-Y", "-Z"), "+X": ("-Z", "X"), "-X": ("-Z", "-X")}
+
+
 def import_bvh(context, path, rotate_mode="NATIVE"):
-    """(armature object, action, CanonicalMotion) of a BVH file, imported by Blender's importer."""
+    """(armature object, action, CanonicalMotion) of a BVH file, imported by Blender's importer
+    (with the file's up axis, when the reader finds it is not Y)."""
     bvh = read_bvh(path)
     canon = canonical_motion(bvh)  # validates the file and finds its unit before the scene changes
     scene = context.scene
@@ -50,7 +56,9 @@ def import_bvh(context, path, rotate_mode="NATIVE"):
     scaled = abs(scene_fps - canon.fps) > 1e-6
     objects, actions = set(bpy.data.objects), set(bpy.data.actions)
     try:
+        forward, up = BLENDER_AXES[canon.up]
         bpy.ops.import_anim.bvh(filepath=str(path), global_scale=float(canon.scale), rotate_mode=rotate_mode,
+                                axis_forward=forward, axis_up=up,
                                 use_fps_scale=scaled, update_scene_fps=False, update_scene_duration=False,
                                 frame_start=1)
     except (RuntimeError, ValueError, IndexError) as e:  # leave nothing half-made behind

@@ -192,3 +192,37 @@ def test_a_bad_bvh_leaves_the_scene_as_it_was(cmu, registered, tmp_path):
         bvh_blender.import_bvh(bpy.context, bad)
     assert e.value.path.endswith("cut.bvh") and e.value.line
     assert (set(bpy.data.objects), set(bpy.data.actions), set(bpy.data.armatures)) == before
+
+
+def test_a_z_up_file_stands_in_the_scene_as_the_index_reads_it(cmu, registered, tmp_path):
+    """07_01.bvh under a root that lays it along +Z (a Z-up exporter's file): Blender's importer
+    is given the file's up axis, so every bone stands where it stands in the original file's
+    import (to 0.1 mm), and reading the armature back gives the index's positions."""
+    from motion_index.io_amc.bvh import read_bvh
+    from motion_index.io_amc.bvh_canonical import canonical_motion
+    from motion_index.operators import bvh_blender
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    text = (cmu / "bvh" / "07_01.bvh").read_text(encoding="latin-1")
+    head, motion = text.split("MOTION", 1)
+    body = "\n".join("  " + s for s in head.split("HIERARCHY", 1)[1].strip("\n").split("\n"))
+    lines = motion.strip("\n").split("\n")
+    rows = [("0 0 0 0 0 90 " + s) if i >= 2 and s.strip() else s for i, s in enumerate(lines)]
+    zup = tmp_path / "zup.bvh"
+    zup.write_text("HIERARCHY\nROOT World\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition "
+                   "Zrotation Yrotation Xrotation\n" + body.replace("ROOT", "JOINT", 1) + "\n}\nMOTION\n"
+                   + "\n".join(rows) + "\n", encoding="latin-1")
+    assert canonical_motion(read_bvh(zup)).up == "+Z"
+    original, _, _ = bvh_blender.import_bvh(bpy.context, cmu / "bvh" / "07_01.bvh")
+    turned, action, canon = bvh_blender.import_bvh(bpy.context, zup)
+    names = [b.name for b in original.pose.bones]
+    for frame in (1, 60, 200):
+        bpy.context.scene.frame_set(frame)
+        deps = bpy.context.evaluated_depsgraph_get()
+        a, b = original.evaluated_get(deps), turned.evaluated_get(deps)
+        pa = np.array([tuple(a.matrix_world @ a.pose.bones[n].head) for n in names])
+        pb = np.array([tuple(b.matrix_world @ b.pose.bones[n].head) for n in names])
+        assert np.abs(pa - pb).max() < 1e-4, frame
+    back = bvh_blender.canonical_from_armature(turned, action, 1, 30)
+    plain = bvh_blender.canonical_from_armature(original, original.animation_data.action, 1, 30)
+    assert not back.warnings and np.abs(back.positions - plain.positions).max() < 1e-3
+    assert np.abs(back.positions[0] - canonical_motion(read_bvh(zup), drop_tpose=False).positions[0]).max() < 1e-3

@@ -518,15 +518,15 @@ def body_axis(pos):
     return pos[:, _INDEX["head"]] - 0.5 * (pos[:, _INDEX["lfoot"]] + pos[:, _INDEX["rfoot"]])
 
 
-def up_turn(spine):
+def up_turn(body):
     """(name, turn) of the file's up axis when it is not +Y: a figure (its :func:`body_axis`)
     upright in fewer than half of its frames and within 30 degrees of one X or Z direction in 80%
     of them (a Z-up file); (None, None) otherwise (a figure tilted, upside down or rolling, or a
     four-legged one, is left as it is)."""
-    if not len(spine) or not np.all(np.isfinite(spine)) or upright_share(spine) >= 0.5:
+    if not len(body) or not np.all(np.isfinite(body)) or upright_share(body) >= 0.5:
         return None, None
     for name, turn in UP_TURNS.items():
-        if upright_share(spine @ turn.T, Y, UP_COS) >= UP_SHARE:
+        if upright_share(body @ turn.T, Y, UP_COS) >= UP_SHARE:
             return name, turn
     return None, None
 
@@ -564,8 +564,8 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
     spine = pos[:, _INDEX["head"]] - pos[:, _INDEX["root"]]   # file axes, Y up
     if axis is not None:
         notes.append(f"{bvh.path}: the figure stands along the file's {axis} axis, not +Y, in "
-                     f"{upright_share(body_axis(pos), Y, UP_COS):.0%} of its frames: read as {axis[1]}-up "
-                     "(Blender's own importer reads BVH Y-up)")
+                     f"{upright_share(body_axis(pos), Y, UP_COS):.0%} of its frames: read as {axis[1]}-up and "
+                     "turned upright (BVH is Y-up by default, as in Blender's importer)")
     elif len(spine) and np.all(np.isfinite(spine)) and upright_share(spine) < 0.5:
         notes.append(f"{bvh.path}: the figure's spine is more than 60 degrees from upright in most frames; BVH is "
                      "read Y-up (as Blender's importer does): a figure lying down compares badly with "

@@ -28,21 +28,24 @@ def resolve_joints(joint_names, joints):
     """
     if joints is None:
         return list(range(len(joint_names)))
-    items = [n.strip() for n in joints.split(",") if n.strip()] if isinstance(joints, str) else list(joints)
-    if any(str(n).lower() == "all" for n in items):
+    items = joints.split(",") if isinstance(joints, str) else list(joints)
+    items = [str(n).strip() for n in items if str(n).strip()]
+    if not items:
+        raise ParameterError(f"no body part or bone given; parts: {', '.join(PARTS)}")
+    index = {n: i for i, n in enumerate(joint_names)}
+    known = {b for v in PARTS.values() for b in (v or [])}
+    unknown = [n for n in items if n.lower() not in PARTS and n not in index and n not in known]
+    if unknown:
+        raise ParameterError(f"unknown body part or bone(s): {', '.join(unknown)}; parts: {', '.join(PARTS)}")
+    if any(n.lower() == "all" for n in items):
         return list(range(len(joint_names)))
     names = []
     for n in items:
-        part = PARTS.get(str(n).lower())
+        part = PARTS.get(n.lower())
         for bone in (part if part is not None else [n]):
             if bone not in names:
                 names.append(bone)
-    index = {n: i for i, n in enumerate(joint_names)}
-    known = {b for v in PARTS.values() for b in (v or [])}
-    unknown = [n for n in names if n not in index and n not in known]
-    if unknown:
-        raise ParameterError(f"unknown body part or bone(s): {', '.join(map(str, unknown))}; parts: {', '.join(PARTS)}")
     chosen = [index[n] for n in names if n in index]
     if not chosen:
-        raise ParameterError(f"none of the bones {', '.join(map(str, names))} is in this skeleton")
+        raise ParameterError(f"none of the bones {', '.join(names)} is in this skeleton")
     return chosen

@@ -543,15 +543,21 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
         world_b, heads = turn[None, None] @ world_b, heads @ turn.T
         ends = end_points(bvh, world_b, heads)
         pos, start, carrier, absent = canonical_points(bvh, mapping, heads, ends)
+    world_r = world_b   # posed rotations from the rest the alignment A is measured on
     rest_heads, rest_ends = _rest_bvh(bvh)
     rpos, rstart, _, _ = canonical_points(bvh, mapping, rest_heads, rest_ends)
+    if turn is not None and up_turn(body_axis(rpos))[0] == axis:
+        # a file written Z-up lies in its rest pose too: align the turned rest (as its Y-up twin's)
+        rest_heads, rest_ends = rest_heads @ turn.T, rest_ends @ turn.T
+        rpos, rstart, _, _ = canonical_points(bvh, mapping, rest_heads, rest_ends)
+        world_r = world_b @ turn.T[None, None]
     if absent:
         rs = {k: v[0] for k, v in rstart.items()}
         ratio = size_ratio(rpos[0], rs, absent)
         fill_absent(rpos, rstart, absent, root_alignment(rpos[0])[None], ratio)
     A = rest_alignment(rpos[0], {k: v[0] for k, v in rstart.items()})
     if absent:
-        fill_absent(pos, start, absent, world_b[:, mapping.joints["root"]] @ A[0], ratio)
+        fill_absent(pos, start, absent, world_r[:, mapping.joints["root"]] @ A[0], ratio)
     notes = []
     if unit is None:
         unit, scale, size = detect_unit(pos, getattr(bvh, "path", None))
@@ -564,7 +570,7 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
     spine = pos[:, _INDEX["head"]] - pos[:, _INDEX["root"]]   # file axes, Y up
     if axis is not None:
         notes.append(f"{bvh.path}: the figure stands along the file's {axis} axis, not +Y, in "
-                     f"{upright_share(body_axis(pos), Y, UP_COS):.0%} of its frames: read as {axis[1]}-up and "
+                     f"{upright_share(body_axis(pos), Y, UP_COS):.0%} of its frames: read with {axis} up and "
                      "turned upright (BVH is Y-up by default, as in Blender's importer)")
     elif len(spine) and np.all(np.isfinite(spine)) and upright_share(spine) < 0.5:
         notes.append(f"{bvh.path}: the figure's spine is more than 60 degrees from upright in most frames; BVH is "
@@ -575,7 +581,7 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
     frame_map = np.arange(1, frames + 1)[keep]
     pos = pos[keep]
     owners = np.array([carrier[n] for n in cn.JOINTS])
-    W = world_b[keep][:, owners] @ A[None]  # (F, 31, 3, 3) file axes
+    W = world_r[keep][:, owners] @ A[None]  # (F, 31, 3, 3) file axes
     start = {n: v[keep] for n, v in start.items()}
     W = hinge_twist(W, pos, cmu_axes())
     W = cmu_dof_semantics(W, pos, start)

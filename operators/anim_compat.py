@@ -20,6 +20,8 @@ def id_name(name, limit=None):
     if limit is None:
         import bpy
         limit = 255 if bpy.app.version >= (5, 0, 0) else 63
+    limit = max(int(limit), 3)
+    name = name.encode("utf-8", "replace").decode("utf-8")   # a lone surrogate (from a file name) as "?"
     raw = name.encode("utf-8")
     if len(raw) <= limit:
         return name

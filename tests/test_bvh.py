@@ -481,6 +481,13 @@ def test_a_skeleton_no_unit_makes_person_sized_or_lying_down_is_read_with_a_warn
     assert sum("far from a person's" in w for w in third.warnings) == 1
     assert not any("from upright" in w for w in LibraryIndex(tmp_path, cache=cache).update(
         [technique("features")], workers=1).warnings)
+    import sqlite3                         # damaged rows (deep nesting, not a list) lose only their warning
+    with sqlite3.connect(cache / "catalogue.sqlite") as db:
+        db.execute("UPDATE notes SET notes=?", ("[" * 100000 + "]" * 100000,))
+    assert not LibraryIndex(tmp_path, cache=cache).update([technique("features")], workers=1).warnings
+    with sqlite3.connect(cache / "catalogue.sqlite") as db:
+        db.execute("UPDATE notes SET notes=?", ('{"a": 1}',))
+    assert not LibraryIndex(tmp_path, cache=cache).update([technique("features")], workers=1).warnings
 
 
 @pytest.mark.parametrize("turn, axis", [("0 0 0 0 0 90", "+Z"), ("0 0 0 0 0 -90", "-Z"), ("0 0 0 -90 0 0", "+X")])
@@ -508,3 +515,38 @@ def test_a_z_up_file_is_turned_upright_with_a_warning(cmu, tmp_path, turn, axis)
     assert len(got.warnings) == 1 and f"along the file's {axis} axis" in got.warnings[0], got.warnings
     assert np.abs(got.positions - original.positions).max() < 1e-9
     assert np.abs(np.abs(np.sum(got.world * original.world, axis=-1)) - 1).max() < 1e-9
+
+
+@pytest.mark.parametrize("name", ["07_01.bvh", "16_15_imusim-mb75.bvh"])
+def test_a_file_written_z_up_reads_as_its_y_up_original(cmu, tmp_path, name):
+    """The same motion written natively Z-up (every OFFSET turned by +90 degrees about X, the
+    channels relabelled Y <-> Z with Z negated, which conjugates every rotation by that turn) gives
+    the original's positions, world and local rotations (its rest pose lies too, and is aligned as
+    the original's is)."""
+    import re
+    src = cmu / "bvh" / name
+    text = src.read_text(encoding="latin-1")
+    head, motion = text.split("MOTION", 1)
+    head = re.sub(r"OFFSET\s+(\S+)\s+(\S+)\s+(\S+)",
+                  lambda m: f"OFFSET {m.group(1)} {-float(m.group(3)):.6f} {m.group(2)}", head)
+    negate, column = [], [0]   # the motion columns of Z channels (negated), counted over the hierarchy
+
+    def relabel(m):
+        out = []
+        for ch in m.group(2).split():
+            if ch[0] == "Z":
+                negate.append(column[0])
+            out.append({"X": "X", "Y": "Z", "Z": "Y"}[ch[0]] + ch[1:])
+            column[0] += 1
+        return f"CHANNELS {m.group(1)} " + " ".join(out)
+    head = re.sub(r"CHANNELS\s+(\d+)\s+([^\n]+)", relabel, head)
+    lines = motion.strip("\n").split("\n")
+    rows = [" ".join(f"{-float(v) if i in negate else float(v):.6f}" for i, v in enumerate(s.split()))
+            for s in lines[2:] if s.strip()]
+    path = tmp_path / "native_zup.bvh"
+    path.write_text(head + "MOTION\n" + lines[0] + "\n" + lines[1] + "\n" + "\n".join(rows) + "\n", encoding="latin-1")
+    original, got = canonical_motion(read_bvh(src)), canonical_motion(read_bvh(path))
+    assert got.up == "+Z" and original.up == "+Y"
+    assert np.abs(got.positions - original.positions).max() < 1e-6
+    for a, b in ((got.world, original.world), (got.local, original.local)):
+        assert np.abs(np.abs(np.sum(a * b, axis=-1)) - 1).max() < 1e-9

@@ -234,6 +234,23 @@ def test_evaluate_folds_of_a_tiny_library_with_every_technique(cmu, tmp_path):
     assert "held out: 2 subjects in 2 folds" in r.stdout
 
 
+def test_evaluate_folds_of_a_bvh_library(cmu, tmp_path):
+    """A library of BVH files is evaluated on folds as it is indexed: its clips are read as BVH
+    (before, the held-out tables read a BVH file as an ASF: "text before the first section")."""
+    lib = tmp_path / "lib"
+    lib.mkdir()
+    for c in ("07_01", "07_02", "02_01"):
+        (lib / f"{c}.bvh").symlink_to(cmu / "bvh" / f"{c}.bvh")
+    labels = _tsv(tmp_path / "labels.tsv", ("clip", "subject", "frames", "fps", "cmu_description", "classes"),
+                  [("07_01", "07", 316, 120, "walk", "walk"), ("07_02", "07", 316, 120, "walk", "walk"),
+                   ("02_01", "02", 298, 120, "walk", "walk")])
+    queries = _tsv(tmp_path / "queries.tsv", QUERY_HEADER, [("w", "07_01", 10, 100, "walk")])
+    r = run("evaluate", "--library", lib, "--technique", "features", "--labels", labels, "--queries", queries,
+            "--out", tmp_path / "out", "--cache", tmp_path / "cache", "--folds", "0", "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    assert "held out: 2 subjects in 2 folds" in r.stdout
+
+
 def test_a_bug_is_reported_as_an_internal_error_not_as_the_users_mistake(tmp_path, monkeypatch, capsys):
     """A plain ValueError from inside (numpy's, say) is not the user's error: the CLI prints the
     traceback and says it is an internal error, with its own exit code; a user error stays one

@@ -326,3 +326,5 @@ def test_long_clip_names_stay_apart_within_blenders_name_length(amc_path, empty,
     assert ac.id_name("x" * 10, 63) == "x" * 10
     cut = ac.id_name("ä" * 40 + "_02", 63)   # a two-byte letter is never split
     assert cut.endswith("_02") and len(cut.encode("utf-8")) <= 63 and "~" in cut
+    assert ac.id_name("\udcff07_01", 63) == "?07_01"     # a lone surrogate of a file name
+    assert ac.id_name("abcdef", 0) == "a~f"               # a limit below 3 bytes counts as 3

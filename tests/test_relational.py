@@ -261,3 +261,10 @@ def test_comma_list_of_parts_and_bones_is_their_union():
     assert resolve_joints(NAMES, "legs,all") == list(range(len(NAMES)))
     with pytest.raises(ParameterError, match="nosuchbone"):
         resolve_joints(NAMES, "legs,nosuchbone")
+    with pytest.raises(ParameterError, match="bogus"):        # "all" does not hide an unknown name
+        resolve_joints(NAMES, "all,bogus")
+    for empty in ("", " , ,", []):
+        with pytest.raises(ParameterError, match="no body part or bone given"):
+            resolve_joints(NAMES, empty)
+    with pytest.raises(ParameterError, match="unknown"):
+        resolve_joints(NAMES, [["legs"]])

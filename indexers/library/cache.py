@@ -386,7 +386,7 @@ class FeatureStore:
         for clip, content, text in rows:
             try:
                 lines = json.loads(text)
-            except ValueError:
+            except (ValueError, TypeError, RecursionError):
                 continue                       # a damaged row is only a lost warning
             if isinstance(lines, list):
                 out[clip] = (content, [str(n) for n in lines])

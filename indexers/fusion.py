@@ -33,6 +33,8 @@ The library index stores no features of its own for fusion: it builds and caches
 (:meth:`stored_techniques`) and joins their entries (``LibraryIndex.entries``).
 """
 
+import re
+
 import numpy as np
 
 from ..io_amc.errors import MotionIndexError, ParameterError
@@ -45,13 +47,33 @@ from .registry import TECHNIQUES, load_all, register
 DEFAULT_MEMBERS = "features,dtw_quat,dtw_3d"
 
 
+def _items(text):
+    """A list parameter's items: comma or "+" separated (a bench label keeps commas for its own)."""
+    return [n.strip() for n in re.split(r"[,+]", str(text))]
+
+
 def member_names(text):
-    names = [n.strip() for n in str(text).split(",") if n.strip()]
+    names = [n for n in _items(text) if n]
     if not names:
         raise ParameterError("fusion: members must name at least one technique")
     if len(set(names)) != len(names):
         raise ParameterError(f"fusion: members repeat a technique: {text}")
     return names
+
+
+def member_weights(text, names):
+    """The members' weights from ``text`` ("1,1,2" or "1+1+2", in member order; "" or None: all 1)."""
+    if text is None or not str(text).strip():
+        return [1.0] * len(names)
+    try:
+        weights = [float(w) for w in _items(text)]
+    except ValueError:
+        raise ParameterError(f"fusion: weights must be numbers, one per member ({', '.join(names)}), "
+                             f"not {text!r}") from None
+    if len(weights) != len(names) or not all(0.0 <= w <= 1e6 for w in weights) or not any(weights):
+        raise ParameterError(f"fusion: weights must be {len(names)} numbers from 0 to 1e6, one per member "
+                             f"({', '.join(names)}), not all 0, not {text!r}")
+    return weights
 
 
 def decision_member(names, decisions):
@@ -83,7 +105,7 @@ class Fusion(Technique):
     # k: 60 is the usual reciprocal-rank constant; on the shared labels any k from 5 to 60 is within
     # 0.01 mean AP of k = 10 on the example queries (bench/fusion_map.py --sweep); feedback = 0
     # is plain reciprocal rank fusion
-    defaults = {"members": DEFAULT_MEMBERS, "k": 10.0, "feedback": 1, "feedback_weight": 1.0,
+    defaults = {"members": DEFAULT_MEMBERS, "weights": "", "k": 10.0, "feedback": 1, "feedback_weight": 1.0,
                 "feedback_seconds": 4.0, "decisions": "best"}
     limits = {"k": (0, 1e6), "feedback": (0, 10), "feedback_weight": (0, 100), "feedback_seconds": (0.1, 600)}
     threshold = None  # decisions are a member's or the members' majority, not a threshold on the fused score
@@ -107,6 +129,7 @@ class Fusion(Technique):
         if not float(self.params["feedback_weight"]) >= 0 or not float(self.params["feedback_seconds"]) > 0:
             raise ParameterError("fusion: feedback_weight must be >= 0 and feedback_seconds > 0")
         self.members = [TECHNIQUES[n]() for n in names]
+        self.weights = member_weights(self.params["weights"], names)
         d = decision_member(names, self.params["decisions"])
         self.decider = None if d is None else names.index(d)
 
@@ -219,7 +242,7 @@ class Fusion(Technique):
 
         def fused(clip, unlisted):
             got = known.get(clip, {})
-            ranks = [(weights[s[0]], got[s][0] if s in got else unlisted[s]) for s in slots]
+            ranks = [(weights[s[0]] * self.weights[s[1]], got[s][0] if s in got else unlisted[s]) for s in slots]
             return sum(w / (k + r) for w, r in ranks if r is not None)
 
         low = {c: fused(c, worst) for c in known}

@@ -50,15 +50,16 @@ class TableC(TableScores):
     localises = True
 
 
-def brute_force(tables, directions, k):
-    """sum_m 1 / (k + 1 + #clips strictly better in member m), written out pair by pair."""
+def brute_force(tables, directions, k, weights=None):
+    """sum_m w_m / (k + 1 + #clips strictly better in member m), written out pair by pair."""
     clips = sorted(tables[0])
+    weights = weights or [1.0] * len(tables)
     fused = {}
     for c in clips:
         total = 0.0
-        for table, higher in zip(tables, directions):
+        for table, higher, w in zip(tables, directions, weights):
             better = sum(1 for o in clips if (table[o] > table[c] if higher else table[o] < table[c]))
-            total += 1.0 / (k + 1 + better)
+            total += w / (k + 1 + better)
         fused[c] = total
     return fused
 
@@ -68,13 +69,13 @@ def test_competition_ranks_by_hand():
     assert competition_ranks([9, 7, 7, 7, 1], higher_is_better=True).tolist() == [1, 2, 2, 2, 5]
 
 
-def brute_force_feedback(tables, seed_tables, directions, k, seeds, weight, own=""):
+def brute_force_feedback(tables, seed_tables, directions, k, seeds, weight, own="", weights=None):
     """The query's fusion plus ``weight`` x the fusion of each of its top ``seeds`` clips' own
-    tables (ties by clip id; the query's own clip is no seed)."""
-    first = brute_force(tables, directions, k)
+    tables (ties by clip id; the query's own clip is no seed); members weighted by ``weights``."""
+    first = brute_force(tables, directions, k, weights)
     fused = dict(first)
     for s in [c for c in sorted(first, key=lambda c: (-first[c], c)) if c != own][:seeds]:
-        extra = brute_force([t[s] for t in seed_tables], directions, k)
+        extra = brute_force([t[s] for t in seed_tables], directions, k, weights)
         fused = {c: fused[c] + weight * extra[c] for c in fused}
     return fused
 
@@ -96,8 +97,12 @@ def test_top_k_equals_brute_force_fusion(seed):
         table.seed_tables = {s: {c: float(rng.integers(levels)) / levels for c in clips} for s in clips}
     k = float(rng.choice([0.0, 1.0, 10.0, 60.0]))
     seeds, weight = int(rng.integers(0, 3)), float(rng.choice([0.5, 1.0, 2.0]))
+    weights = [1.0, 1.0, 1.0] if seed % 3 == 0 else [float(w) for w in rng.choice([0.0, 0.5, 1.0, 3.0], 3)]
+    if not any(weights):
+        weights[0] = 1.0
     fusion = technique("fusion", members="test_table_a,test_table_b,test_table_c", k=k,
-                       feedback=seeds, feedback_weight=weight)
+                       feedback=seeds, feedback_weight=weight,
+                       weights="" if seed % 3 == 0 else ",".join(f"{w:g}" for w in weights))
     fusion.first_depth = int(rng.integers(1, 6))
     entries = [Entry(c, f"/{c}.amc", {m: {"x": np.zeros(1)} for m in ("test_table_a", "test_table_b", "test_table_c")},
                      np.arange(1, 3), 2) for c in clips]
@@ -105,7 +110,7 @@ def test_top_k_equals_brute_force_fusion(seed):
     tables = [TableA.table, TableB.table, TableC.table]
     own = str(rng.choice(clips)) if seed % 2 else ""
     expected = brute_force_feedback(tables, [TableA.seed_tables, TableB.seed_tables, TableC.seed_tables],
-                                    [False, True, False], k, seeds, weight, own)
+                                    [False, True, False], k, seeds, weight, own, weights)
     for top in [1, 2, 5, None]:
         got = fusion.search(Query(None, clip=own), prepared, top=top)
         want = sorted(expected, key=lambda c: -expected[c])[:top]  # ties by clip id
@@ -117,7 +122,8 @@ def test_top_k_equals_brute_force_fusion(seed):
             assert (m.start, m.end) == (1, 2)  # only test_table_c localises
     # decisions from one member: that member's own, on the same fused ranking
     one = technique("fusion", members="test_table_a,test_table_b,test_table_c", k=k,
-                    feedback=seeds, feedback_weight=weight, decisions="test_table_b")
+                    feedback=seeds, feedback_weight=weight, decisions="test_table_b",
+                    weights=",".join(f"{w:g}" for w in weights))
     one.first_depth = fusion.first_depth
     by_b = one.prepare(entries, motion=lambda entry, start, end, fps: None)
     for top in [1, 5, None]:
@@ -133,6 +139,13 @@ def test_the_decisions_are_the_most_reliable_members():
     assert technique("fusion", decisions="features").decider == 0
     with pytest.raises(ValueError, match="decisions must be best, majority or a member"):
         technique("fusion", decisions="ppca")
+
+
+@pytest.mark.parametrize("weights", ["1,2", "1,x,1", "0,0,0", "-1,1,1", "1,1,1e9", "nan,1,1"])
+def test_weights_must_be_one_number_per_member(weights):
+    from motion_index.io_amc.errors import ParameterError
+    with pytest.raises(ParameterError, match="fusion: weights"):
+        technique("fusion", members="test_table_a,test_table_b,test_table_c", weights=weights)
 
 
 def test_unknown_and_repeated_members():

@@ -545,7 +545,10 @@ def test_a_file_written_z_up_reads_as_its_y_up_original(cmu, tmp_path, name):
             for s in lines[2:] if s.strip()]
     path = tmp_path / "native_zup.bvh"
     path.write_text(head + "MOTION\n" + lines[0] + "\n" + lines[1] + "\n" + "\n".join(rows) + "\n", encoding="latin-1")
-    original, got = canonical_motion(read_bvh(src)), canonical_motion(read_bvh(path))
+    from motion_index.io_amc.errors import SkeletonWarning
+    original = canonical_motion(read_bvh(src))
+    with pytest.warns(SkeletonWarning, match=r"along the file's \+Z axis"):
+        got = canonical_motion(read_bvh(path))
     assert got.up == "+Z" and original.up == "+Y"
     assert np.abs(got.positions - original.positions).max() < 1e-6
     for a, b in ((got.world, original.world), (got.local, original.local)):

@@ -211,9 +211,11 @@ def test_a_z_up_file_stands_in_the_scene_as_the_index_reads_it(cmu, registered, 
     zup.write_text("HIERARCHY\nROOT World\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition "
                    "Zrotation Yrotation Xrotation\n" + body.replace("ROOT", "JOINT", 1) + "\n}\nMOTION\n"
                    + "\n".join(rows) + "\n", encoding="latin-1")
-    assert canonical_motion(read_bvh(zup)).up == "+Z"
+    from motion_index.io_amc.errors import SkeletonWarning
     original, _, _ = bvh_blender.import_bvh(bpy.context, cmu / "bvh" / "07_01.bvh")
-    turned, action, canon = bvh_blender.import_bvh(bpy.context, zup)
+    with pytest.warns(SkeletonWarning, match=r"along the file's \+Z axis"):
+        assert canonical_motion(read_bvh(zup)).up == "+Z"
+        turned, action, canon = bvh_blender.import_bvh(bpy.context, zup)
     names = [b.name for b in original.pose.bones]
     for frame in (1, 60, 200):
         bpy.context.scene.frame_set(frame)
@@ -225,4 +227,6 @@ def test_a_z_up_file_stands_in_the_scene_as_the_index_reads_it(cmu, registered, 
     back = bvh_blender.canonical_from_armature(turned, action, 1, 30)
     plain = bvh_blender.canonical_from_armature(original, original.animation_data.action, 1, 30)
     assert not back.warnings and np.abs(back.positions - plain.positions).max() < 1e-3
-    assert np.abs(back.positions[0] - canonical_motion(read_bvh(zup), drop_tpose=False).positions[0]).max() < 1e-3
+    with pytest.warns(SkeletonWarning):
+        whole = canonical_motion(read_bvh(zup), drop_tpose=False)   # frame 1 kept, as on the armature
+    assert np.abs(back.positions[0] - whole.positions[0]).max() < 1e-3

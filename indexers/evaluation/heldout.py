@@ -13,11 +13,7 @@ import numpy as np
 
 from ..base import Query
 from ..registry import technique
-from ...io_amc.clip import load_clip
-from ..motion_data import canonical_data, motion_data
-from ..library.index import is_bvh
-from ...io_amc.bvh import read_bvh
-from ...io_amc.bvh_canonical import CanonicalMotion, canonical_motion
+from ..library.index import clip_frames, clip_motion_data, read_library_clip
 from .folds import (Labelled, Rule, Single, apply_choice, cross_validate, fixed, fusion_grid, method_and_rule,
                     rule_only, scaled_rule, summarise_folds)
 from .folds import Fusion as FusionRanking
@@ -53,28 +49,20 @@ class Tables:
         self._clips = {}
         self._entries = {}
         self._spreads = {}
-        self.frames = {c: self._frames(self.clip(c)) for c in self.clip_ids}
+        self.frames = {}   # {clip: (file frame count, file frames per second)}
+        for c in self.clip_ids:
+            count, _, fps = clip_frames(self.clip(c))
+            self.frames[c] = (count, fps)
         self.seed = seed
 
     def clip(self, c):
-        """The clip ``c`` as read: an AMC :class:`Clip`, or a BVH file's CanonicalMotion."""
+        """The clip ``c`` as read (an AMC clip or a BVH file's canonical motion), read once."""
         if c not in self._clips:
-            f = self.index.clip_path(c)
-            self._clips[c] = canonical_motion(read_bvh(f.path)) if is_bvh(f.path) else load_clip(f.path, f.asf)
+            self._clips[c] = read_library_clip(self.index.clip_path(c))
         return self._clips[c]
 
-    @staticmethod
-    def _frames(clip):
-        """(file frame count, file frames per second) of an AMC clip or a BVH CanonicalMotion."""
-        if isinstance(clip, CanonicalMotion):
-            return clip.file_frames, clip.fps
-        return clip.frame_count, clip.fps
-
     def query_data(self, s):
-        clip = self.clip(s.clip)
-        if isinstance(clip, CanonicalMotion):
-            return canonical_data(clip, self.index.fps, s.start, s.end)
-        return motion_data(clip, self.index.fps, s.start, s.end)
+        return clip_motion_data(self.clip(s.clip), self.index.fps, s.start, s.end)
 
     def entries(self, name, params):
         key = (name, json.dumps(params, sort_keys=True))

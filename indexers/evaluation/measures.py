@@ -129,8 +129,9 @@ def evaluation_warnings(index, labels, queries, labels_path="labels.tsv"):
     clips without a labels row (left out of every scored ranking) and queries whose class no
     other labelled clip has (their AP is n/a and left out of the mean)."""
     out = []
-    clips = sorted(index.clips())
-    labelled = {c: l for c, l in labels.items() if c in index.clips()}
+    known = index.clips()
+    clips = sorted(known)
+    labelled = {c: l for c, l in labels.items() if c in known}
     missing = [c for c in clips if c not in labels]
     if missing:
         shown = ", ".join(missing[:5]) + (" ..." if len(missing) > 5 else "")

@@ -24,7 +24,7 @@ from ...io_amc.amc import MAX_AMC_BYTES
 from ...io_amc.asf import MAX_ASF_BYTES, read_asf
 from ...io_amc import canonical as bvh_table
 from ...io_amc.bvh import MAX_BYTES as MAX_BVH_BYTES, read_bvh
-from ...io_amc.bvh_canonical import canonical_motion
+from ...io_amc.bvh_canonical import CanonicalMotion, canonical_motion
 from ...io_amc.clip import load_clip
 from ...io_amc.errors import AcclaimError, MotionIndexError, ParameterError, SkeletonWarning
 from ...io_amc.symlinks import own_asf
@@ -62,6 +62,27 @@ def load_bvh_data(path, fps=INDEX_FPS, start=None, end=None):
     """(CanonicalMotion, MotionData) of a BVH file."""
     canon = canonical_motion(read_bvh(path))
     return canon, canonical_data(canon, fps, start, end)
+
+
+def read_library_clip(f):
+    """A library clip (:class:`ClipFile`) as read: an AMC :class:`Clip` with its skeleton, or a BVH
+    file's :class:`CanonicalMotion`."""
+    return canonical_motion(read_bvh(f.path)) if is_bvh(f.path) else load_clip(f.path, f.asf)
+
+
+def clip_frames(clip):
+    """(file frame count, first file frame kept, file frames per second) of a clip read by
+    :func:`read_library_clip` (a BVH file's T-pose first frame is left out)."""
+    if isinstance(clip, CanonicalMotion):
+        return clip.file_frames, int(clip.frame_map[0]), clip.fps
+    return clip.frame_count, 1, clip.fps
+
+
+def clip_motion_data(clip, fps=INDEX_FPS, start=None, end=None):
+    """MotionData of file frames start..end of a clip read by :func:`read_library_clip`."""
+    if isinstance(clip, CanonicalMotion):
+        return canonical_data(clip, fps, start, end)
+    return motion_data(clip, fps, start, end)
 
 
 class LibraryError(MotionIndexError, ValueError):
@@ -771,33 +792,21 @@ class LibraryIndex:
             return Query(motion_data(clip, self.fps), clip=own, start=1, end=clip.frame_count, label=spec)
         m = re.fullmatch(r"(.+?)(?::(\d+)-(\d+))?", spec.strip())
         clip_id, start, end = m.group(1), m.group(2), m.group(3)
-        f = self.clip_path(clip_id)
-        if is_bvh(f.path):
-            canon = canonical_motion(read_bvh(f.path))
-            total, first = canon.file_frames, int(canon.frame_map[0])
-        else:
-            clip = load_clip(f.path, f.asf)
-            total, first = clip.frame_count, 1
+        clip = read_library_clip(self.clip_path(clip_id))
+        total, first, _ = clip_frames(clip)
         start = int(start) if start else first
         end = int(end) if end else total
         if start > end:
             raise LibraryError(f"frame range {start}-{end} starts after it ends: give start-end, first frame first")
         if not 1 <= start <= end <= total:
             raise LibraryError(f"frame range {start}-{end} is outside clip {clip_id} (1-{total})")
-        if is_bvh(f.path):
-            data = canonical_data(canon, self.fps, start, end)
-        else:
-            data = motion_data(clip, self.fps, start, end)
-        return Query(data, clip=clip_id, start=start, end=end, label=spec)
+        return Query(clip_motion_data(clip, self.fps, start, end), clip=clip_id, start=start, end=end, label=spec)
 
     def motion(self, entry, start, end, fps=None):
         """:class:`MotionData` of frames ``start``..``end`` (1-based, of the file) of a library
         clip, read with the library's own skeleton for it: the motion source techniques get
         through :meth:`prepare` (fusion's feedback seeds)."""
-        f = self.clip_path(entry.clip)
-        if is_bvh(f.path):
-            return load_bvh_data(f.path, fps or self.fps, start, end)[1]
-        return motion_data(load_clip(f.path, f.asf), fps or self.fps, start, end)
+        return clip_motion_data(read_library_clip(self.clip_path(entry.clip)), fps or self.fps, start, end)
 
     def prepare(self, technique, entries, joints=None):
         """``technique.prepare`` of ``entries`` with this library's motion source, kept while the

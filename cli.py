@@ -97,7 +97,9 @@ def cmd_search(args):
     tech = _techniques(args.technique, args.param)[0]
     index = _index(args)
     query = index.query(args.query)  # checks the clip and range before any indexing
-    _update(index, [tech], args)
+    report = _update(index, [tech], args)
+    for skip in report.skipped:   # left out of the ranking: say so, as index does
+        print(f"motion_index: warning: skipped {skip}", file=sys.stderr)
     matches = index.search(query, tech, top=args.top, joints=args.joints, update=False)
     if args.json:
         print(json.dumps({"query": args.query, "technique": tech.name,
@@ -128,6 +130,7 @@ def cmd_evaluate(args):
             built[q.name] = index.query(f"{q.clip}:{q.start}-{q.end}")
         except MotionIndexError as e:
             raise LabelsError(args.queries, q.line, f"query {q.name}: {e.reason}") from None
+    sets = _check_folds(args, index, labels) if args.folds is not None else None
     t0 = time.perf_counter()
     report = _update(index, techs, args)
     print(report.summary())
@@ -135,7 +138,7 @@ def cmd_evaluate(args):
         print(f"motion_index: warning: {text}", file=sys.stderr)
     result = run_evaluation(index, techs, queries, labels, built=built)
     if args.folds is not None:
-        result["heldout"] = _heldout(args, index, techs, labels, queries)
+        result["heldout"] = _heldout(args, index, techs, labels, queries, sets)
     result["seconds"] = time.perf_counter() - t0
     js, page = write_report(result, args.out)
     print(f"{'technique':<10} {'query':<10} {'FP ratio':>9} {'FN ratio':>9} {'prec':>6} {'recall':>6} "
@@ -150,24 +153,34 @@ def cmd_evaluate(args):
     return 0
 
 
-def _heldout(args, index, techs, labels, queries):
-    """``evaluate --folds``: subject-disjoint folds over the query sets (see
-    indexers/evaluation/folds.py); prints the held-out table and returns its rows."""
-    from .indexers.evaluation import folds as F
-    from .indexers.evaluation.heldout import QUERY_SETS, Tables, format_rows, heldout_rows
+def _check_folds(args, index, labels):
+    """``--folds`` and ``--query-sets`` checked before any indexing; returns the query set names.
+    The subjects are those of the labelled library clips, as the held-out tables have them."""
+    from .indexers.evaluation.heldout import QUERY_SETS
     sets = args.query_sets.split(",")
     bad = [s for s in sets if s not in QUERY_SETS]
     if bad:
         raise CliError(f"unknown query set(s) {', '.join(bad)}; choose from {', '.join(QUERY_SETS)}")
+    known = index.clips()
+    subjects = {labels[c].subject or c.split("_")[0] for c in labels if c in known}
+    if len(subjects) < 2:
+        raise CliError(f"--folds needs labelled clips of at least 2 subjects to hold one out; the library has "
+                       f"{len(subjects)} ({', '.join(sorted(subjects)) or 'none'})")
+    if args.folds < 0 or args.folds == 1 or args.folds > len(subjects):
+        raise CliError(f"--folds must be 0 (leave one subject out) or 2 to {len(subjects)}")
+    return sets
+
+
+def _heldout(args, index, techs, labels, queries, sets):
+    """``evaluate --folds``: subject-disjoint folds over the query sets (see
+    indexers/evaluation/folds.py; checked by :func:`_check_folds`); prints the held-out table
+    and returns its rows."""
+    from .indexers.evaluation import folds as F
+    from .indexers.evaluation.heldout import Tables, format_rows, heldout_rows
     methods = [t.name for t in techs]
     tables = Tables(index, labels, queries, cache_dir=args.tables)
     data = {s: tables.labelled(methods, s, seeds="fusion" in methods or len(methods) > 1) for s in sets}
     subjects = data[sets[0]].subjects()
-    if len(subjects) < 2:
-        raise CliError(f"--folds needs labelled clips of at least 2 subjects to hold one out; the library has "
-                       f"{len(subjects)} ({', '.join(sorted(subjects)) or 'none'})")
-    if args.folds == 1 or (args.folds > len(subjects)):
-        raise CliError(f"--folds must be 0 (leave one subject out) or 2 to {len(subjects)}")
     folds = F.subject_folds(subjects, args.folds or None)
     rows = heldout_rows(data, [m for m in methods if m != "fusion"], folds)
     print(f"held out: {len(subjects)} subjects in {len(folds)} folds; every threshold, weight and choice "

@@ -38,6 +38,8 @@ def check(technique, key, value, default, kind=None, limits=None):
             return
         if isinstance(value, str) or not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
             refuse("a list of feature names (or null: all of them)")
+        if not value:   # an empty selection compares nothing: every score would be 0
+            refuse("at least one feature name (or null: all of them)")
         return
     if kind == BOOL_OR_TEXT:
         if value is not None and not isinstance(value, (bool, str)):

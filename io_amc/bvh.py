@@ -149,7 +149,7 @@ def _parse_hierarchy(lines, path):
         i += 1
     if i >= n or _words(lines[i])[0].upper() != "HIERARCHY":
         raise AcclaimError(path, i + 1 if i < n else None, "not a BVH file: HIERARCHY expected")
-    joints, stack, pending, names = [], [], None, set()
+    joints, stack, pending, opened, names = [], [], None, None, set()
     # stack holds joint indices (or "end" for an End Site block); pending is the block being opened
     i += 1
     while i < n:
@@ -157,8 +157,14 @@ def _parse_hierarchy(lines, path):
         if not words:
             i += 1
             continue
-        key = words[0].upper()
         ln = i + 1
+        if len(words) > 1 and words[-1] == "{" and words[0].upper() in ("ROOT", "JOINT", "END"):
+            words, brace = words[:-1], True   # "JOINT x {": the block opens on the joint's own line
+        else:
+            brace = False
+        key = words[0].upper()
+        if pending is not None and key != "{":   # else its OFFSET would go to the enclosing joint
+            raise AcclaimError(path, ln, f"'{{' expected to open the block of line {opened}")
         if key in ("ROOT", "JOINT"):
             if key == "ROOT" and stack:
                 raise AcclaimError(path, ln, "ROOT inside another joint")
@@ -178,11 +184,11 @@ def _parse_hierarchy(lines, path):
             joints.append(BvhJoint(name, parent, None, None, None, ln))
             if parent >= 0:
                 joints[parent].children.append(len(joints) - 1)
-            pending = len(joints) - 1
+            pending, opened = len(joints) - 1, ln
         elif key == "END":
             if not stack or stack[-1] == "end":
                 raise AcclaimError(path, ln, "End Site outside a joint")
-            pending = "end"
+            pending, opened = "end", ln
         elif key == "{":
             if pending is None:
                 raise AcclaimError(path, ln, "'{' without ROOT, JOINT or End Site")
@@ -231,6 +237,9 @@ def _parse_hierarchy(lines, path):
             return joints, i
         else:
             raise AcclaimError(path, ln, f"unexpected {words[0]!r} in the hierarchy")
+        if brace:
+            stack.append(pending)
+            pending = None
         i += 1
     raise AcclaimError(path, n, "truncated file: no MOTION section")
 
@@ -246,7 +255,7 @@ def _parse_header(lines, i, path):
             raise AcclaimError(path, i, f"truncated file: no '{key.title()}:' line")
         text = lines[i].decode("latin-1")
         head, _, value = text.partition(":")
-        if head.strip().lower() != key:
+        if " ".join(head.split()).lower() != key:   # "Frame<TAB>Time:" and "Frame  Time:" too
             raise AcclaimError(path, i + 1, f"'{key.title()}:' expected")
         try:
             vals[key] = float(value) if key == "frame time" else int(value)

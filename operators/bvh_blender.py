@@ -6,7 +6,9 @@ from the skeleton's size (so a cm file and an inch file come in at true size), t
 the scene's (``use_fps_scale`` when the file's Frame Time differs; the action's ``frame_rate`` and
 ``source_frame_rate`` say so, as for AMC results) and ``rotate_mode`` NATIVE (each bone keeps the
 file's Euler order, so the keys are the file's angles). The file is read and checked by
-:mod:`io_amc.bvh` first: a bad file raises AcclaimError and the scene is left as it was.
+:mod:`io_amc.bvh` first: a bad file raises AcclaimError and the scene is left as it was. A file the
+reader takes and the importer refuses (a UTF-8 byte order mark, Latin-1 bytes in a name) is imported
+from a cleaned copy in a temporary folder; the user's file is never changed.
 
 Reading back inverts what the importer does (``import_bvh.py``): with R the bone's rest matrix in
 the armature (Z-up, after the importer's axis conversion G), a pose rotation P is the file's local
@@ -14,6 +16,8 @@ rotation G^T R P R^T G, and a location l is the file position G^T R l / scale + 
 """
 
 import hashlib
+import os
+import tempfile
 
 import bpy
 import numpy as np
@@ -55,15 +59,14 @@ def import_bvh(context, path, rotate_mode="NATIVE"):
     scene_fps = scene.render.fps / scene.render.fps_base
     scaled = abs(scene_fps - canon.fps) > 1e-6
     objects, actions = set(bpy.data.objects), set(bpy.data.actions)
+    forward, up = BLENDER_AXES[canon.up]
+    options = dict(global_scale=float(canon.scale), rotate_mode=rotate_mode, axis_forward=forward, axis_up=up,
+                   use_fps_scale=scaled, update_scene_fps=False, update_scene_duration=False, frame_start=1)
     try:
-        forward, up = BLENDER_AXES[canon.up]
-        bpy.ops.import_anim.bvh(filepath=str(path), global_scale=float(canon.scale), rotate_mode=rotate_mode,
-                                axis_forward=forward, axis_up=up,
-                                use_fps_scale=scaled, update_scene_fps=False, update_scene_duration=False,
-                                frame_start=1)
-    except (RuntimeError, ValueError, IndexError) as e:  # leave nothing half-made behind
+        _run_importer(path, options)
+    except (RuntimeError, ValueError, IndexError, OSError) as e:  # leave nothing half-made behind
         remove_new(objects, actions)
-        raise AcclaimError(path, None, f"Blender's BVH importer failed: {e}") from None
+        raise AcclaimError(path, None, f"Blender's BVH importer failed: {blender_reason(e)}") from None
     new = [o for o in bpy.data.objects if o not in objects and o.type == "ARMATURE"]
     if not new or new[0].animation_data is None or new[0].animation_data.action is None:
         remove_new(objects, actions)
@@ -76,6 +79,48 @@ def import_bvh(context, path, rotate_mode="NATIVE"):
     action["source_frame_rate"] = canon.fps
     action["source_frames"] = canon.file_frames
     return obj, action, canon
+
+
+def blender_reason(error):
+    """One line of what Blender's importer said: the exception line of the Python traceback its
+    error carries (``Error: Python: Traceback ... Exception: This is not a BVH file``)."""
+    lines = [s.strip() for s in str(error).splitlines() if s.strip() and not s.startswith("Location:")]
+    line = lines[-1] if lines else type(error).__name__
+    for prefix in ("Error: ", "Exception: "):
+        if line.startswith(prefix):
+            line = line[len(prefix):]
+    return line[:300]
+
+
+def cleaned_bytes(path):
+    """The file as Blender's importer can read it: UTF-8 text without a byte order mark (a file that is
+    not UTF-8 taken as Latin-1, as the reader takes its bytes); None when the file is that already."""
+    with open(path, "rb") as f:
+        raw = f.read()
+    data = raw[3:] if raw.startswith(b"\xef\xbb\xbf") else raw
+    try:
+        data.decode("utf-8")
+    except UnicodeDecodeError:
+        data = data.decode("latin-1").encode("utf-8")
+    return None if data == raw else data
+
+
+def _run_importer(path, options):
+    """Blender's importer on the file, or on a cleaned copy of it (:func:`cleaned_bytes`) of the same
+    name (the armature and action are named after it) in a temporary folder removed afterwards: the
+    user's file is never changed."""
+    data = cleaned_bytes(path)
+    if data is None:
+        bpy.ops.import_anim.bvh(filepath=str(path), **options)
+        return
+    with tempfile.TemporaryDirectory(prefix="motion_index_bvh_") as folder:
+        copy = os.path.join(folder, os.path.basename(str(path)))
+        with open(copy, "wb") as f:
+            f.write(data)
+        try:
+            bpy.ops.import_anim.bvh(filepath=copy, **options)
+        except RuntimeError as e:   # said of the user's file, not of the copy
+            raise RuntimeError(str(e).replace(copy, str(path))) from None
 
 
 def remove_new(objects, actions):

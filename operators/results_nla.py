@@ -38,19 +38,36 @@ def _real(path):
 
 # ---------------------------------------------------------------- importing results
 
+def _alive(obj):
+    """False for an object removed from the file (its Python reference is stale)."""
+    if obj is None:
+        return False
+    try:
+        obj.name
+    except ReferenceError:
+        return False
+    return True
+
+
 def _keep_selection(context):
     """The active object (with its mode: the import below needs Object mode), and the selection."""
     view_layer = context.view_layer
     active = view_layer.objects.active
-    selected = [o for o in view_layer.objects if o.select_get()]
+    # an object removed a moment ago (an import's temporary armature) is None here until the
+    # view layer is synced again
+    selected = [o for o in view_layer.objects if o is not None and o.select_get()]
     return (active, active.mode if active is not None else None), selected
 
 
 def _restore_selection(context, active, selected):
     view_layer = context.view_layer
     active, mode = active
+    selected = {o.as_pointer() for o in selected if _alive(o)}
     for o in view_layer.objects:
-        o.select_set(o in selected)
+        if o is not None:
+            o.select_set(o.as_pointer() in selected)
+    if not _alive(active):
+        active = None
     try:
         view_layer.objects.active = active
         if active is not None and mode not in (None, "OBJECT") and active.mode != mode:
@@ -202,14 +219,26 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
     for other in results_armatures(context):
         leave_tweak_mode(other)   # a result strip the user tweaks (Tab): the action is read-only then
     preview.stop_preview(context, settings)
-    warnings = []
-    if not matches:
-        obj = None
-    else:
-        try:
-            obj, _ = results_armature(context, settings, matches[0].path)
-        except USER_ERRORS as e:
-            raise SceneError(f"Cannot import the best result {matches[0].clip}: {e}") from None
+    warnings, placed, obj = [], [], None
+    # every result is imported before the list and the tracks change: until then the scene has only
+    # gained objects and actions, which a failure removes again (the scene is left as it was)
+    before = set(bpy.data.objects), set(bpy.data.actions), settings.results_object
+    try:
+        if matches:
+            try:
+                obj, _ = results_armature(context, settings, matches[0].path)
+            except USER_ERRORS as e:
+                raise SceneError(f"Cannot import the best result {matches[0].clip}: {e}") from None
+        for rank, m in enumerate(matches if obj is not None else (), start=1):
+            try:
+                target = obj if rank == 1 else results_armature(context, settings, m.path)[0]
+                placed.append((rank - 1, target, import_result_action(context, target, m.path)))
+            except USER_ERRORS as e:
+                warnings.append(f"{m.clip}: not placed on the NLA: {e}")
+    except BaseException:
+        bvh_blender.remove_new(before[0], before[1])
+        settings.results_object = before[2] if _alive(before[2]) else None
+        raise
     settings.lock_updates = True
     try:
         settings.results.clear()
@@ -220,7 +249,6 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
             clear_tracks(other)
         adt = obj.animation_data or obj.animation_data_create()
         adt.action = None
-        placed = []
         for rank, m in enumerate(matches, start=1):
             item = settings.results.add()
             item.rank = rank
@@ -233,11 +261,6 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
             if labels is not None and m.clip in labels:
                 item.description = labels[m.clip].description
                 item.classes = ", ".join(labels[m.clip].classes)
-            try:
-                target = obj if rank == 1 else results_armature(context, settings, m.path)[0]
-                placed.append((rank - 1, target, import_result_action(context, target, m.path)))
-            except USER_ERRORS as e:
-                warnings.append(f"{m.clip}: not placed on the NLA: {e}")
         # rows are looked up again by index: adding to a collection moves its items in memory
         for i, target, action in reversed(placed):  # each new track goes on top: rank 1 ends up highest
             item = settings.results[i]

@@ -89,6 +89,29 @@ def test_reader_keep_complete_and_bad_hierarchy(tmp_path):
             parse_bvh(text, "h.bvh")
 
 
+@pytest.mark.parametrize("edit", [
+    lambda t: t.replace("Frame Time:", "Frame\tTime:"),
+    lambda t: t.replace("Frame Time:", "frame  TIME:"),
+    lambda t: t.replace("ROOT hip\r\n{", "ROOT hip {").replace("JOINT a\r\n\t{", "JOINT a\t{")
+               .replace("End Site\r\n\t\t{", "End Site {"),
+], ids=["tab", "two spaces", "braces on the joint lines"])
+def test_reader_takes_any_space_in_frame_time_and_braces_on_the_joint_line(edit):
+    """Refused before: "'Frame Time:' expected", and "OFFSET outside a joint" for ``ROOT hip {``."""
+    b = parse_bvh(edit(small(["0 1 2 90 0 0 0 0 0", "1 1 1 0 0 0 0 0 90"])), "x.bvh")
+    assert b.names == ["hip", "a"] and [j.parent for j in b.joints] == [-1, 0] and b.fps == 120.0
+    np.testing.assert_allclose(b.joints[1].offset, [0, 10, 0])
+    np.testing.assert_allclose(b.joints[1].end_site, [0, 5, 0])
+    assert b.joints[0].end_site is None and b.joints[1].channels == ("Zrotation", "Xrotation", "Yrotation")
+    np.testing.assert_allclose(b.motion[1], [1, 1, 1, 0, 0, 0, 0, 0, 90])
+
+
+def test_reader_refuses_a_joint_whose_block_does_not_open():
+    """``JOINT a`` then its OFFSET without ``{``: the OFFSET went to the joint above (hip)."""
+    with pytest.raises(AcclaimError, match=r"'\{' expected to open the block of line 6") as e:
+        parse_bvh(SMALL.replace("JOINT a\r\n\t{\r\n", "JOINT a\r\n"), "b.bvh")
+    assert e.value.line == 7
+
+
 def test_reader_bounded_and_regular_files_only(tmp_path):
     p = tmp_path / "a.bvh"
     p.write_text(small(["0 1 2 90 0 0 0 0 0", "1 1 1 0 0 0 0 0 0"]))

@@ -230,3 +230,87 @@ def test_a_z_up_file_stands_in_the_scene_as_the_index_reads_it(cmu, registered, 
     with pytest.warns(SkeletonWarning):
         whole = canonical_motion(read_bvh(zup), drop_tpose=False)   # frame 1 kept, as on the armature
     assert np.abs(back.positions[0] - whole.positions[0]).max() < 1e-3
+
+
+def _library_with_a_bad_file(cmu, root, bad, kind):
+    """07_01..07_04 (Find Similar from 07_03 ranks them 07_03, 07_04, 07_02, 07_01), the clip ``bad``
+    as bad_<clip>.bvh with a UTF-8 byte order mark ("bom") or a Latin-1 byte in a joint name
+    ("latin"): the reader takes both, Blender's importer refuses both."""
+    root.mkdir()
+    for clip in ("07_01", "07_02", "07_03", "07_04"):
+        data = (cmu / "bvh" / f"{clip}.bvh").read_bytes()
+        if clip == bad:
+            if kind == "bom":
+                data = b"\xef\xbb\xbf" + data
+            else:
+                assert b"JOINT leftEye" in data
+                data = data.replace(b"JOINT leftEye", b"JOINT l\xe9ftEye", 1)
+            clip = f"bad_{clip}"
+        (root / f"{clip}.bvh").write_bytes(data)
+    return root / f"bad_{bad}.bvh"
+
+
+@pytest.mark.parametrize("kind, rank, cleaned", [
+    ("bom", 1, True), ("bom", 2, True), ("bom", 4, True), ("latin", 1, True), ("latin", 4, True),
+    ("bom", 1, False), ("bom", 2, False), ("bom", 4, False), ("latin", 2, False)])
+def test_a_result_blenders_importer_refuses(cmu, registered, tmp_path, monkeypatch, capfd, kind, rank, cleaned):
+    """A result file the reader takes and Blender's importer refuses (a byte order mark, a Latin-1
+    name), ranked 1st, 2nd or 4th: it is imported from a cleaned copy (in a temporary folder that is
+    removed; the user's file unchanged); when even that fails (``cleaned`` False: no copy made) the
+    other results are placed and one line names the file, or, as the best result, the search is
+    refused. No internal error, no traceback in a message, and the scene gains only what is placed."""
+    import tempfile
+    from motion_index.operators import bvh_blender
+    bad_clip = {1: "07_03", 2: "07_04", 4: "07_01"}[rank]
+    bad = _library_with_a_bad_file(cmu, tmp_path / "lib", bad_clip, kind)
+    original = bad.read_bytes()
+    temp = tmp_path / "tmp"
+    temp.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(temp))
+    if not cleaned:
+        monkeypatch.setattr(bvh_blender, "cleaned_bytes", lambda path: None)
+    settings = fresh_scene(tmp_path / "lib", tmp_path)
+    settings.technique = "dtw_quat"
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    settings.query_source = "CLIP"
+    settings.query_clip = "bad_07_03" if rank == 1 else "07_03"
+    settings.top_k = 10
+    settings.include_self = True
+    names = lambda: (set(bpy.data.objects.keys()), set(bpy.data.actions.keys()), set(bpy.data.armatures.keys()))
+    before = names()
+    capfd.readouterr()
+    try:
+        result, error = bpy.ops.motion_index.search(), ""
+    except RuntimeError as e:
+        result, error = {"CANCELLED"}, str(e)
+    out = capfd.readouterr()
+    # the operator's reports (Blender's importer prints its own traceback when it fails, cleaned False)
+    messages = error + "\n" + "\n".join(s for s in out.out.splitlines() if s.startswith(("Warning:", "Info:")))
+    assert "internal error" not in messages and "Traceback" not in messages
+    if cleaned:  # nothing failed at all
+        assert "Traceback" not in out.out + out.err and "Error:" not in out.out + out.err
+    assert bad.read_bytes() == original and not list(temp.iterdir())
+    clips = [r.clip for r in settings.results]
+    if rank == 1 and not cleaned:   # the best result cannot be imported: refused, nothing changed
+        assert result == {"CANCELLED"} and not clips and names() == before
+        (line,) = [s for s in error.splitlines() if "bad_07_03" in s]
+        assert "Blender's BVH importer failed" in line and "Traceback" not in error and line == error.strip()
+        return
+    assert result == {"FINISHED"}, messages
+    assert clips[rank - 1] == f"bad_{bad_clip}" and len(clips) == 4
+    placed = [r for r in settings.results if r.track_name]
+    assert len(placed) == (4 if cleaned else 3)
+    objects, actions, armatures = names()
+    assert objects - before[0] == {r.armature_name for r in placed} and before[0] <= objects
+    assert actions - before[1] == {r.action_name for r in placed} and before[1] <= actions
+    # one results armature per skeleton (a renamed joint is another skeleton)
+    assert armatures - before[2] == {bpy.data.objects[r.armature_name].data.name for r in placed}
+    assert before[2] <= armatures
+    warned = [s for s in messages.splitlines() if "not placed" in s]
+    if cleaned:
+        assert not warned
+        row = settings.results[rank - 1]
+        assert bpy.data.actions[row.action_name]["source_path"] == str(bad)
+    else:
+        (line,) = warned
+        assert f"bad_{bad_clip}" in line and str(bad) in line and "Blender's BVH importer failed" in line

@@ -244,3 +244,34 @@ def test_a_cache_folder_removed_during_a_build_is_not_made_again_behind_the_user
     index.close()
     report = LibraryIndex(index.library, cache=index.cache_dir).update([tech], workers=1)
     assert sorted(report.computed) == sorted(CLIPS)   # the next build makes the folder afresh
+
+
+@pytest.mark.parametrize("form", ["absolute", "relative"])
+def test_a_catalogue_row_naming_a_file_outside_the_cache_is_corrupt_and_that_file_untouched(built, tmp_path, form):
+    """A crafted catalogue (features.file = a user's file, absolute or ``../``): before, loading read
+    that file and clean-up deleted it. Now such a row is corrupt: recomputed, nothing deleted."""
+    index, tech, direct = built
+    victim = tmp_path / "victim" / "notes.txt"
+    victim.parent.mkdir()
+    victim.write_text("my notes\n")
+    stored = str(victim) if form == "absolute" else os.path.join("..", "victim", "notes.txt")
+
+    def point(*clips):
+        con = sqlite3.connect(os.path.join(index.cache_dir, CATALOGUE))
+        with con:   # the recorded size matches, so only the name can give the row away
+            con.executemany("UPDATE features SET file=?, nbytes=? WHERE clip=?",
+                            [(stored, victim.stat().st_size, c) for c in clips])
+        con.close()
+
+    point("07_09")
+    fresh = LibraryIndex(index.library, cache=index.cache_dir)
+    got = {e.clip: e for e in fresh.entries(tech, update=False)}   # loads, finds it corrupt, recomputes
+    assert sorted(got) == sorted(CLIPS) and victim.read_text() == "my notes\n"
+    assert np.array_equal(got["07_09"].features["mean"], direct["07_09"].features["mean"])
+    fresh.close()
+    point("07_09", "07_10")
+    os.unlink(os.path.join(index.library, "07", "07_10.amc"))   # its row's file would be deleted
+    report = LibraryIndex(index.library, cache=index.cache_dir).update([tech], workers=1)
+    assert report.removed == ["07_10"] and report.computed == ["07_09"]
+    assert victim.read_text() == "my notes\n"
+    assert_complete(index, tech, {c: e for c, e in direct.items() if c != "07_10"})

@@ -54,6 +54,9 @@ def test_error_cases(cmu, tmp_path, toy_cache):
                toy=True), "no readable clip", "07_12.amc:7352", "truncated")
     _error(run("search", "--library", lib, "--technique", "toy_mean", "--query", "99_99", "--cache", toy_cache,
                toy=True), "99_99", "not in the library")
+    for query in ("35_0\n2", "35_01\n:1-10", "35_01:\u0661-\u0663"):   # a line break inside was exit 70
+        _error(run("search", "--library", lib, "--technique", "toy_mean", "--query", query, "--cache", toy_cache,
+                   toy=True), "not in the library")
     _error(run("search", "--library", lib, "--technique", "toy_mean", "--query", "35_01:300-400",
                "--cache", toy_cache, toy=True), "300-400", "outside clip 35_01", "1-358")
     _error(run("search", "--library", lib, "--technique", "no_such", "--query", "35_01", "--cache", toy_cache),
@@ -205,6 +208,51 @@ def test_evaluate_warns_of_unlabelled_clips_and_classes_no_clip_has(cmu, tmp_pat
     assert f"21 of 95 library clips have no row in {labels}" in r.stderr
     assert "query x: no other labelled clip of the library has class 'Walk'" in r.stderr
     assert "query w:" not in r.stderr
+
+
+@pytest.mark.parametrize("extra, words", [
+    (("--folds", "1"), "--folds must be 0 (leave one subject out) or 2 to 18"),
+    (("--folds", "-1"), "--folds must be 0 (leave one subject out) or 2 to 18"),
+    (("--folds", "99"), "--folds must be 0 (leave one subject out) or 2 to 18"),
+    (("--folds", "3", "--query-sets", "tsv,clip"), "unknown query set(s) clip; choose from tsv, clips, windows"),
+])
+def test_evaluate_refuses_bad_folds_before_it_indexes(cmu, tmp_path, extra, words):
+    """Checked only after the whole main evaluation ran, which then went to waste."""
+    cache = tmp_path / "cache"
+    r = run("evaluate", "--library", cmu / "asfamc", "--technique", "features", "--labels", cmu / "labels.tsv",
+            "--queries", cmu / "queries.tsv", "--out", tmp_path / "out", "--cache", cache, *extra)
+    _error(r, words)
+    assert not cache.exists() and not (tmp_path / "out").exists()
+
+
+def test_evaluate_refuses_a_labels_file_without_rows(cmu, tmp_path):
+    """A header-only labels.tsv ran to exit 0 with every figure n/a."""
+    labels = _tsv(tmp_path / "labels.tsv", ("clip", "subject", "frames", "fps", "cmu_description", "classes"), [])
+    cache = tmp_path / "cache"
+    r = run("evaluate", "--library", cmu / "asfamc", "--technique", "features", "--labels", labels,
+            "--queries", cmu / "queries.tsv", "--out", tmp_path / "out", "--cache", cache)
+    _error(r, f"{labels}: no labelled clips")
+    assert not cache.exists()
+
+
+def test_search_warns_of_each_clip_it_leaves_out(cmu, tmp_path):
+    """A clip that cannot be read was left out of the ranking without a word (index listed it)."""
+    lib = tmp_path / "lib" / "07"
+    lib.mkdir(parents=True)
+    for f in ("07.asf", "07_01.amc", "07_02.amc"):
+        (lib / f).symlink_to(cmu / "asfamc" / "07" / f)
+    (lib / "07_12.amc").write_bytes((cmu / "broken" / "07_12_truncated.amc").read_bytes())
+    args = ("search", "--library", lib.parent, "--technique", "toy_mean", "--query", "07_01", "--top", "0",
+            "--cache", tmp_path / "cache")
+    for extra in ((), ("--json",), ()):   # the last one from the catalogue's record of the failure
+        r = run(*args, *extra, toy=True)
+        assert r.returncode == 0, r.stderr
+        (line,) = r.stderr.strip().splitlines()
+        assert line.startswith(f"motion_index: warning: skipped {lib / '07_12.amc'}:7352: ") and "truncated" in line
+        if extra:
+            assert sorted(m["clip"] for m in json.loads(r.stdout)["matches"]) == ["07_01", "07_02"]
+        else:
+            assert "(2 shown)" in r.stdout
 
 
 def test_evaluate_folds_need_two_labelled_subjects(cmu, tmp_path):

@@ -91,7 +91,7 @@ def _wrong_values(name, key, default):
     """Values of the wrong kind for parameter ``key`` (whose default is ``default``)."""
     cls = TECHNIQUES[name]
     if key in cls.kinds:
-        return [[1, 2], {"a": 1}] if cls.kinds[key] != "optional names" else [1, 0.5, True, "walk"]
+        return [[1, 2], {"a": 1}] if cls.kinds[key] != "optional names" else [1, 0.5, True, "walk", []]
     if isinstance(default, bool):
         return [1, "yes", [True]]
     if isinstance(default, str):

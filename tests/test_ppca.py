@@ -1,13 +1,17 @@
 """PPCA segmentation (thesis 2.1.4): H against the textbook Mahalanobis distance, real-data boundaries."""
 
+import warnings
+
 import numpy as np
 import pytest
 
 from motion_index.indexers import Query, technique
 from motion_index.indexers.entries import Entry
+from motion_index.indexers.library.index import LibraryIndex
 from motion_index.indexers.motion_data import motion_data
 from motion_index.indexers.segmentation.ppca import mahalanobis_curve, ppca_boundaries, valley_peak
-from motion_index.indexers.segmentation.common import live_columns, ppca_mahalanobis, segment_models, summarise
+from motion_index.indexers.segmentation.common import (live_columns, ppca_mahalanobis, quaternion_frames,
+                                                       segment_models, summarise)
 from motion_index.io_amc.clip import load_clip
 
 
@@ -122,3 +126,49 @@ def test_vectorised_search_equals_plain_loop(amc_path):
                 assert [m.clip for m in fast] == [m.clip for m in plain]
                 assert [(m.start, m.end, m.match) for m in fast] == [(m.start, m.end, m.match) for m in plain]
                 np.testing.assert_allclose([m.score for m in fast], [m.score for m in plain], rtol=1e-9)
+
+
+def _one_frame_entry(t, data, clip):
+    """A clip of one frame as a stored entry (features() now refuses such a clip; old caches or
+    callers building entries themselves may still hold one)."""
+    x, idx = quaternion_frames(data.local[:1])
+    feats = summarise(x, [0, 1], t.components)
+    feats["joint_names"] = np.array([data.joint_names[j] for j in idx])
+    return Entry(clip, "", feats, data.frame_map[:1], 1)
+
+
+def test_a_one_frame_segment_scores_inf_without_numpy_warnings(amc_path):
+    """Before: "overflow encountered in divide" and "invalid value encountered in multiply"."""
+    t = technique("ppca")
+    names = ["35_01", "35_02"]
+    datas = [motion_data(load_clip(amc_path(n)), 30) for n in names]
+    entries = [Entry(n, "", t.features(d), d.frame_map, d.frame_count) for n, d in zip(names, datas)]
+    q = Query(datas[0].segment(1, 240))
+    want = {m.clip: m.score for m in t.search(q, entries, top=None)}
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = t.search(q, entries + [_one_frame_entry(t, datas[0], "one")], top=None)
+    assert [m.clip for m in got] == names + ["one"] and got[-1].score == np.inf
+    assert {m.clip: m.score for m in got[:2]} == pytest.approx(want, rel=1e-12)   # the others' do not change
+
+
+def test_a_one_frame_clip_is_skipped_by_the_segment_techniques_with_the_reason(cmu, tmp_path):
+    """Before, pca_svd and ppca left it out of every ranking without a word; features ranks it."""
+    lib = tmp_path / "lib" / "35"
+    lib.mkdir(parents=True)
+    for f in ("35.asf", "35_01.amc", "35_02.amc"):
+        (lib / f).symlink_to(cmu / "asfamc" / "35" / f)
+    text = (cmu / "asfamc" / "35" / "35_01.amc").read_text().splitlines()
+    (lib / "35_99.amc").write_text("\n".join(text[:text.index("2")]) + "\n")   # header and frame 1
+    index = LibraryIndex(lib.parent, cache=tmp_path / "cache")
+    techs = [technique("ppca"), technique("pca_svd"), technique("features")]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        report = index.update(techs, workers=1)
+        assert report.clips == 3 and sorted(report.computed) == ["35_01", "35_02", "35_99"]
+        (skip,) = report.skipped
+        assert str(skip) == f"{lib / '35_99.amc'}: " + "; ".join(
+            f"{n}: the clip 35_99 has 1 frame(s) at 30 frames/s; a segment model needs at least 2" for n in ("ppca", "pca_svd"))
+        for t in techs[:2]:
+            assert sorted(m.clip for m in index.search("35_01", t, top=None)) == ["35_01", "35_02"]
+        assert sorted(m.clip for m in index.search("35_01", techs[2], top=None)) == ["35_01", "35_02", "35_99"]

@@ -180,6 +180,12 @@ def _safe(name):
     return re.sub(r"[^A-Za-z0-9_.-]", "_", name)[:80]
 
 
+def array_name(clip, key, content):
+    """Where the store keeps the arrays of ``clip`` for technique ``key`` at ``content`` (relative
+    to the cache folder): the only name a catalogue row may give them."""
+    return os.path.join(ARRAYS, key[:16], f"{_safe(clip)}.{_safe(content[:16])}.npz")
+
+
 def _atomic_savez(path, arrays):
     """Write the archive in memory first: a failing disk then fails one plain write (np.savez
     straight to a file leaves a half-closed ZipFile that complains again when collected)."""
@@ -370,7 +376,8 @@ class FeatureStore:
         files = []
         with self._guard("writing the catalogue"), self.conn:
             for clip in clips:
-                files += [r[0] for r in self.conn.execute("SELECT file FROM features WHERE clip=?", (clip,))]
+                files += [f for k, c, f in self.conn.execute("SELECT key, content, file FROM features WHERE clip=?",
+                                                             (clip,)) if f == array_name(clip, k, c)]
                 self.conn.execute("DELETE FROM features WHERE clip=?", (clip,))
                 self.conn.execute("DELETE FROM clips WHERE clip=?", (clip,))
                 self.conn.execute("DELETE FROM notes WHERE clip=?", (clip,))
@@ -423,10 +430,28 @@ class FeatureStore:
                                      "WHERE key=? AND version=?", (key, FORMAT_VERSION)).fetchall()
         return {r[0]: FeatureRow(*r) for r in rows}
 
+    def _inside(self, rel, follow=True):
+        """The full path of ``rel`` when it resolves to a file of a folder of ``arrays/`` (links
+        resolved: the file's own too unless ``follow`` is False, as for deleting it), else None."""
+        full = os.path.join(self.root, rel)
+        real = os.path.realpath(full) if follow else os.path.join(os.path.realpath(os.path.dirname(full)),
+                                                                   os.path.basename(full))
+        return full if os.path.dirname(os.path.dirname(real)) == os.path.realpath(self.arrays) else None
+
+    def _row_path(self, row):
+        """The array file of a feature row, or None when the row names another file than the
+        store gives it (:func:`array_name`) or one through a link out of ``arrays/``: such a row
+        is corrupt, and that file is never read."""
+        if row.file != array_name(row.clip, row.key, row.content):
+            return None
+        return self._inside(row.file)
+
     def row_is_intact(self, row):
-        """Cheap check used on every update: the file exists with the recorded size."""
+        """Cheap check used on every update: the row names its own file (links are left to
+        :meth:`load_features`), which has the recorded size."""
         try:
-            return os.path.getsize(os.path.join(self.root, row.file)) == row.nbytes
+            return (row.file == array_name(row.clip, row.key, row.content)
+                    and os.path.getsize(os.path.join(self.root, row.file)) == row.nbytes)
         except OSError:
             return False
 
@@ -439,17 +464,17 @@ class FeatureStore:
                 raise TypeError(f"{technique}: feature {name!r} of {clip} is an object array; "
                                 "features must be plain numeric arrays")
             arrays[_FEATURE_PREFIX + name] = value
-        rel = os.path.join(ARRAYS, key[:16], f"{_safe(clip)}.{content[:16]}.npz")
+        rel = array_name(clip, key, content)
         if not os.path.isfile(os.path.join(self.root, MARKER)):   # never remake a folder behind the user
             raise CacheError("the cache folder was removed or emptied while the index was being built; build "
                              "again to make it afresh", self.root)
         with self._guard("writing features"):
             nbytes = _atomic_savez(os.path.join(self.root, rel), arrays)
-        old = self.conn.execute("SELECT file FROM features WHERE clip=? AND key=?", (clip, key)).fetchone()
+        old = self.conn.execute("SELECT file, content FROM features WHERE clip=? AND key=?", (clip, key)).fetchone()
         with self._guard("writing the catalogue"), self.conn:
             self.conn.execute("INSERT OR REPLACE INTO features VALUES (?,?,?,?,?,?,?,?)",
                               (clip, key, technique, key_json, content, rel, nbytes, FORMAT_VERSION))
-        if old and old[0] != rel:
+        if old and old[0] != rel and old[0] == array_name(clip, key, old[1]):
             self._unlink(old[0])
         return rel
 
@@ -459,7 +484,10 @@ class FeatureStore:
 
     def load_features(self, row):
         """(frame_map, {name: array}) of a feature row; raises CorruptEntry when untrustworthy."""
-        arrays = read_npz(os.path.join(self.root, row.file), row.nbytes)
+        full = self._row_path(row)
+        if full is None:
+            raise CorruptEntry(f"{row.file!r}: not the file this cache gives clip {row.clip}")
+        arrays = read_npz(full, row.nbytes)
         frame_map = arrays.pop(FRAME_MAP)
         feats = {k[len(_FEATURE_PREFIX):]: v for k, v in arrays.items() if k.startswith(_FEATURE_PREFIX)}
         return frame_map, feats
@@ -520,9 +548,13 @@ class FeatureStore:
         return removed
 
     def _unlink(self, rel):
-        """Remove one of this store's files (quietly: a read-only cache keeps its garbage)."""
+        """Remove one of this store's files (quietly: a read-only cache keeps its garbage); never
+        one outside ``arrays/`` (a linked folder)."""
+        full = self._inside(rel, follow=False)
+        if full is None:
+            return False
         try:
-            os.unlink(os.path.join(self.root, rel))
+            os.unlink(full)
             return True
         except OSError:
             return False

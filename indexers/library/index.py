@@ -277,9 +277,10 @@ def _stat(path):
 def _compute(clip_id, amc, asf, jobs, fps):
     """Worker: read one clip and compute the features of every (key, technique) in ``jobs``.
 
-    Returns ("ok", clip, frames, src_fps, frame_map, {key: features}, reader warnings) or ("error",
-    clip, path, line, reason, parse_error); never raises, whatever the file holds. Runs in a worker
-    process (or inline when workers=1)."""
+    Returns ("ok", clip, frames, src_fps, frame_map, {key: features}, reader warnings, refusals) or
+    ("error", clip, path, line, reason, parse_error); never raises, whatever the file holds. A
+    technique that refuses the clip (too short, other joints) gives a reason in ``refusals`` and
+    leaves the clip to the others. Runs in a worker process (or inline when workers=1)."""
     notes = ()
     try:
         if is_bvh(amc):
@@ -298,9 +299,13 @@ def _compute(clip_id, amc, asf, jobs, fps):
     try:
         if not is_bvh(amc):
             data = motion_data(clip, fps)
-        out = {}
+        out, refused = {}, []
         for key, tech in jobs:
-            feats = tech.features(data)
+            try:
+                feats = tech.features(data)
+            except MotionIndexError as e:   # this technique cannot take the clip; the others may
+                refused.append(str(e))
+                continue
             if not isinstance(feats, dict):
                 raise TypeError(f"{tech.name}.features returned {type(feats).__name__}, not a dict of arrays")
             bad = [name for name, v in feats.items() if not _finite(v)]
@@ -313,7 +318,7 @@ def _compute(clip_id, amc, asf, jobs, fps):
         return ("error", clip_id, amc, None, str(e), False)
     except Exception as e:  # a technique failing on one clip must not stop the build
         return ("error", clip_id, amc, None, f"features failed: {type(e).__name__}: {e}", False)
-    return ("ok", clip_id, frames, clip.fps, data.frame_map, out, notes)
+    return ("ok", clip_id, frames, clip.fps, data.frame_map, out, notes, refused)
 
 
 def _finite(value):
@@ -624,14 +629,17 @@ class LibraryIndex:
             if result[0] == "ok":
                 result = _store_result(store, keys, key_json, rows, result)
             if result[0] == "ok":
-                _, clip, frames, src_fps, frame_map, out, notes = result
+                _, clip, frames, src_fps, frame_map, out, notes, refused = result
+                if refused:   # by those techniques only: one line for the clip
+                    report.skipped.append(Skip(rows[clip].path, None, "; ".join(refused)))
                 report.warnings += [n for n in notes if n not in report.warnings]
                 if notes or clip in stored_notes:
                     store.set_notes(clip, rows[clip].content, notes)
                 if rows[clip].frames != frames or rows[clip].fps != src_fps:
                     store.set_frames(clip, frames, src_fps)
                     rows[clip].frames, rows[clip].fps = frames, src_fps
-                report.computed.append(clip)
+                if out:
+                    report.computed.append(clip)
                 if rows[clip].path in failures:
                     store.drop_failures([rows[clip].path])
             else:
@@ -790,7 +798,8 @@ class LibraryIndex:
                 return Query(data, clip=own, start=1, end=canon.file_frames, label=spec)
             clip = load_clip(spec, own_asf(spec))
             return Query(motion_data(clip, self.fps), clip=own, start=1, end=clip.frame_count, label=spec)
-        m = re.fullmatch(r"(.+?)(?::(\d+)-(\d+))?", spec.strip())
+        # DOTALL: an id holding a line break is an unknown clip, not a failed match; ASCII digits only
+        m = re.fullmatch(r"(.+?)(?::([0-9]+)-([0-9]+))?", spec.strip(), re.DOTALL)
         clip_id, start, end = m.group(1), m.group(2), m.group(3)
         clip = read_library_clip(self.clip_path(clip_id))
         total, first, _ = clip_frames(clip)
@@ -897,7 +906,7 @@ def _too_big(f, size, asf_size):
 def _store_result(store, keys, key_json, rows, result):
     """Write a computed clip's features; a clip whose features cannot be stored (not storage
     trouble, which stops the build) becomes an error result."""
-    _, clip, frames, src_fps, frame_map, out, _ = result
+    clip, frame_map, out = result[1], result[4], result[5]
     try:
         for key, feats in out.items():
             tech = next(t for (k, _), t in keys if k == key)

@@ -88,6 +88,8 @@ def read_labels(path):
         lines[clip] = number
         labels[clip] = Label(clip, row.get("subject", ""), frames, fps, row.get("cmu_description", ""),
                              split_classes(row["classes"]))
+    if not labels:   # every query would score n/a
+        raise LabelsError(path, None, "no labelled clips")
     return labels
 
 

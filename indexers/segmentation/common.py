@@ -213,6 +213,10 @@ class SegmentTechnique(Technique):
 
     def features(self, data):
         self.require_joints(data, CMU_JOINTS[1:])   # every clip's frame holds the same joints
+        if data.frame_count < 2:   # the library skips such a clip with this reason (no silent n/a score)
+            raise ParameterError(f"{self.name}: the clip{' ' + data.name if data.name else ''} has "
+                                 f"{data.frame_count} frame(s) at {data.fps:g} frames/s; a segment model "
+                                 "needs at least 2")
         x, idx = quaternion_frames(data.local)
         bnd = self.segment_rows(x, data.fps)
         feats = summarise(x, bnd, self.components)

@@ -160,11 +160,15 @@ class Ppca(SegmentTechnique):
         d = index.dim
         r = np.minimum(index.r, d - 1)
         kept, sigma2 = self._sigma2(index.vals, r, index.total, d)
+        # a one-frame segment (or one without variance) has no model and no sigma^2 to divide by
+        model = (index.n >= 2) & (index.total > 0)
+        kept &= model[:, None]
+        sigma2 = np.where(model, sigma2, 1.0)
         index.kept = kept
         index.sigma2 = sigma2
         index.weight = np.where(kept, 1.0 / np.maximum(index.vals, sigma2[:, None]), 0.0)
         own = ppca_mahalanobis_stacked(index.vals * kept, index.weight, sigma2, index.total, index.n, index.n)
-        index.own = np.where(index.n < 2, np.inf, own)
+        index.own = np.where(model, own, np.inf)
 
     def distances(self, a, index):
         """The Mahalanobis log-ratio distance of query segment ``a`` to every library segment."""

@@ -49,6 +49,21 @@ def test_a_later_session_reads_the_values_and_ranks_the_same(lib):
     assert ranking(fresh, tech) == first
 
 
+def test_the_pose_weight_shares_the_values_and_ranks_as_without_them(lib):
+    """The stored values do not depend on ``poses``: another pose weight reads them back, and
+    ranks as the same weight does from scratch."""
+    root, cache = lib
+    ranking(LibraryIndex(str(root), cache=str(cache)), technique("dtw_3d"))
+    other = technique("dtw_3d", poses=0.5)
+    later = LibraryIndex(str(root), cache=str(cache))
+    assert known(later, other) == (8, 8)
+    got = ranking(later, other)
+    assert len(files(cache)) == 1
+    for f in files(cache):
+        os.unlink(cache / "search_state" / f)
+    assert ranking(LibraryIndex(str(root), cache=str(cache)), other) == got
+
+
 def test_other_parameters_and_a_changed_clip_get_their_own_values(lib):
     root, cache = lib
     ranking(LibraryIndex(str(root), cache=str(cache)), technique("dtw_3d"))

@@ -48,7 +48,7 @@ def test_batched_costs_equal_the_textbook_recurrence():
 
 @pytest.fixture(scope="module")
 def library(amc_path):
-    tech = technique("dtw_3d", two_way=0.5, hub=0.0)
+    tech = technique("dtw_3d", poses=0.0, two_way=0.5, hub=0.0)
     entries = entries_from_paths(tech, [amc_path(n) for n in LIBRARY])
     return tech, entries
 
@@ -148,7 +148,7 @@ def test_hub_correction_follows_its_definition(library, amc_path):
     want = reference(tech, entries, qd, 0.5)
     plain = tech.search(Query(qd), entries, top=None)
     for a in (0.5, 1.0):
-        got = technique("dtw_3d", two_way=0.5, hub=a).search(Query(qd), entries, top=None)
+        got = technique("dtw_3d", poses=0.0, two_way=0.5, hub=a).search(Query(qd), entries, top=None)
         for m in got:
             assert m.score == pytest.approx(want[m.clip] - a * hubness[m.clip], abs=4e-3)
         assert [m.score for m in got] == sorted(m.score for m in got)
@@ -166,7 +166,7 @@ def test_hub_correction_needs_a_weight_from_0_to_2_and_changes_only_the_search()
 @pytest.mark.parametrize("hub", [0.0, 0.5])
 def test_fast_path_equals_the_complete_ranking(library, amc_path, hub):
     _, entries = library
-    tech = technique("dtw_3d", two_way=0.5, hub=hub)
+    tech = technique("dtw_3d", poses=0.0, two_way=0.5, hub=hub)
     prepared = tech.prepare(entries)
     for clip, a, b in (("35_02", 1, 200), ("60_02", 300, 540), ("07_01", 1, 316)):
         q = Query(motion_data(load_clip(amc_path(clip)), 30, a, b), clip=clip)
@@ -181,7 +181,7 @@ def test_fast_path_equals_the_complete_ranking(library, amc_path, hub):
 def test_zero_weight_is_the_one_way_search(library, amc_path):
     _, entries = library
     qd = motion_data(load_clip(amc_path("35_02")), 30, 1, 200)
-    one = technique("dtw_3d", two_way=0.0)
+    one = technique("dtw_3d", poses=0.0, two_way=0.0)
     got = one.search(Query(qd), entries, top=None)
     plain = one._forward_plain(Query(qd), entries, None, None)
     assert [(m.clip, m.score) for m in got] == [(m.clip, m.score) for m in plain]
@@ -208,7 +208,7 @@ def test_two_way_needs_a_weight_between_0_and_1():
     from motion_index.io_amc.errors import ParameterError
     for bad in (-0.1, 1.5):
         with pytest.raises(ParameterError, match="two_way"):
-            technique("dtw_3d", two_way=bad)
+            technique("dtw_3d", poses=0.0, two_way=bad)
 
 
 def test_two_way_scores_do_not_depend_on_where_the_actor_stands_or_faces(library, amc_path):
@@ -228,7 +228,7 @@ def test_hubness_pruning_equals_scoring_every_piece(amc_path):
     on 20 clips (19 pieces for each) the result equals every piece scored."""
     names = ["35_01", "35_02", "16_15", "17_10", "05_04", "05_05", "09_06", "60_01", "60_02", "131_07",
              "131_05", "07_01", "07_02", "01_01", "02_01", "03_01", "143_35", "49_08", "55_02", "18_15"]
-    tech = technique("dtw_3d", two_way=0.5, hub=0.25)
+    tech = technique("dtw_3d", poses=0.0, two_way=0.5, hub=0.25)
     entries = entries_from_paths(tech, [amc_path(n) for n in names])
     state = tech.prepare(entries).state.two_way
     ks = list(range(len(entries)))

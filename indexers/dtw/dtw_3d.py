@@ -89,11 +89,12 @@ class DTW3D(DTWTechnique):
                "subjects among the fast techniques)")
     defaults = {"mode": "subsequence", "band": None, "rho": 0, "window_step": 1, "mirror": False,
                 "proportions": "limbs", "floor": "local", "weighting": "motion", "max_query_seconds": 8.0,
-                "two_way": 0.5, "match_scale": 0.5, "hub": 0.5}
+                "two_way": 0.5, "match_scale": 0.5, "hub": 0.5, "poses": 2.0}
     default_joints = CLOUD_JOINTS
     kinds = {**DTWTechnique.kinds, "floor": checks.BOOL_OR_TEXT}
     # rho: frames either side in a cloud (15: half a second at 30 frames/s)
-    limits = {**DTWTechnique.limits, "rho": (0, 15), "window_step": (1, 30), "match_scale": (0, 2), "hub": (0, 2)}
+    limits = {**DTWTechnique.limits, "rho": (0, 15), "window_step": (1, 30), "match_scale": (0, 2), "hub": (0, 2),
+              "poses": (0, 4)}
     # Global threshold on the normalised cost (mean RMS distance in meters per query frame), the
     # F1-best over all (query, clip) pairs of the shared labels (bench/dtw_ap.py --thresholds),
     # per (weighting of the query frames, mirror, window_step); measured for window_step 1 and 6,

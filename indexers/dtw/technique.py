@@ -75,17 +75,18 @@ class DTWTechnique(Technique):
             raise ParameterError(f"{self.name}: two_way must be between 0 (one-way) and 1, "
                                  f"not {self.params.get('two_way')!r}")
         weight_param(self.name, "hub", self.params.get("hub") or 0.0, "no hub correction")
+        weight_param(self.name, "poses", self.params.get("poses") or 0.0, "no pose-set score", high=4.0)
         if not float(self.params.get("max_query_seconds") or 0.0) >= 0:
             raise ParameterError(f"{self.name}: max_query_seconds must be >= 0 (0: the whole query)")
         if self.params.get("weighting", "none") not in WEIGHTINGS:
             raise ParameterError(f"{self.name}: weighting must be one of {', '.join(WEIGHTINGS)}, "
                              f"not {self.params['weighting']!r}")
 
-    SEARCH_ONLY = ("max_query_seconds", "two_way", "match_scale", "hub")
+    SEARCH_ONLY = ("max_query_seconds", "two_way", "match_scale", "hub", "poses")
 
     def cache_key(self):
-        """Every parameter but ``max_query_seconds``, ``two_way``, ``match_scale`` and ``hub``,
-        which only change the search."""
+        """Every parameter but ``max_query_seconds``, ``two_way``, ``match_scale``, ``hub`` and
+        ``poses``, which only change the search."""
         return {k: self.params[k] for k in sorted(self.params) if k not in self.SEARCH_ONLY}
 
     def active_part(self, query):
@@ -173,6 +174,9 @@ class DTWTechnique(Technique):
     def _hub_weight(self):
         return float(self.params.get("hub") or 0.0)
 
+    def _pose_weight(self):
+        return float(self.params.get("poses") or 0.0)
+
     def _candidates(self, top):
         """How many forward matches the fast path keeps for the two-way rescoring."""
         if top is None or self._two_way_weight() <= 0:
@@ -217,9 +221,13 @@ class DTWTechnique(Technique):
         if a > 0:  # the clips' hubness (two_way.py), minus: a clip everything matches well falls
             state.hubness(self, ks, self._two_way_weight(), seconds)
             hub = a * state.hub[ks]
+        poses = np.zeros(len(ks))
+        if self._pose_weight() > 0:  # the order-free pose-set score (pose_sets.py)
+            q_features = self.features(whole.data)
+            poses = self._pose_weight() * state.poses(self, ks, q_features, query.clip)
         out = []
-        for m, b, h in zip(matches, back, hub):
-            s = (1 - r) * (m.score - mu_q) / sd_q + r * b - h
+        for m, b, h, ps in zip(matches, back, hub, poses):
+            s = (1 - r) * (m.score - mu_q) / sd_q + r * b - h + ps
             out.append(replace(m, score=float(s)))  # the decision stays the forward cost's
         out.sort(key=lambda m: m.score)
         return out if top is None else out[:top]

@@ -38,6 +38,7 @@ import numpy as np
 
 from ..code_version import code_version
 from ._kernels import _row, most_active_window, motion_weights
+from .pose_sets import pose_rows, set_cost
 
 REFERENCE_CLIPS = 16
 REFERENCE_SECONDS = 8.0
@@ -46,6 +47,7 @@ HUB_SEEDS = 32        # library pieces a clip's hubness is measured against
 HUB_SECONDS = 4.0     # each the middle of a clip, as fusion's feedback seeds
 HUB_NEIGHBOURS = 5    # h_c: the mean of a clip's best this many scores among the pieces
 STATE_VERSION = 1     # of what :meth:`TwoWayState.fingerprint` covers; raise it when the values change
+VALUE_FREE = ("poses",)   # parameters no stored value depends on (the pose-set score is per search)
 
 
 def slice_features(features, rows):
@@ -167,6 +169,7 @@ class TwoWayState:
         self.sd = np.full(len(entries), np.nan)
         self.hub = np.full(len(entries), np.nan)
         self._seeds = None
+        self._pose_refs = None
         self.dirty = False  # values computed since they were last stored (library/search_state.py)
 
     def _middle(self, tech, k, seconds):
@@ -257,16 +260,33 @@ class TwoWayState:
             self.hub[k] = float(np.sort(scores[keep])[:HUB_NEIGHBOURS].mean())
             self.dirty = True
 
+    def pose_side(self, tech, features):
+        """A feature dict's frames taken POSE_FPS times a second, as one side (pose_sets.py)."""
+        n = len(tech.feature_points(features, self.idx))
+        return tech.cost_side(slice_features(features, pose_rows(n, self.fps)), self.idx, self.w)
+
+    def poses(self, tech, ks, q_features, own_clip=None):
+        """Pose-set scores of clips ``ks`` for a query of features ``q_features``: the costs
+        standardised by the query's costs over the whole reference clips (its own clip left out)."""
+        if self._pose_refs is None:
+            self._pose_refs = [self.pose_side(tech, self.entries[k].features) for k in self.order]
+        q = self.pose_side(tech, q_features)
+        keep = [s for k, s in zip(self.order, self._pose_refs) if self.entries[k].clip != own_clip]
+        mu, sd = _spread([set_cost(tech, q, s) for s in keep])
+        costs = np.array([set_cost(tech, q, self.pose_side(tech, self.entries[int(k)].features)) for k in ks])
+        return (costs - mu) / sd
+
     # keeping the values between sessions (the library index stores them beside its cache) ------
     def fingerprint(self, tech):
-        """A digest of what the values depend on: the technique and all its parameters, the joints,
-        and the ids and content digests of the reference and hub clips; None when one of those has
-        no content digest (entries not from a cache: nothing to key them by)."""
+        """A digest of what the values depend on: the technique and its parameters (all but
+        VALUE_FREE), the joints, and the ids and content digests of the reference and hub clips;
+        None when one of those has no content digest (entries not from a cache: nothing to key
+        them by)."""
         ks = self.ranked[:max(REFERENCE_CLIPS, HUB_SEEDS)]
         if any(not getattr(self.entries[k], "content", "") for k in ks):
             return None
         text = json.dumps({"version": STATE_VERSION, "code": code_version(), "technique": tech.name,
-                           "params": {k: repr(v) for k, v in sorted(tech.params.items())},
+                           "params": {k: repr(v) for k, v in sorted(tech.params.items()) if k not in VALUE_FREE},
                            "joints": [str(n) for n in (getattr(self.idx, "names", None) or list(self.idx))],
                            "weights": [float(x) for x in np.ravel(self.w)], "fps": float(self.fps),
                            "clips": [(self.entries[k].clip, self.entries[k].content) for k in ks],

@@ -162,7 +162,7 @@ def _check_folds(args, index, labels):
     if bad:
         raise CliError(f"unknown query set(s) {', '.join(bad)}; choose from {', '.join(QUERY_SETS)}")
     known = index.clips()
-    subjects = {labels[c].subject or c.split("_")[0] for c in labels if c in known}
+    subjects = {labels[c].actor for c in labels if c in known}
     if len(subjects) < 2:
         raise CliError(f"--folds needs labelled clips of at least 2 subjects to hold one out; the library has "
                        f"{len(subjects)} ({', '.join(sorted(subjects)) or 'none'})")

@@ -222,7 +222,7 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
     warnings, placed, obj = [], [], None
     # every result is imported before the list and the tracks change: until then the scene has only
     # gained objects and actions, which a failure removes again (the scene is left as it was)
-    before = set(bpy.data.objects), set(bpy.data.actions), settings.results_object
+    objects, actions, results_object = set(bpy.data.objects), set(bpy.data.actions), settings.results_object
     try:
         if matches:
             try:
@@ -236,8 +236,8 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
             except USER_ERRORS as e:
                 warnings.append(f"{m.clip}: not placed on the NLA: {e}")
     except BaseException:
-        bvh_blender.remove_new(before[0], before[1])
-        settings.results_object = before[2] if _alive(before[2]) else None
+        bvh_blender.remove_new(objects, actions)
+        settings.results_object = results_object if _alive(results_object) else None
         raise
     settings.lock_updates = True
     try:

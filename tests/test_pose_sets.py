@@ -54,7 +54,6 @@ def test_set_cost_is_the_chamfer_distance_of_the_textbook_cloud_distance(library
     assert PS.set_cost(tech, *sides) == pytest.approx(want, abs=1e-4)     # float32 operands
     assert PS.set_cost(tech, *sides) == pytest.approx(PS.set_cost(tech, *sides[::-1]), abs=1e-4)
     assert PS.set_cost(tech, sides[0], sides[0]) == pytest.approx(0.0, abs=1e-3)
-    assert PS.set_cost_plain(lc.cloud_distance_plain(ca, cb, w)) == pytest.approx(want, rel=1e-12)
 
 
 def reference_poses(tech, entries, idx, qpos, fps, own=None):

@@ -30,9 +30,3 @@ def set_cost(tech, a, b):
     C = tech.side_cost(a, b)
     return float(C.min(axis=1).mean() + C.min(axis=0).mean())
 
-
-def set_cost_plain(costs):
-    """The same from a full (n, m) matrix of local costs (the reference for :func:`set_cost`)."""
-    costs = np.asarray(costs, np.float64)
-    return float(np.mean([min(row) for row in costs]) + np.mean([min(col) for col in costs.T]))
-

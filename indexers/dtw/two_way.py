@@ -271,8 +271,8 @@ class TwoWayState:
         if self._pose_refs is None:
             self._pose_refs = [self.pose_side(tech, self.entries[k].features) for k in self.order]
         q = self.pose_side(tech, q_features)
-        keep = [s for k, s in zip(self.order, self._pose_refs) if self.entries[k].clip != own_clip]
-        mu, sd = _spread([set_cost(tech, q, s) for s in keep])
+        ref = np.array([set_cost(tech, q, s) for s in self._pose_refs])
+        mu, sd = _spread(ref[self._not_own(own_clip)])
         costs = np.array([set_cost(tech, q, self.pose_side(tech, self.entries[int(k)].features)) for k in ks])
         return (costs - mu) / sd
 
@@ -323,12 +323,15 @@ class TwoWayState:
             if np.isnan(self.hub[k]) and np.isfinite(hub[i]) and np.isfinite(self.mu[k]):
                 self.hub[k] = float(hub[i])
 
+    def _not_own(self, own_clip):
+        """Mask of the reference clips that are not the query's own clip (left out of its spread)."""
+        return np.array([self.entries[k].clip != own_clip for k in self.order], bool)
+
     def query_spread(self, tech, q_side, rw, own_clip=None):
         """(mu_q, sd_q): the query's forward costs over the reference pieces (its own clip's piece
         left out)."""
         costs = best_costs(self._in_pieces(tech, q_side, rw))
-        keep = np.array([self.entries[k].clip != own_clip for k in self.order])
-        return _spread(costs[keep])
+        return _spread(costs[self._not_own(own_clip)])
 
     def reverse(self, tech, ks, q_side):
         """Clips ``ks``' active parts searched in the query, standardised by each clip's statistics."""

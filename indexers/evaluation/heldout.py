@@ -106,7 +106,7 @@ class Tables:
         spreads = {lb: self.spreads(lb, set_name) for lb in labels}
         seed = {lb: self.table(lb, "seeds") for lb in labels} if seeds else {}
         classes_of = {c: tuple(self.labels[c].classes) for c in self.clip_ids}
-        subject_of = {c: (self.labels[c].subject or c.split("_")[0]) for c in self.clip_ids}
+        subject_of = {c: self.labels[c].actor for c in self.clip_ids}
         unit_classes = {q.name: (q.cls,) for q in self.tsv} if set_name == "tsv" else None
         return Labelled(tables, classes_of, subject_of, seed, unit_classes=unit_classes,
                         spreads={k: v for k, v in spreads.items() if v is not None})

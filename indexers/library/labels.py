@@ -25,6 +25,11 @@ class Label:
     description: str = ""
     classes: tuple = field(default_factory=tuple)
 
+    @property
+    def actor(self):
+        """The subject column, else the CMU clip id's subject number ("35" of "35_01")."""
+        return self.subject or self.clip.split("_")[0]
+
 
 @dataclass
 class QuerySpec:

@@ -55,6 +55,9 @@ def _params(items):
             out[key] = json.loads(value)
         except json.JSONDecodeError:
             out[key] = value
+        except (ValueError, RecursionError) as e:   # [[[[... past Python's stack; 5000 digits
+            why = "nested too deeply" if isinstance(e, RecursionError) else "a number too long to read"
+            raise CliError(f"--param {key}: {why}") from None
     return out
 
 
@@ -134,11 +137,14 @@ def cmd_evaluate(args):
     t0 = time.perf_counter()
     report = _update(index, techs, args)
     print(report.summary())
+    if args.folds is not None:   # the folds hold the clips the build indexed, not those it skipped
+        indexed = set.intersection(*({e.clip for e in index.entries(t, update=False)} for t in techs))
+        _check_folds(args, index, labels, indexed)
     for text in evaluation_warnings(index, labels, queries, args.labels):
         print(f"motion_index: warning: {text}", file=sys.stderr)
     result = run_evaluation(index, techs, queries, labels, built=built)
     if args.folds is not None:
-        result["heldout"] = _heldout(args, index, techs, labels, queries, sets)
+        result["heldout"] = _heldout(args, index, techs, labels, queries, sets, indexed)
     result["seconds"] = time.perf_counter() - t0
     js, page = write_report(result, args.out)
     print(f"{'technique':<10} {'query':<10} {'FP ratio':>9} {'FN ratio':>9} {'prec':>6} {'recall':>6} "
@@ -153,32 +159,34 @@ def cmd_evaluate(args):
     return 0
 
 
-def _check_folds(args, index, labels):
+def _check_folds(args, index, labels, known=None):
     """``--folds`` and ``--query-sets`` checked before any indexing; returns the query set names.
-    The subjects are those of the labelled library clips, as the held-out tables have them."""
+    The subjects are those of the labelled library clips, as the held-out tables have them
+    (``known``: the clips the build indexed, to check again after it)."""
     from .indexers.evaluation.heldout import QUERY_SETS
     sets = args.query_sets.split(",")
     bad = [s for s in sets if s not in QUERY_SETS]
     if bad:
         raise CliError(f"unknown query set(s) {', '.join(bad)}; choose from {', '.join(QUERY_SETS)}")
-    known = index.clips()
+    where = "the library has" if known is None else "its readable clips have"
+    known = index.clips() if known is None else known
     subjects = {labels[c].actor for c in labels if c in known}
     if len(subjects) < 2:
-        raise CliError(f"--folds needs labelled clips of at least 2 subjects to hold one out; the library has "
+        raise CliError(f"--folds needs labelled clips of at least 2 subjects to hold one out; {where} "
                        f"{len(subjects)} ({', '.join(sorted(subjects)) or 'none'})")
     if args.folds < 0 or args.folds == 1 or args.folds > len(subjects):
         raise CliError(f"--folds must be 0 (leave one subject out) or 2 to {len(subjects)}")
     return sets
 
 
-def _heldout(args, index, techs, labels, queries, sets):
+def _heldout(args, index, techs, labels, queries, sets, clips):
     """``evaluate --folds``: subject-disjoint folds over the query sets (see
-    indexers/evaluation/folds.py; checked by :func:`_check_folds`); prints the held-out table
-    and returns its rows."""
+    indexers/evaluation/folds.py; checked by :func:`_check_folds`) of the indexed ``clips``;
+    prints the held-out table and returns its rows."""
     from .indexers.evaluation import folds as F
     from .indexers.evaluation.heldout import Tables, format_rows, heldout_rows
     methods = [t.name for t in techs]
-    tables = Tables(index, labels, queries, cache_dir=args.tables)
+    tables = Tables(index, labels, queries, cache_dir=args.tables, clips=clips)
     data = {s: tables.labelled(methods, s, seeds="fusion" in methods or len(methods) > 1) for s in sets}
     subjects = data[sets[0]].subjects()
     folds = F.subject_folds(subjects, args.folds or None)

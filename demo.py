@@ -9,7 +9,7 @@ import os
 import pathlib
 import sys
 
-from .indexers.registry import DEFAULT_TECHNIQUE
+from .indexers.registry import DEFAULT_TECHNIQUE, names
 
 ROOT = pathlib.Path(__file__).resolve().parent
 DEFAULT_CLIPS = ("35_01", "35_02", "16_15", "07_01")
@@ -28,11 +28,16 @@ def main(argv=None):
     parser.add_argument("--data", help="CMU library folder holding asfamc/ (default $MOTION_INDEX_DATA "
                                        "or ../shared/cmu)")
     parser.add_argument("--clips", nargs="+", default=list(DEFAULT_CLIPS), help="clip names, e.g. 35_01")
-    parser.add_argument("--technique", default=DEFAULT_TECHNIQUE,
+    parser.add_argument("--technique", default=DEFAULT_TECHNIQUE, choices=names(),
                         help=f"technique for the demo search (default {DEFAULT_TECHNIQUE}, the panel's)")
     parser.add_argument("--no-search", action="store_true",
                         help="only import; skip indexing the library and finding clips like the first one")
     args = parser.parse_args(argv)
+    out = os.path.abspath(args.out)
+    refused = check_out(out)   # before any work: a user's file is never replaced by the demo
+    if refused:
+        print(f"motion_index demo: {out}: {refused}", file=sys.stderr)
+        return 1
     folder = data_dir(args.data)
     paths = [folder / "asfamc" / c.split("_")[0] / f"{c}.amc" for c in args.clips]
     missing = [p for p in paths if not p.is_file()]
@@ -67,8 +72,11 @@ def main(argv=None):
         return 1
     if not args.no_search:
         find_similar(bpy.context, folder / "asfamc", imported[0][0], args.technique)
-    out = os.path.abspath(args.out)
-    bpy.ops.wm.save_as_mainfile(filepath=out)
+    try:
+        bpy.ops.wm.save_as_mainfile(filepath=out)
+    except RuntimeError as e:   # the folder went away or is read-only: Blender's reason in one line
+        print(f"motion_index demo: {out}: not saved ({' '.join(str(e).split())})", file=sys.stderr)
+        return 1
     total_frames = total_seconds = 0.0
     print(f"saved {out}")
     print(f"{'armature':10} {'bones':>5} {'action':10} {'frames':>7} {'fps':>5} {'seconds':>8}")
@@ -84,6 +92,29 @@ def main(argv=None):
     print(f"{len(imported)} armatures, {sum(len(a) for _, a in imported)} actions, "
           f"{int(total_frames)} frames, {total_seconds:.1f} s of motion")
     return 0
+
+
+BLEND_MAGIC = (b"BLENDER", b"\x28\xb5\x2f\xfd", b"\x1f\x8b")   # plain, zstd- and gzip-compressed
+
+
+def check_out(out):
+    """Why the demo must not write ``out`` (a folder, a missing folder, an existing file that is
+    not a .blend), else None."""
+    if os.path.isdir(out):
+        return "is a folder; --out names the .blend file to write"
+    if not os.path.isdir(os.path.dirname(out)):
+        return "its folder does not exist"
+    if not os.path.lexists(out):
+        return None
+    refused = "exists and is not a .blend file, so it is not replaced; choose another --out"
+    if not (os.path.isfile(out) and out.lower().endswith(".blend")):   # a FIFO is never opened
+        return refused
+    try:
+        with open(out, "rb") as f:
+            head = f.read(8)
+    except OSError as e:
+        return f"cannot be read ({e.strerror or e}), so it is not replaced"
+    return None if head.startswith(BLEND_MAGIC) else refused
 
 
 def find_similar(context, library, armature, technique):

@@ -36,7 +36,7 @@ def resolve_joints(joint_names, joints):
     known = {b for v in PARTS.values() for b in (v or [])}
     unknown = [n for n in items if n.lower() not in PARTS and n not in index and n not in known]
     if unknown:
-        raise ParameterError(f"unknown body part or bone(s): {', '.join(unknown)}; parts: {', '.join(PARTS)}")
+        raise ParameterError(f"unknown body part or bone(s): {_listed(unknown)}; parts: {', '.join(PARTS)}")
     if any(n.lower() == "all" for n in items):
         return list(range(len(joint_names)))
     names = []
@@ -47,5 +47,10 @@ def resolve_joints(joint_names, joints):
                 names.append(bone)
     chosen = [index[n] for n in names if n in index]
     if not chosen:
-        raise ParameterError(f"none of the bones {', '.join(names)} is in this skeleton")
+        raise ParameterError(f"none of the bones {_listed(names)} is in this skeleton")
     return chosen
+
+
+def _listed(names, most=40):
+    """At most ``most`` names and a count of the rest (a --joints of 15,000 names was a 109 KB line)."""
+    return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most else "")

@@ -1,26 +1,29 @@
-"""Rank fusion of several techniques, registered as "fusion".
+"""Fusion of several techniques' rankings, registered as "fusion".
 
-Each member technique (default: relational features, DTW-Quat, DTW-3D) ranks the library on its
-own; a clip's fused score is the reciprocal rank fusion sum_m 1 / (k + rank_m) (Cormack, Clarke
-and Buettcher 2009), higher is better. The members look at different things (boolean relations
-between body parts, joint rotations, 3-D point clouds), so their mistakes differ and a clip that
-all of them place high is a safe bet: on the shared CMU labels fusion ranks better than any
-member, on the example queries and on the larger leave-one-out clip queries (docs/evaluation.md,
-``bench/fusion_map.py``).
+Each member technique (default: relational features, DTW-Quat, DTW-3D and PCA-SVD) ranks the
+library on its own. ``combine="scores"`` (the default) adds the members' standard scores: for each
+query, a member's goodness (its score, negated for a distance) minus its mean over the library,
+over its standard deviation (the query's own clip left out of both, :func:`standard_scores`),
+times the member's weight. The default weights (DTW-3D 1, features 0.5, PCA-SVD 0.5, DTW-Quat 0.1)
+were chosen on held-out subject folds (docs/generalisation.md): DTW-3D decides the order and the
+others move clips whose DTW-3D scores are close. Standard scores keep how far apart a member puts
+two clips, which ranks throw away. ``combine="ranks"`` is the reciprocal rank fusion of the earlier
+default, sum_m w_m / (k + rank_m) (Cormack, Clarke and Buettcher 2009), higher is better.
 
 Pseudo-relevance feedback (``feedback`` = 1 seed, on by default): the best clip other than the
 query's own is taken as relevant, and the middle ``feedback_seconds`` (4 s) of that clip is
-searched as a second query; its fused ranks are added with weight ``feedback_weight``. The labels
+searched as a second query; its fused scores are added with weight ``feedback_weight``. The labels
 say what a clip is about, not where, and so does the middle of the seed clip: it brings in clips
 like the seed as a whole, not only like the frames that matched (searching those again adds almost
 nothing: docs/evaluation.md). Clips start and end standing, so the middle is where the action
 most likely is. The seed keeps its place at the top: the members rank it first for its own middle.
 
-Ranks are competition ranks (1 + the number of strictly better clips), so ties do not depend on
-list order. With ``top`` set the members are asked for their top ``depth`` clips only, and the
-depth grows until the fused top is certain: every clip of the top has all its ranks, and no clip
-outside can reach its scores (an unlisted clip's rank is at least the list's last rank). The
-result equals the fusion of complete rankings.
+Standard scores need every clip's score, so with ``combine="scores"`` the members rank the whole
+library. For ``combine="ranks"``, ranks are competition ranks (1 + the number of strictly better
+clips), so ties do not depend on list order; with ``top`` set the members are asked for their top
+``depth`` clips only, and the depth grows until the fused top is certain: every clip of the top has
+all its ranks, and no clip outside can reach its scores (an unlisted clip's rank is at least the
+list's last rank). The result equals the fusion of complete rankings.
 
 A clip matches when its most reliable member says so (``decisions="best"``: the first member in
 ``DECISION_ORDER``, dtw_3d for the default members, whose decisions have the best F1 on held-out
@@ -44,7 +47,10 @@ from .entries import frame_range
 from .motion_data import INDEX_FPS
 from .registry import TECHNIQUES, load_all, register
 
-DEFAULT_MEMBERS = "features,dtw_quat,dtw_3d"
+DEFAULT_MEMBERS = "features,dtw_quat,dtw_3d,pca_svd"
+# the members' weights when ``weights`` is empty and ``combine="scores"`` (1 for any other member),
+# chosen on held-out subject folds (docs/generalisation.md); reciprocal rank fusion weighs all 1
+SCORE_WEIGHTS = {"dtw_3d": 1.0, "features": 0.5, "pca_svd": 0.5, "dtw_quat": 0.1}
 
 
 def _items(text):
@@ -61,10 +67,11 @@ def member_names(text):
     return names
 
 
-def member_weights(text, names):
-    """The members' weights from ``text`` ("1,1,2" or "1+1+2", in member order; "" or None: all 1)."""
+def member_weights(text, names, defaults=None):
+    """The members' weights from ``text`` ("1,1,2" or "1+1+2", in member order; "" or None: each
+    member's weight in ``defaults``, else 1)."""
     if text is None or not str(text).strip():
-        return [1.0] * len(names)
+        return [float((defaults or {}).get(n, 1.0)) for n in names]
     try:
         weights = [float(w) for w in _items(text)]
     except ValueError:
@@ -89,6 +96,22 @@ def decision_member(names, decisions):
     return decisions
 
 
+COMBINE = ("ranks", "scores")
+
+
+def standard_scores(scores, higher_is_better, own=None):
+    """A member's scores of one query as standard scores, higher better: (g - mean) / sd of the
+    goodness g (the score, negated for a distance) over the clips it ranked, the query's ``own``
+    clip (a bool mask) left out of the statistics; 0 where they are undefined."""
+    g = np.asarray(scores, np.float64) * (1.0 if higher_is_better else -1.0)
+    rest = g[~own] if own is not None else g
+    rest = rest[np.isfinite(rest)]
+    if len(rest) < 2 or not rest.std() > 0:
+        return np.zeros(len(g))
+    mu, sd = rest.mean(), rest.std()
+    return np.where(np.isfinite(g), (g - mu) / sd, (rest.min() - mu) / sd)  # unranked: its worst
+
+
 def competition_ranks(scores, higher_is_better=False):
     """1 + the number of strictly better scores, for scores listed best first."""
     s = -np.asarray(scores, np.float64) if higher_is_better else np.asarray(scores, np.float64)
@@ -98,15 +121,15 @@ def competition_ranks(scores, higher_is_better=False):
 @register
 class Fusion(Technique):
     name = "fusion"
-    title = "Rank fusion (features + DTW-Quat + DTW-3D)"
-    summary = "Rank fusion of relational features, DTW quaternions and DTW 3-D points (best ranking)"
+    title = "Fusion (DTW-3D + features + PCA-SVD + DTW-Quat)"
+    summary = "Fusion of DTW 3-D points, relational features, PCA-SVD and DTW quaternions (best mean AP)"
     localises = True
     higher_is_better = True
-    # k: 60 is the usual reciprocal-rank constant; on the shared labels any k from 5 to 60 is within
+    # k (combine="ranks"): 60 is the usual reciprocal-rank constant; on the shared labels any k from 5 to 60 is within
     # 0.01 mean AP of k = 10 on the example queries (bench/fusion_map.py --sweep); feedback = 0
     # is plain reciprocal rank fusion
-    defaults = {"members": DEFAULT_MEMBERS, "weights": "", "k": 10.0, "feedback": 1, "feedback_weight": 1.0,
-                "feedback_seconds": 4.0, "decisions": "best"}
+    defaults = {"members": DEFAULT_MEMBERS, "weights": "", "k": 10.0, "feedback": 1,
+                "feedback_weight": 1.0, "feedback_seconds": 4.0, "decisions": "best", "combine": "scores"}
     limits = {"k": (0, 1e6), "feedback": (0, 10), "feedback_weight": (0, 100), "feedback_seconds": (0.1, 600)}
     threshold = None  # decisions are a member's or the members' majority, not a threshold on the fused score
     # Members by the F1 of their match decisions on held-out subject folds, best first
@@ -129,7 +152,10 @@ class Fusion(Technique):
         if not float(self.params["feedback_weight"]) >= 0 or not float(self.params["feedback_seconds"]) > 0:
             raise ParameterError("fusion: feedback_weight must be >= 0 and feedback_seconds > 0")
         self.members = [TECHNIQUES[n]() for n in names]
-        self.weights = member_weights(self.params["weights"], names)
+        self.weights = member_weights(self.params["weights"], names,
+                                      SCORE_WEIGHTS if self.params["combine"] == "scores" else None)
+        if self.params["combine"] not in COMBINE:
+            raise ParameterError(f"fusion: combine must be {' or '.join(COMBINE)}, not {self.params['combine']!r}")
         d = decision_member(names, self.params["decisions"])
         self.decider = None if d is None else names.index(d)
 
@@ -208,7 +234,8 @@ class Fusion(Technique):
         """Fused matches of weighted queries, best first; the depth grows until they are certain
         (``complete``: every member ranks every clip, the reference)."""
         n = len(views[0].entries)
-        depth = n if top is None or complete else min(n, max(4 * int(top), self.first_depth))
+        scores = self.params["combine"] == "scores"  # standard scores need every clip's score
+        depth = n if top is None or complete or scores else min(n, max(4 * int(top), self.first_depth))
         while True:
             lists = []
             for _, q in groups:
@@ -216,7 +243,9 @@ class Fusion(Technique):
                 if key not in memo:
                     memo[key] = [m.search(q, v, top=depth, joints=joints) for m, v in zip(self.members, views)]
                 lists.append(memo[key])
-            result = self._fuse(lists, [w for w, _ in groups], n, depth, top)
+            weights = [w for w, _ in groups]
+            result = (self._fuse_scores(lists, weights, groups[0][1].clip, top) if scores
+                      else self._fuse(lists, weights, n, depth, top))
             if result is not None:
                 return result
             depth = min(n, 4 * depth)
@@ -226,19 +255,15 @@ class Fusion(Technique):
         ``lists[g][m]`` is member m's ranking for query g, whose ranks count ``weights[g]``; the
         decisions and frame ranges come from query 0 (the user's)."""
         k = float(self.params["k"])
-        m = len(self.members)
-        slots = [(g, mi) for g in range(len(lists)) for mi in range(m)]
-        known = {}          # clip -> {(query, member): (rank, match)}
+        slots, known = self._known(lists)
         best, worst = {}, {}  # per slot: the best and worst rank a clip it did not list can have
         for g, mi in slots:
-            member, ms = self.members[mi], lists[g][mi]
-            ranks = competition_ranks([x.score for x in ms], member.higher_is_better)
+            ms = lists[g][mi]
             if depth >= n or len(ms) >= n:
                 best[g, mi] = worst[g, mi] = None  # complete: an unlisted clip is not ranked (adds 0)
             else:  # after every listed clip that is strictly better than the last one
-                best[g, mi], worst[g, mi] = (int(ranks[-1]) if len(ms) else 1), n
-            for x, r in zip(ms, ranks):
-                known.setdefault(x.clip, {})[g, mi] = (int(r), x)
+                last = max((v[g, mi][0] for v in known.values() if (g, mi) in v), default=1)
+                best[g, mi], worst[g, mi] = last, n
 
         def fused(clip, unlisted):
             got = known.get(clip, {})
@@ -258,7 +283,40 @@ class Fusion(Technique):
                 rivals.append(fused(None, best))
             if cut and rivals and low[cut[-1]] <= max(rivals):
                 return None
+        return self._matches(cut, known, low)
+
+    def _fuse_scores(self, lists, weights, own_clip, top):
+        """``combine="scores"``: the weighted sum of every member's :func:`standard_scores` for
+        every query (``lists`` complete rankings, as :meth:`_fuse`'s), best first."""
+        slots, known = self._known(lists)
+        total = dict.fromkeys(known, 0.0)
+        for g, mi in slots:
+            ms = lists[g][mi]
+            z = standard_scores([x.score for x in ms], self.members[mi].higher_is_better,
+                                np.array([x.clip == own_clip for x in ms], bool))
+            worst = float(z.min()) if len(z) else 0.0   # a clip the member did not rank: its worst
+            got = dict(zip((x.clip for x in ms), z))
+            w = weights[g] * self.weights[mi]
+            for c in total:
+                total[c] += w * float(got.get(c, worst))
+        order = sorted(total, key=lambda c: (-total[c], c))
+        return self._matches(order if top is None else order[:top], known, total)
+
+    def _known(self, lists):
+        """The (query, member) slots, and {clip: {slot: (competition rank, match)}}."""
+        slots = [(g, mi) for g in range(len(lists)) for mi in range(len(self.members))]
+        known = {}
+        for g, mi in slots:
+            ms = lists[g][mi]
+            for x, r in zip(ms, competition_ranks([x.score for x in ms], self.members[mi].higher_is_better)):
+                known.setdefault(x.clip, {})[g, mi] = (int(r), x)
+        return slots, known
+
+    def _matches(self, cut, known, score):
+        """Matches of clips ``cut`` with fused ``score``: decisions and frame ranges from the
+        user's query (slot group 0), as the class docstring says."""
         out = []
+        m = len(self.members)
         for c in cut:
             own = {mi: v for (g, mi), v in known[c].items() if g == 0}
             if self.decider is None:
@@ -268,7 +326,7 @@ class Fusion(Technique):
             local = sorted((r, i) for i, (r, x) in own.items() if self.members[i].localises and x.start is not None)
             where = own[local[0][1]][1] if local else None
             any_match = next(iter(known[c].values()))[1]
-            out.append(Match(c, low[c], bool(match), where.start if where else None,
+            out.append(Match(c, float(score[c]), bool(match), where.start if where else None,
                              where.end if where else None, any_match.path))
         return out
 

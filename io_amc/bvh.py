@@ -23,7 +23,8 @@ from .errors import AcclaimError
 from .frame_rate import MAX_FPS, MIN_FPS
 from .rotations import euler_matrix
 
-MAX_BYTES = 2_000_000_000
+MAX_BYTES = 128 * 2**20   # as an AMC's: a 500 MB file took 80 s and 7.2 GB to read
+MAX_JOINTS = 10_000       # as an ASF's bones: more is not a body (a million took 51 s to refuse)
 MAX_VALUE = 1e9  # larger offsets, positions or angles are no motion (and overflow the kinematics)
 _CHANNELS = {"xposition", "yposition", "zposition", "xrotation", "yrotation", "zrotation"}
 
@@ -92,7 +93,8 @@ def read_bvh(path, keep_complete=False, max_bytes=MAX_BYTES):
         if not stat.S_ISREG(st.st_mode):
             raise AcclaimError(path, None, "not a regular file")
         if st.st_size > max_bytes:
-            raise AcclaimError(path, None, f"file is larger than {max_bytes} bytes ({st.st_size})")
+            raise AcclaimError(path, None, f"file is larger than {_size(max_bytes)} ({_size(st.st_size)}), the most "
+                                           "a BVH file may have")
         with os.fdopen(fd, "rb", closefd=False) as f:
             data = f.read(max_bytes + 1)
     except OSError as e:
@@ -100,8 +102,12 @@ def read_bvh(path, keep_complete=False, max_bytes=MAX_BYTES):
     finally:
         os.close(fd)
     if len(data) > max_bytes:
-        raise AcclaimError(path, None, f"file is larger than {max_bytes} bytes")
+        raise AcclaimError(path, None, f"file grew larger than {_size(max_bytes)} while being read")
     return parse_bvh(data, path, keep_complete)
+
+
+def _size(n):
+    return f"{n / 2**20:.0f} MB" if n >= 2**20 else f"{n} bytes"
 
 
 def parse_bvh(data, path="<text>", keep_complete=False):
@@ -179,6 +185,8 @@ def _parse_hierarchy(lines, path):
                 raise AcclaimError(path, ln, f"joint name {name!r} used twice")
             if stack and stack[-1] == "end":
                 raise AcclaimError(path, ln, "JOINT inside an End Site")
+            if len(joints) >= MAX_JOINTS:
+                raise AcclaimError(path, ln, f"more than {MAX_JOINTS} joints: not a skeleton this program reads")
             names.add(name)
             parent = stack[-1] if stack else -1
             joints.append(BvhJoint(name, parent, None, None, None, ln))

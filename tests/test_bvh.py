@@ -127,6 +127,32 @@ def test_reader_bounded_and_regular_files_only(tmp_path):
         read_bvh(tmp_path / "missing.bvh")
 
 
+def _chain_bvh(joints):
+    """A BVH of one chain of ``joints`` joints (the root included), one frame."""
+    head = "HIERARCHY\nROOT j0\n{\nOFFSET 0 0 0\nCHANNELS 3 Xposition Yposition Zposition\n"
+    body = "".join(f"JOINT j{i}\n{{\nOFFSET 0 1 0\nCHANNELS 0\n" for i in range(1, joints))
+    return head + body + "}\n" * joints + "MOTION\nFrames: 1\nFrame Time: 0.0333\n0 0 0\n"
+
+
+def test_reader_refuses_more_joints_than_a_body_and_files_too_large_to_read(tmp_path):
+    """As an ASF's bones and an AMC's size: at most 10,000 joints (a million took 51 s to refuse as
+    an unknown skeleton) and 128 MB (the limit was 2 GB: a 500 MB file took 80 s and 7.2 GB to read,
+    a 2 GB one more memory than this machine has; a sparse one was read whole)."""
+    import time
+    MAX_JOINTS, MAX_BYTES = 10_000, 128 * 2**20
+    assert len(parse_bvh(_chain_bvh(MAX_JOINTS), "chain.bvh").joints) == MAX_JOINTS
+    with pytest.raises(AcclaimError, match="more than 10000 joints") as e:
+        parse_bvh(_chain_bvh(MAX_JOINTS + 1), "chain.bvh")
+    assert e.value.line == 6 + 4 * (MAX_JOINTS - 1)   # the JOINT line of joint 10,001
+    big = tmp_path / "big.bvh"
+    big.write_text(small(["0 1 2 90 0 0 0 0 0"]))
+    os.truncate(big, MAX_BYTES + 1)   # sparse: no disk used
+    t0 = time.perf_counter()
+    with pytest.raises(AcclaimError, match="larger than 128 MB") as e:
+        read_bvh(big)
+    assert time.perf_counter() - t0 < 1.0 and e.value.path == str(big)
+
+
 # --- name table, flavours -------------------------------------------------------------------
 
 @pytest.mark.parametrize("flavour", sorted(FLAVOURS))

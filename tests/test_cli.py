@@ -161,6 +161,30 @@ def test_evaluate_refuses_an_out_that_is_a_file_before_it_indexes(cmu, tmp_path)
     assert out.read_text() == "a user's file\n" and not cache.exists()   # refused before any indexing
 
 
+def test_json_nested_past_the_stack_or_too_long_is_one_line(cmu, tmp_path):
+    """JSON a user gives or leaves where the program looks: a --param value, a report.json in --out,
+    a cache folder's marker. Nested thousands deep it raised RecursionError, 5000 digits a ValueError
+    json does not call a decode error: each exit 70 (internal error), now one line, exit 2."""
+    lib, nested = cmu / "asfamc", "[" * 5000 + "]" * 5000
+    _error(run("search", "--library", lib, "--technique", "features", "--param", f"care={nested}",
+               "--query", "35_01", "--cache", tmp_path / "c"), "--param care: nested too deeply")
+    _error(run("search", "--library", lib, "--technique", "dtw_3d", "--param", "rho=" + "9" * 5000,
+               "--query", "35_01", "--cache", tmp_path / "c"), "--param rho: a number too long to read")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "report.json").write_text(nested)
+    _error(run("evaluate", "--library", lib, "--technique", "features", "--labels", cmu / "labels.tsv",
+               "--queries", cmu / "queries.tsv", "--out", out, "--cache", tmp_path / "c"),
+           "report.json: not an evaluation report")
+    assert (out / "report.json").read_text() == nested and not (tmp_path / "c").exists()
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    (cache / "motion_index-cache.json").write_text(nested)
+    _error(run("index", "--library", lib, "--technique", "features", "--cache", cache),
+           "marker file motion_index-cache.json is unreadable")
+    assert os.listdir(cache) == ["motion_index-cache.json"]
+
+
 def _tsv(path, header, rows):
     path.write_text("\t".join(header) + "\n" + "".join("\t".join(map(str, r)) + "\n" for r in rows))
     return path
@@ -280,6 +304,52 @@ def test_evaluate_folds_of_a_tiny_library_with_every_technique(cmu, tmp_path):
             "--workers", "1")
     assert r.returncode == 0, r.stderr
     assert "held out: 2 subjects in 2 folds" in r.stdout
+
+
+def _library_with_a_bad_clip(cmu, lib, clips, bad):
+    """A library of links to the shared ``clips`` (and their ASFs), with the labelled ``bad`` clip
+    truncated inside a frame."""
+    for c in clips + (bad,):
+        subject = c.split("_")[0]
+        (lib / subject).mkdir(parents=True, exist_ok=True)
+        if not (lib / subject / f"{subject}.asf").exists():
+            (lib / subject / f"{subject}.asf").symlink_to(cmu / "asfamc" / subject / f"{subject}.asf")
+        if c != bad:
+            (lib / subject / f"{c}.amc").symlink_to(cmu / "asfamc" / subject / f"{c}.amc")
+    path = lib / bad.split("_")[0] / f"{bad}.amc"
+    path.write_bytes((cmu / "asfamc" / bad.split("_")[0] / f"{bad}.amc").read_bytes()[:30000])
+    return path
+
+
+def test_evaluate_folds_leave_out_the_clip_the_build_skipped(cmu, tmp_path):
+    """A labelled clip that cannot be read is skipped by the build and by the held-out tables
+    alike (before, the tables read it again and the command failed on it after the main
+    evaluation); labels.tsv rows of clips not in the library are left out of both."""
+    bad = _library_with_a_bad_clip(cmu, tmp_path / "lib", ("02_01", "02_02", "07_01", "09_06"), "07_02")
+    queries = _tsv(tmp_path / "queries.tsv", QUERY_HEADER, [("w", "02_01", 1, 200, "walk")])
+    r = run("evaluate", "--library", tmp_path / "lib", "--technique", "dtw_3d", "--labels", cmu / "labels.tsv",
+            "--queries", queries, "--out", tmp_path / "out", "--cache", tmp_path / "cache", "--folds", "0",
+            "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    assert "Traceback" not in r.stderr and "motion_index: error" not in r.stderr
+    said = [line for line in (r.stdout + r.stderr).splitlines() if str(bad) in line]
+    assert len(said) == 1 and f"skipped {bad}:1167: " in said[0] and "truncated" in said[0], said
+    held = json.loads((tmp_path / "out" / "report.json").read_text())["heldout"]
+    assert held["folds"] == [["02"], ["07"], ["09"]] and held["rows"]
+    assert "held out: 3 subjects in 3 folds" in r.stdout
+
+
+def test_evaluate_folds_count_the_subjects_the_build_indexed(cmu, tmp_path):
+    """A subject whose only labelled clip cannot be read is no subject to hold out: with one
+    left, one line says so before the evaluation (before, the tables read the clip again and
+    failed on it after the evaluation)."""
+    _library_with_a_bad_clip(cmu, tmp_path / "lib", ("02_01", "02_02"), "09_06")
+    queries = _tsv(tmp_path / "queries.tsv", QUERY_HEADER, [("w", "02_01", 1, 200, "walk")])
+    r = run("evaluate", "--library", tmp_path / "lib", "--technique", "features", "--labels", cmu / "labels.tsv",
+            "--queries", queries, "--out", tmp_path / "out", "--cache", tmp_path / "cache", "--folds", "0",
+            "--workers", "1")
+    _error(r, "--folds needs labelled clips of at least 2 subjects", "readable clips have 1 (02)")
+    assert not (tmp_path / "out").exists()
 
 
 def test_evaluate_folds_of_a_bvh_library(cmu, tmp_path):

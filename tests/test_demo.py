@@ -36,3 +36,38 @@ def test_demo_without_data_says_where_to_get_it(tmp_path):
                          capture_output=True, text=True, env=env, timeout=300)
     assert run.returncode != 0
     assert "mocap.cs.cmu.edu" in run.stderr and not (tmp_path / "x.blend").exists()
+
+
+def _demo(cmu, *args):
+    env = dict(os.environ, MOTION_INDEX_DATA=str(cmu))
+    return subprocess.run([sys.executable, "-m", "motion_index", "demo", "--no-search", "--clips", "35_01", *args],
+                          capture_output=True, text=True, env=env, timeout=300)
+
+
+def test_demo_replaces_no_file_of_the_user_and_fails_in_one_line(cmu, tmp_path):
+    """--out naming a user's file: it was replaced by the .blend (notes.txt became a blend file);
+    a folder or a missing folder: a traceback after all the work; --technique unknown: a traceback
+    after the import. Now each is refused first, in one line, and the file is left as it was."""
+    notes, fake, folder = tmp_path / "notes.txt", tmp_path / "old.blend", tmp_path / "folder"
+    notes.write_text("my notes\n")
+    fake.write_text("not a blend\n")
+    folder.mkdir()
+    for out, words in ((notes, "is not a .blend file, so it is not replaced"),
+                       (fake, "is not a .blend file, so it is not replaced"),
+                       (folder, "is a folder"), (tmp_path / "nowhere" / "x.blend", "its folder does not exist")):
+        r = _demo(cmu, "--out", out)
+        lines = r.stderr.strip().splitlines()
+        assert r.returncode == 1 and len(lines) == 1, r.stderr
+        assert lines[0].startswith(f"motion_index demo: {out}: ") and words in lines[0] and "saved" not in r.stdout
+    assert notes.read_text() == "my notes\n" and fake.read_text() == "not a blend\n" and os.listdir(folder) == []
+    r = _demo(cmu, "--technique", "bogus", "--out", tmp_path / "t.blend")
+    assert r.returncode == 2 and "invalid choice: 'bogus'" in r.stderr and "Traceback" not in r.stderr
+    if os.path.isdir("/proc"):   # a folder no file can be made in: Blender's refusal in one line
+        r = _demo(cmu, "--out", "/proc/x.blend")
+        assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+        assert "motion_index demo: /proc/x.blend: not saved" in r.stderr
+    blend = tmp_path / "d.blend"   # a .blend of an earlier run is replaced, as before
+    for _ in range(2):
+        r = _demo(cmu, "--out", blend)
+        assert r.returncode == 0, r.stderr[-2000:]
+    assert blend.read_bytes()[:4] in (b"BLEN", b"\x28\xb5\x2f\xfd")

@@ -163,7 +163,7 @@ def test_cross_subject_ap_removes_the_same_subject_bias():
 def check_matrix_fusion(d, decisions):
     """Fusion.apply's scores and decisions against technique("fusion")._fuse, per query row."""
     fused, own = F.Fusion(("features", "dtw_quat", "dtw_3d"), (1.0, 1.0, 1.0), 10.0, 0, decisions=decisions).apply(d)
-    shipped = technique("fusion", feedback=0, decisions=decisions)
+    shipped = technique("fusion", members="features,dtw_quat,dtw_3d", combine="ranks", feedback=0, decisions=decisions)
     for r in range(len(d.segments)):
         lists = []
         for m in shipped.members:
@@ -198,6 +198,41 @@ def test_matrix_fusion_equals_the_shipped_fusion():
         cands = [j for j in range(len(d.clips)) if d.clips[j] != s.clip]
         seed = max(cands, key=lambda j: (first[j], -j))
         second = rrf([d.seed_good(m)[seed] for m in names], (1.0, 2.0, 0.5))
+        assert np.allclose(fb[r], first + 0.7 * second)
+
+
+def test_score_fusion_equals_the_shipped_fusion():
+    """ScoreFusion.apply ranks and scores as technique("fusion", combine="scores")._fuse_scores
+    of the members' complete rankings (own clip out of the statistics; one clip left unranked),
+    and its feedback as a by-hand loop of mean and deviation."""
+    d = toy(7, methods=("features", "dtw_quat", "dtw_3d"))
+    d.tables["dtw_quat"].good[:, 3] = np.nan   # a clip dtw_quat does not rank: it gets its worst
+    names, weights = ("features", "dtw_quat", "dtw_3d"), (0.25, 0.5, 1.0)
+    fused, own = F.ScoreFusion(names, weights, decisions="best").apply(d)
+    shipped = technique("fusion", members="features,dtw_quat,dtw_3d", feedback=0, weights="0.25,0.5,1")
+    for r, seg in enumerate(d.segments):
+        lists = []
+        for m in shipped.members:
+            g = d.good(m.name)[r]
+            order = [j for j in np.argsort(-g, kind="stable") if np.isfinite(g[j])]
+            sign = 1.0 if m.higher_is_better else -1.0
+            lists.append([Match(d.clips[j], sign * g[j], bool(d.own_match(m.name)[r, j])) for j in order])
+        got = {x.clip: x for x in shipped._fuse_scores([lists], [1.0], seg.clip, None)}
+        for j, c in enumerate(d.clips):
+            assert got[c].score == pytest.approx(fused[r, j])
+            assert got[c].match == own[r, j] == d.own_match("dtw_3d")[r, j]
+
+    def by_hand(g, own_clip):
+        rest = [x for c, x in zip(d.clips, g) if c != own_clip and np.isfinite(x)]
+        mu = sum(rest) / len(rest)
+        sd = (sum((x - mu) ** 2 for x in rest) / len(rest)) ** 0.5
+        return np.array([(x if np.isfinite(x) else min(rest)) - mu for x in g]) / sd
+
+    fb, _ = F.ScoreFusion(names, weights, feedback=1, feedback_weight=0.7).apply(d)
+    for r, s in enumerate(d.segments):
+        first = sum(w * by_hand(d.good(m)[r], s.clip) for m, w in zip(names, weights))
+        seed = max((j for j in range(len(d.clips)) if d.clips[j] != s.clip), key=lambda j: (first[j], -j))
+        second = sum(w * by_hand(d.seed_good(m)[seed], s.clip) for m, w in zip(names, weights))
         assert np.allclose(fb[r], first + 0.7 * second)
 
 

@@ -100,7 +100,7 @@ def test_top_k_equals_brute_force_fusion(seed):
     weights = [1.0, 1.0, 1.0] if seed % 3 == 0 else [float(w) for w in rng.choice([0.0, 0.5, 1.0, 3.0], 3)]
     if not any(weights):
         weights[0] = 1.0
-    fusion = technique("fusion", members="test_table_a,test_table_b,test_table_c", k=k,
+    fusion = technique("fusion", members="test_table_a,test_table_b,test_table_c", k=k, combine="ranks",
                        feedback=seeds, feedback_weight=weight,
                        weights="" if seed % 3 == 0 else ",".join(f"{w:g}" for w in weights))
     fusion.first_depth = int(rng.integers(1, 6))
@@ -121,7 +121,7 @@ def test_top_k_equals_brute_force_fusion(seed):
             assert m.match == (votes >= 2)
             assert (m.start, m.end) == (1, 2)  # only test_table_c localises
     # decisions from one member: that member's own, on the same fused ranking
-    one = technique("fusion", members="test_table_a,test_table_b,test_table_c", k=k,
+    one = technique("fusion", members="test_table_a,test_table_b,test_table_c", k=k, combine="ranks",
                     feedback=seeds, feedback_weight=weight, decisions="test_table_b",
                     weights=",".join(f"{w:g}" for w in weights))
     one.first_depth = fusion.first_depth
@@ -130,6 +130,61 @@ def test_top_k_equals_brute_force_fusion(seed):
         got = one.search(Query(None, clip=own), by_b, top=top)
         assert [m.clip for m in got] == sorted(expected, key=lambda c: -expected[c])[:top]
         assert [m.match for m in got] == [TableB.table[m.clip] >= 0.5 for m in got]
+
+
+def brute_force_scores(tables, directions, own, weights):
+    """sum_m w_m (g_m - mean) / sd, g the score (negated for a distance), the mean and the
+    population deviation over the clips other than ``own``, written out clip by clip."""
+    clips = sorted(tables[0])
+    fused = dict.fromkeys(clips, 0.0)
+    for table, higher, w in zip(tables, directions, weights):
+        g = {c: table[c] if higher else -table[c] for c in clips}
+        rest = [g[c] for c in clips if c != own]
+        mu = sum(rest) / len(rest)
+        sd = (sum((x - mu) ** 2 for x in rest) / len(rest)) ** 0.5
+        for c in clips:
+            fused[c] += w * ((g[c] - mu) / sd if sd > 0 else 0.0)
+    return fused
+
+
+@pytest.mark.parametrize("seed", range(20))
+def test_score_fusion_equals_brute_force(seed):
+    """combine="scores" on random tables with ties, with and without feedback and the query's
+    own clip: the brute-force sum of standard scores, in order, for every top."""
+    rng = np.random.default_rng(100 + seed)
+    clips = sorted({f"{i:02d}_{j:02d}" for i, j in zip(rng.permutation(99)[:int(rng.integers(3, 40))],
+                                                       rng.integers(1, 20, 40))})
+    levels = int(rng.integers(2, 12))
+    for table in (TableA, TableB, TableC):
+        table.table = {c: float(rng.integers(levels)) / levels for c in clips}
+        table.seed_tables = {s: {c: float(rng.integers(levels)) / levels for c in clips} for s in clips}
+    weights = [float(w) for w in rng.choice([0.0, 0.1, 0.5, 1.0], 3)]
+    weights[2] = 1.0
+    seeds, weight = int(rng.integers(0, 3)), float(rng.choice([0.5, 1.0]))
+    fusion = technique("fusion", members="test_table_a,test_table_b,test_table_c", combine="scores",
+                       feedback=seeds, feedback_weight=weight, weights=",".join(f"{w:g}" for w in weights))
+    entries = [Entry(c, f"/{c}.amc", {m: {"x": np.zeros(1)} for m in ("test_table_a", "test_table_b", "test_table_c")},
+                     np.arange(1, 3), 2) for c in clips]
+    prepared = fusion.prepare(entries, motion=lambda entry, start, end, fps: None)
+    own = str(rng.choice(clips)) if seed % 2 else ""
+    directions = [False, True, False]
+    expected = brute_force_scores([TableA.table, TableB.table, TableC.table], directions, own, weights)
+    for s in [c for c in sorted(expected, key=lambda c: (-expected[c], c)) if c != own][:seeds]:
+        extra = brute_force_scores([t.seed_tables[s] for t in (TableA, TableB, TableC)], directions, own, weights)
+        expected = {c: expected[c] + weight * extra[c] for c in expected}
+    for top in [1, 3, None]:
+        got = fusion.search(Query(None, clip=own), prepared, top=top)
+        want = sorted(expected, key=lambda c: (-expected[c], c))[:top]
+        assert [m.score for m in got] == pytest.approx([expected[c] for c in want], abs=1e-9)
+        assert [m.clip for m in got] == want or len(set(round(expected[c], 9) for c in want)) < len(want)
+        for m in got:  # no member is in DECISION_ORDER: the members' majority decides
+            votes = (TableA.table[m.clip] <= 0.5) + (TableB.table[m.clip] >= 0.5) + (TableC.table[m.clip] <= 0.5)
+            assert m.match == (votes >= 2)
+
+
+def test_combine_must_be_ranks_or_scores():
+    with pytest.raises(ValueError, match="combine must be ranks or scores"):
+        technique("fusion", combine="votes")
 
 
 def test_the_decisions_are_the_most_reliable_members():
@@ -161,9 +216,13 @@ def test_unknown_and_repeated_members():
 
 
 def fused_by_hand(index, fusion, q):
-    """Brute-force fusion of the members' complete rankings of ``q``, from the library."""
+    """Brute-force fusion (of standard scores, or of ranks) of the members' complete rankings of
+    ``q``, from the library."""
     tables = [{x.clip: x.score for x in index.search(q, m, top=None)} for m in fusion.members]
-    return brute_force(tables, [m.higher_is_better for m in fusion.members], fusion.params["k"])
+    directions = [m.higher_is_better for m in fusion.members]
+    if fusion.params["combine"] == "scores":
+        return brute_force_scores(tables, directions, q.clip, fusion.weights)
+    return brute_force(tables, directions, fusion.params["k"], fusion.weights)
 
 
 def test_library_stores_only_the_members(cmu, tmp_path, linked_library):
@@ -174,8 +233,8 @@ def test_library_stores_only_the_members(cmu, tmp_path, linked_library):
     fusion = technique("fusion", feedback=0)
     report = index.update([fusion], workers=1)
     assert report.reused == 0 and len(report.computed) == 7
-    again = index.update([technique(n) for n in ("features", "dtw_quat", "dtw_3d")], workers=1)
-    assert not again.computed and again.reused == 3 * 7  # the members' own entries
+    again = index.update([technique(n) for n in ("features", "dtw_quat", "dtw_3d", "pca_svd")], workers=1)
+    assert not again.computed and again.reused == 4 * 7  # the members' own entries
     entries = index.entries(fusion)
     assert sorted(e.clip for e in entries) == sorted(index.clips())
     q = index.query("07_09:1-200")
@@ -186,19 +245,23 @@ def test_library_stores_only_the_members(cmu, tmp_path, linked_library):
     assert got[0].start is not None and all(x.path.endswith(x.clip + ".amc") for x in got)
     top2 = index.search(q, fusion, top=2)
     assert [x.clip for x in top2] == [x.clip for x in got[:2]]
+    ranks = technique("fusion", feedback=0, combine="ranks")   # the earlier default, by ranks
+    got = index.search(q, ranks, top=None)
+    expected = fused_by_hand(index, ranks, q)
+    assert [x.score for x in got] == pytest.approx(sorted(expected.values(), reverse=True), abs=1e-12)
 
 
 def test_feedback_adds_the_top_clips_middle(cmu, tmp_path, linked_library):
     """feedback=1: the middle 4 s (120 rows at 30 frames/s, all of a shorter clip) of the best
     clip other than the query's own, read through the library, is searched as a second query that
-    leaves out the same clip; its fused ranks count feedback_weight times. Decisions and frame
+    leaves out the same clip; its fused scores count feedback_weight times. Decisions and frame
     ranges stay those of the user's query."""
     lib = linked_library(tmp_path / "lib", ["07_09", "07_10", "49_08", "60_03", "05_06", "05_03", "131_03"])
     index = LibraryIndex(lib, cache=tmp_path / "cache")
     plain, fb = technique("fusion", feedback=0), technique("fusion", feedback=1, feedback_weight=0.5)
     entries = index.entries(plain, workers=1)
     long_seeds = 0
-    for spec in ("07_09:1-200", "05_06:1-400"):
+    for spec in ("07_09:1-200", "60_03:1-400"):
         q = index.query(spec)
         got = index.search(q, plain, top=None)
         seed = next(x for x in got if x.clip != q.clip)

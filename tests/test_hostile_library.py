@@ -517,6 +517,18 @@ def test_cli_top_minus_one_and_empty_query_are_errors(lib, tmp_path):
                        "--query", ""), "the query is empty")
 
 
+
+def test_a_query_path_that_is_a_fifo_or_a_folder_says_so(lib, tmp_path):
+    """It was `clip /tmp/q.amc is not in the library`, as if a clip id had been given."""
+    os.mkfifo(tmp_path / "q.amc")
+    (tmp_path / "d.bvh").mkdir()
+    index = LibraryIndex(lib, cache=tmp_path / "cache")
+    for name, kind in (("q.amc", "a FIFO (named pipe)"), ("d.bvh", "a folder")):
+        with pytest.raises(LibraryError, match="not a regular file") as info:
+            index.query(str(tmp_path / name))
+        assert str(info.value) == f"{tmp_path / name}: {kind}, not a regular file: only regular files are read"
+
+
 # ---------------------------------------------------------------- 9. clip identity
 
 def test_duplicate_stems_get_path_qualified_ids_and_stay_unambiguous(cmu, tmp_path):

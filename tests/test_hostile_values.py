@@ -85,6 +85,19 @@ def test_an_unknown_bvh_skeleton_names_a_bounded_number_of_its_joints(tmp_path):
     assert f"and {joints - LISTED_JOINTS} more" in msg and len(msg) < 2000
 
 
+def test_a_joints_list_of_thousands_of_unknown_names_is_a_short_message():
+    """--joints of 15,000 unknown names was echoed whole: a 109 KB error line."""
+    from motion_index.indexers.body_parts import resolve_joints
+    names = [f"x{i}" for i in range(15000)]
+    with pytest.raises(ParameterError) as info:
+        resolve_joints(["root", "lfemur"], ",".join(names))
+    msg = str(info.value)
+    assert msg.startswith("unknown body part or bone(s): x0, x1,") and "x39 and 14960 more; parts: all" in msg
+    assert len(msg) < 1000
+    with pytest.raises(ParameterError, match=r"none of the bones lfemur is in this skeleton"):
+        resolve_joints(["root"], ["lfemur"])
+
+
 # ---- technique parameters: one check over every technique ---------------------------------------
 
 def _wrong_values(name, key, default):

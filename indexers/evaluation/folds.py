@@ -274,6 +274,9 @@ class Fusion:
             seed = np.argmax(first, axis=1)  # the first best in clip order: the library's order
             seed_fused = self._fused([view.ranks(m, seeds=True) for m in self.members])
             fused = fused + self.feedback_weight * seed_fused[seed]
+        return self._decide(view, fused)
+
+    def _decide(self, view, fused):
         decider = self.decider()
         if decider is not None:
             return fused, view.own_match(decider)
@@ -284,6 +287,51 @@ class Fusion:
     def label(self):
         w = ",".join(f"{m}:{x:g}" for m, x in zip(self.members, self.weights) if x)
         return f"fusion[{w} k={self.k:g}{' fb' if self.feedback else ''}]"
+
+
+def standard_rows(good, own):
+    """Row-wise :func:`fusion.standard_scores` of a goodness table: (g - mean) / sd over each
+    query's finite values, its own clip (``own``, a bool mask) left out of the statistics; an
+    unranked clip (not finite) gets the row's worst; 0 where the statistics are undefined."""
+    g = np.asarray(good, np.float64)
+    ok = np.isfinite(g) & ~own
+    cnt = ok.sum(axis=1, keepdims=True)
+    x = np.where(ok, g, 0.0)
+    mu = x.sum(axis=1, keepdims=True) / np.maximum(cnt, 1)
+    sd = np.sqrt(np.where(ok, (g - mu) ** 2, 0.0).sum(axis=1, keepdims=True) / np.maximum(cnt, 1))
+    low = np.where(ok, g, np.inf).min(axis=1, keepdims=True)
+    fine = (cnt >= 2) & (sd > 0)
+    safe = np.where(fine, sd, 1.0)
+    z = np.where(np.isfinite(g), (g - mu) / safe, (low - mu) / safe)
+    return np.where(fine, z, 0.0)
+
+
+@dataclass(frozen=True)
+class ScoreFusion(Fusion):
+    """The shipped fusion's ``combine="scores"``: the weighted sum of the members' standard
+    scores per query (:func:`standard_rows`), the feedback seed's added with
+    ``feedback_weight``; decisions as :class:`Fusion`'s."""
+
+    def _standard(self, view, own, seeds=None):
+        out = 0.0
+        for m, w in zip(self.members, self.weights):
+            if w:
+                g = view.good(m) if seeds is None else view.seed_good(m)[seeds]
+                out = out + w * standard_rows(g, own)
+        return out
+
+    def apply(self, view):
+        clips = view.clips
+        own = np.array([[c == s.clip for c in clips] for s in view.segments], bool).reshape(len(view.segments), len(clips))
+        fused = self._standard(view, own)
+        if self.feedback and len(view.segments) and len(clips):
+            seed = np.argmax(np.where(own, -np.inf, fused), axis=1)  # ties: the library's order
+            fused = fused + self.feedback_weight * self._standard(view, own, seeds=seed)
+        return self._decide(view, fused)
+
+    def label(self):
+        w = ",".join(f"{m}:{x:g}" for m, x in zip(self.members, self.weights) if x)
+        return f"fusion scores[{w}{' fb' if self.feedback else ''}]"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -474,6 +522,19 @@ def fusion_grid(members, weights=(0.0, 1.0, 2.0), ks=(10.0, 60.0), feedback=(0, 
         for k in ks:
             for fb in feedback:
                 out.append(Fusion(tuple(members), tuple(ws), k, fb))
+    return out
+
+
+def score_fusion_grid(members, anchor="dtw_3d", weights=(0.0, 0.1, 0.25, 0.5), feedback=(0, 1)):
+    """:class:`ScoreFusion` candidates: ``anchor`` weighted 1 and every other member of
+    ``members`` weighted each of ``weights`` (at least one above 0), with and without feedback."""
+    import itertools
+    others = [m for m in members if m != anchor]
+    out = []
+    for ws in itertools.product(weights, repeat=len(others)):
+        if any(ws):
+            for fb in feedback:
+                out.append(ScoreFusion((anchor,) + tuple(others), (1.0,) + tuple(ws), feedback=fb))
     return out
 
 

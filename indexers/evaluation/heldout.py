@@ -15,11 +15,14 @@ from ..base import Query
 from ..registry import technique
 from ..library.index import clip_frames, clip_motion_data, read_library_clip
 from .folds import (Labelled, Rule, Single, apply_choice, cross_validate, fixed, fusion_grid, method_and_rule,
-                    rule_only, scaled_rule, summarise_folds)
+                    rule_only, scaled_rule, score_fusion_grid, summarise_folds)
 from .folds import Fusion as FusionRanking
+from .folds import ScoreFusion as ScoreRanking
 from .score_table import cached_table, query_set, rank_table
 
 QUERY_SETS = ("tsv", "clips", "windows")
+# the fusion grid of the tenth stop (fusion's combine="scores"): dtw_3d weighted 1, the others relative to it
+SCORE_MEMBERS = ("dtw_3d", "features", "dtw_quat", "pca_svd")
 
 
 def parse_label(label):
@@ -36,13 +39,16 @@ def parse_label(label):
 
 
 class Tables:
-    """Computes (or reads from ``cache_dir``) the score tables of a labelled library index."""
+    """Computes (or reads from ``cache_dir``) the score tables of a labelled library index.
+    ``clips``: the clip ids to use (default: every library clip), e.g. those a build indexed, so
+    that a clip the build skipped is not read again."""
 
-    def __init__(self, index, labels, tsv=None, cache_dir=None, progress=None, seed=None):
+    def __init__(self, index, labels, tsv=None, cache_dir=None, progress=None, seed=None, clips=None):
         self.index = index
         self.labels = labels
         known = index.clips()
-        self.clip_ids = sorted(c for c in labels if c in known)
+        use = known if clips is None else set(clips) & set(known)
+        self.clip_ids = sorted(c for c in labels if c in use)
         self.tsv = [q for q in (tsv or []) if q.clip in known]
         self.cache_dir = cache_dir
         self.progress = progress
@@ -112,7 +118,20 @@ class Tables:
                         spreads={k: v for k, v in spreads.items() if v is not None})
 
 
-SHIPPED_MEMBERS = ("features", "dtw_quat", "dtw_3d")
+RANK_MEMBERS = ("features", "dtw_quat", "dtw_3d")   # reciprocal rank fusion, the default until the tenth stop
+
+
+def shipped_fusion(decisions=None, feedback=None):
+    """fusion's defaults as a ranking over score tables (:class:`ScoreRanking` or
+    :class:`FusionRanking`), optionally with other ``decisions`` or ``feedback``."""
+    t = technique("fusion")
+    p = t.params
+    names, weights = tuple(m.name for m in t.members), tuple(t.weights)
+    fb = int(p["feedback"] if feedback is None else feedback)
+    decisions = decisions or p["decisions"]
+    if p["combine"] == "scores":
+        return ScoreRanking(names, weights, feedback=fb, feedback_weight=float(p["feedback_weight"]), decisions=decisions)
+    return FusionRanking(names, weights, float(p["k"]), fb, float(p["feedback_weight"]), decisions)
 
 
 def _tuned(data, chooser):
@@ -161,20 +180,27 @@ def heldout_rows(data, methods, folds, fusion=True, grid_weights=(0.0, 1.0), fas
     if fast:  # the candidates for the default: fast enough (bench/scale.py), chosen on folds
         rows.append(_row("fast technique chosen on folds", data, folds,
                          method_and_rule([Single(m) for m in fast])))
-    if fusion and all(m in methods for m in SHIPPED_MEMBERS):
-        for fb in (0, 1):
-            fu = FusionRanking(SHIPPED_MEMBERS, (1.0, 1.0, 1.0), 10.0, fb)
+    feedback = (0, 1) if all(d.seeds for d in data.values()) else (0,)
+    shipped = shipped_fusion()
+    if fusion and all(m in methods for m in shipped.members):
+        for fb in feedback:
             rows.append(_row(f"fusion as shipped{', feedback' if fb else ', no feedback'}", data, folds,
-                             rule_only(fu)))
+                             rule_only(shipped_fusion(feedback=fb))))
         # its own decisions: the most reliable member's (as shipped) and the members' majority
         for decisions in ("best", "majority"):
-            fu = FusionRanking(SHIPPED_MEMBERS, (1.0, 1.0, 1.0), 10.0, 1, decisions=decisions)
-            rows.append(_row(f"fusion as shipped, feedback (own decisions: {decisions})", data, folds,
-                             fixed(fu, Rule("own"))))
+            rows.append(_row(f"fusion as shipped (own decisions: {decisions})", data, folds,
+                             fixed(shipped_fusion(decisions=decisions), Rule("own"))))
+    if fusion and all(m in methods for m in SCORE_MEMBERS):
+        rows.append(_row("fusion of standard scores, weights chosen on folds", data, folds,
+                         method_and_rule(score_fusion_grid(SCORE_MEMBERS, feedback=feedback))))
+    if fusion and all(m in methods for m in RANK_MEMBERS):
+        for fb in feedback:
+            fu = FusionRanking(RANK_MEMBERS, (1.0, 1.0, 1.0), 10.0, fb)
+            rows.append(_row(f"fusion of ranks (the earlier default){', feedback' if fb else ''}", data, folds,
+                             rule_only(fu)))
     if fusion and len(plain) >= 2:
-        feedback = (0, 1) if all(d.seeds for d in data.values()) else (0,)
         grid = fusion_grid(plain, grid_weights, ks=(10.0,), feedback=feedback)
-        rows.append(_row("fusion members chosen on folds", data, folds, method_and_rule(grid)))
+        rows.append(_row("fusion of ranks, members chosen on folds", data, folds, method_and_rule(grid)))
     return rows
 
 

@@ -182,7 +182,7 @@ def _written_by_us(path):
         return _HTML_TITLE.encode() in head[:4096]
     try:
         data = json.loads(head.decode("utf-8"))
-    except (UnicodeDecodeError, ValueError):
+    except (UnicodeDecodeError, ValueError, RecursionError):   # a user's file, nested past the stack
         return False
     return isinstance(data, dict) and (data.get("generator") == GENERATOR or _REPORT_KEYS <= set(data))
 

@@ -283,7 +283,7 @@ class FeatureStore:
             f, size = open_regular(marker, CacheError)
             with f:
                 info = json.loads(f.read(65536).decode("utf-8"))
-        except (CacheError, ValueError, OSError):
+        except (CacheError, ValueError, OSError, RecursionError):   # RecursionError: [[[[... nested
             raise CacheError(f"the marker file {MARKER} is unreadable; delete the folder to start afresh "
                              "or choose another cache folder", self.root) from None
         owner = info.get("library") if isinstance(info, dict) else None
@@ -514,7 +514,7 @@ class FeatureStore:
         def same_but_code(text):
             try:
                 d = json.loads(text)
-            except ValueError:
+            except (ValueError, RecursionError):
                 return None
             d.pop("code", None)
             return canonical_json(d)

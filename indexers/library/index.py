@@ -788,8 +788,12 @@ class LibraryIndex:
         if not spec.strip():
             raise ParameterError("the query is empty: give a clip id (35_01), a range (35_01:1-240) or an "
                                  ".amc path")
-        if spec.lower().endswith((".amc", ".bvh")) and (os.sep in spec or "/" in spec) and not os.path.exists(spec):
-            raise LibraryError(f"{spec}: no such file")
+        if spec.lower().endswith((".amc", ".bvh")) and (os.sep in spec or "/" in spec):
+            if not os.path.exists(spec):
+                raise LibraryError(f"{spec}: no such file")
+            kind = not_regular(spec)   # a FIFO or folder was "clip ... is not in the library"
+            if kind:
+                raise LibraryError(f"{spec}: {kind}, not a regular file: only regular files are read")
         if spec.lower().endswith((".amc", ".bvh")) and os.path.isfile(spec):
             real = os.path.realpath(spec)
             own = next((c.clip for c in self.clips().values() if os.path.realpath(c.path) == real), "")

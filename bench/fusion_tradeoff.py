@@ -5,7 +5,8 @@ leave-one-subject-out fold of the score tables of bench/generalisation.py (made 
     nice .venv/bin/python bench/fusion_tradeoff.py [--tables /tmp/motion_index_tables]
 
 Prints held-out mean AP and cross-subject AP (pooled over tsv, clips and windows) of dtw_3d,
-fusion as shipped, other member weights and k, members weighted per query by their own score
+fusion as shipped (standard scores), the reciprocal rank fusion of the earlier default with other
+member weights and k, members weighted per query by their own score
 separation, the hub correction applied to features and dtw_quat, and the actor-aware fusion; then
 the *intrusions* of each ranking: per unit with another subject's relevant clip, how many of the
 query subject's clips of other classes rank above the first of them (the failure issue 10 began
@@ -22,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from motion_index.indexers.evaluation import folds as F
-from motion_index.indexers.evaluation.heldout import QUERY_SETS, Tables, _row
+from motion_index.indexers.evaluation.heldout import QUERY_SETS, Tables, _row, shipped_fusion
 from motion_index.indexers.library.index import LibraryIndex
 from motion_index.indexers.library.labels import read_labels, read_queries
 
@@ -141,10 +142,13 @@ def main(argv=None):
     args = ap.parse_args(argv)
     index = LibraryIndex(args.library, cache=args.cache, labels=args.labels)
     tables = Tables(index, read_labels(args.labels), read_queries(args.queries), cache_dir=args.tables)
-    data = {s: tables.labelled(list(MEMBERS), s) for s in QUERY_SETS}
+    shipped = shipped_fusion()
+    names = list(dict.fromkeys(list(MEMBERS) + list(shipped.members)))
+    data = {s: tables.labelled(names, s) for s in QUERY_SETS}
     folds = F.subject_folds(data["clips"].subjects())
     rows = [("dtw_3d alone (the default)", F.Single("dtw_3d")),
-            ("fusion as shipped (1, 1, 1), k 10, feedback", Variant())]
+            ("fusion as shipped (" + shipped.label() + ")", shipped),
+            ("fusion of ranks (1, 1, 1), k 10, feedback (the earlier default)", Variant())]
     rows += [(f"weights {w}, feedback", Variant(weights=w)) for w in ((1, 1, 2), (1, 1, 3), (1, 1, 4))]
     rows += [(f"weights {w}, no feedback", Variant(weights=w, feedback=0)) for w in ((1, 0, 3), (0, 1, 3))]
     rows += [("k 60, feedback", Variant(k=60.0))]

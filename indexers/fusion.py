@@ -1,12 +1,12 @@
 """Fusion of several techniques' rankings, registered as "fusion".
 
-Each member technique (default: relational features, DTW-Quat, DTW-3D and PCA-SVD) ranks the
-library on its own. ``combine="scores"`` (the default) adds the members' standard scores: for each
-query, a member's goodness (its score, negated for a distance) minus its mean over the library,
-over its standard deviation (the query's own clip left out of both, :func:`standard_scores`),
-times the member's weight. The default weights (DTW-3D 1, features 0.5, PCA-SVD 0.5, DTW-Quat 0.1)
-were chosen on held-out subject folds (docs/generalisation.md): DTW-3D decides the order and the
-others move clips whose DTW-3D scores are close. Standard scores keep how far apart a member puts
+Each member technique (default: DTW-3D, PCA-SVD and relational features) ranks the library on
+its own. ``combine="scores"`` (the default) adds the members' standard scores: for each
+query, a member's goodness (its score, negated for a distance) minus its mean over the member's
+best STAT_DEPTH (50) clips, over their standard deviation (the query's own clip left out,
+:func:`standard_scores`), times the member's weight. The default members and weights (DTW-3D 1, PCA-SVD 0.5, features 0.1;
+DTW-Quat 0) were chosen on held-out subject folds (docs/generalisation.md): DTW-3D decides the
+order and the others move clips whose DTW-3D scores are close. Standard scores keep how far apart a member puts
 two clips, which ranks throw away. ``combine="ranks"`` is the reciprocal rank fusion of the earlier
 default, sum_m w_m / (k + rank_m) (Cormack, Clarke and Buettcher 2009), higher is better.
 
@@ -18,12 +18,12 @@ like the seed as a whole, not only like the frames that matched (searching those
 nothing: docs/evaluation.md). Clips start and end standing, so the middle is where the action
 most likely is. The seed keeps its place at the top: the members rank it first for its own middle.
 
-Standard scores need every clip's score, so with ``combine="scores"`` the members rank the whole
-library. For ``combine="ranks"``, ranks are competition ranks (1 + the number of strictly better
-clips), so ties do not depend on list order; with ``top`` set the members are asked for their top
-``depth`` clips only, and the depth grows until the fused top is certain: every clip of the top has
-all its ranks, and no clip outside can reach its scores (an unlisted clip's rank is at least the
-list's last rank). The result equals the fusion of complete rankings.
+Ranks are competition ranks (1 + the number of strictly better clips), so ties do not depend on
+list order. With ``top`` set the members are asked for their top ``depth`` clips only (at least
+STAT_DEPTH + 1, whose scores give the standard scores' statistics), and the depth grows until the
+fused top is certain: every clip of the top has all its ranks or scores, and no clip outside can
+reach it (an unlisted clip's rank is at least the list's last rank, its score at most the last
+score). The result equals the fusion of complete rankings.
 
 A clip matches when its most reliable member says so (``decisions="best"``: the first member in
 ``DECISION_ORDER``, dtw_3d for the default members, whose decisions have the best F1 on held-out
@@ -47,10 +47,10 @@ from .entries import frame_range
 from .motion_data import INDEX_FPS
 from .registry import TECHNIQUES, load_all, register
 
-DEFAULT_MEMBERS = "features,dtw_quat,dtw_3d,pca_svd"
+DEFAULT_MEMBERS = "dtw_3d,pca_svd,features"
 # the members' weights when ``weights`` is empty and ``combine="scores"`` (1 for any other member),
 # chosen on held-out subject folds (docs/generalisation.md); reciprocal rank fusion weighs all 1
-SCORE_WEIGHTS = {"dtw_3d": 1.0, "features": 0.5, "pca_svd": 0.5, "dtw_quat": 0.1}
+SCORE_WEIGHTS = {"dtw_3d": 1.0, "pca_svd": 0.5, "features": 0.1}
 
 
 def _items(text):
@@ -99,17 +99,23 @@ def decision_member(names, decisions):
 COMBINE = ("ranks", "scores")
 
 
+STAT_DEPTH = 50   # standard scores: a member's mean and deviation are over its best 50 clips
+
+
 def standard_scores(scores, higher_is_better, own=None):
-    """A member's scores of one query as standard scores, higher better: (g - mean) / sd of the
-    goodness g (the score, negated for a distance) over the clips it ranked, the query's ``own``
-    clip (a bool mask) left out of the statistics; 0 where they are undefined."""
+    """A member's ranking of one query (scores best first) as standard scores, higher better:
+    (g - mean) / sd of the goodness g (the score, negated for a distance), the mean and deviation
+    over its first STAT_DEPTH clips other than the query's ``own`` clip (a bool mask), so that
+    they need only the top of a ranking; an unranked clip (a score that is not finite) gets the
+    worst of the others; all 0 when the deviation is undefined (fewer than 2 clips, or all tied)."""
     g = np.asarray(scores, np.float64) * (1.0 if higher_is_better else -1.0)
-    rest = g[~own] if own is not None else g
-    rest = rest[np.isfinite(rest)]
-    if len(rest) < 2 or not rest.std() > 0:
+    ok = np.isfinite(g) & (~own if own is not None else True)
+    head = g[ok][:STAT_DEPTH]
+    mu, sd = (head.mean(), head.std()) if len(head) >= 2 else (0.0, 0.0)
+    if not sd > 1e-12 * max(1.0, abs(mu)):   # tied (to rounding): no spread to standardise by
         return np.zeros(len(g))
-    mu, sd = rest.mean(), rest.std()
-    return np.where(np.isfinite(g), (g - mu) / sd, (rest.min() - mu) / sd)  # unranked: its worst
+    low = g[np.isfinite(g)].min()
+    return np.where(np.isfinite(g), (g - mu) / sd, (low - mu) / sd)
 
 
 def competition_ranks(scores, higher_is_better=False):
@@ -121,8 +127,8 @@ def competition_ranks(scores, higher_is_better=False):
 @register
 class Fusion(Technique):
     name = "fusion"
-    title = "Fusion (DTW-3D + features + PCA-SVD + DTW-Quat)"
-    summary = "Fusion of DTW 3-D points, relational features, PCA-SVD and DTW quaternions (best mean AP)"
+    title = "Fusion (DTW-3D + PCA-SVD + features)"
+    summary = "Fusion of DTW 3-D points, PCA-SVD and relational features (best mean AP, slower)"
     localises = True
     higher_is_better = True
     # k (combine="ranks"): 60 is the usual reciprocal-rank constant; on the shared labels any k from 5 to 60 is within
@@ -234,8 +240,9 @@ class Fusion(Technique):
         """Fused matches of weighted queries, best first; the depth grows until they are certain
         (``complete``: every member ranks every clip, the reference)."""
         n = len(views[0].entries)
-        scores = self.params["combine"] == "scores"  # standard scores need every clip's score
-        depth = n if top is None or complete or scores else min(n, max(4 * int(top), self.first_depth))
+        scores = self.params["combine"] == "scores"
+        first = max(self.first_depth, STAT_DEPTH + 1) if scores else self.first_depth  # + the own clip
+        depth = n if top is None or complete else min(n, max(4 * int(top), first))
         while True:
             lists = []
             for _, q in groups:
@@ -244,7 +251,7 @@ class Fusion(Technique):
                     memo[key] = [m.search(q, v, top=depth, joints=joints) for m, v in zip(self.members, views)]
                 lists.append(memo[key])
             weights = [w for w, _ in groups]
-            result = (self._fuse_scores(lists, weights, groups[0][1].clip, top) if scores
+            result = (self._fuse_scores(lists, weights, groups[0][1].clip, n, depth, top) if scores
                       else self._fuse(lists, weights, n, depth, top))
             if result is not None:
                 return result
@@ -285,22 +292,43 @@ class Fusion(Technique):
                 return None
         return self._matches(cut, known, low)
 
-    def _fuse_scores(self, lists, weights, own_clip, top):
+    def _fuse_scores(self, lists, weights, own_clip, n, depth, top):
         """``combine="scores"``: the weighted sum of every member's :func:`standard_scores` for
-        every query (``lists`` complete rankings, as :meth:`_fuse`'s), best first."""
+        every query, best first, or None when the lists are too short to be certain (as
+        :meth:`_fuse`: the top clips have all their scores and no other clip can reach them; a
+        clip a member did not list scores at most as its last listed one)."""
         slots, known = self._known(lists)
-        total = dict.fromkeys(known, 0.0)
+        z, last = {}, {}
         for g, mi in slots:
             ms = lists[g][mi]
-            z = standard_scores([x.score for x in ms], self.members[mi].higher_is_better,
+            v = standard_scores([x.score for x in ms], self.members[mi].higher_is_better,
                                 np.array([x.clip == own_clip for x in ms], bool))
-            worst = float(z.min()) if len(z) else 0.0   # a clip the member did not rank: its worst
-            got = dict(zip((x.clip for x in ms), z))
-            w = weights[g] * self.weights[mi]
-            for c in total:
-                total[c] += w * float(got.get(c, worst))
-        order = sorted(total, key=lambda c: (-total[c], c))
-        return self._matches(order if top is None else order[:top], known, total)
+            z[g, mi] = dict(zip((x.clip for x in ms), v.tolist()))
+            complete = depth >= n or len(ms) >= n
+            # unlisted: a complete list did not rank it (its worst); else at most the last one
+            last[g, mi] = (float(v.min()) if len(v) else 0.0, None) if complete else (None, float(v[-1]) if len(v) else 0.0)
+
+        def fused(clip, bound):
+            total = 0.0
+            for s in slots:
+                x = z[s].get(clip)
+                if x is None:
+                    x = last[s][0] if last[s][0] is not None else (last[s][1] if bound else -np.inf)
+                total += weights[s[0]] * self.weights[s[1]] * x
+            return total
+
+        exact = {c: fused(c, False) for c in known}
+        order = sorted(known, key=lambda c: (-exact[c], c))
+        cut = order if top is None else order[:top]
+        if any(v[1] is not None for v in last.values()):
+            if not all(np.isfinite(exact[c]) for c in cut):
+                return None
+            rivals = [fused(c, True) for c in order[len(cut):]]
+            if len(known) < n:
+                rivals.append(fused(None, True))
+            if cut and rivals and exact[cut[-1]] <= max(rivals):
+                return None
+        return self._matches(cut, known, exact)
 
     def _known(self, lists):
         """The (query, member) slots, and {clip: {slot: (competition rank, match)}}."""

@@ -201,10 +201,14 @@ def test_matrix_fusion_equals_the_shipped_fusion():
         assert np.allclose(fb[r], first + 0.7 * second)
 
 
-def test_score_fusion_equals_the_shipped_fusion():
+@pytest.mark.parametrize("depth", [5, 50])
+def test_score_fusion_equals_the_shipped_fusion(depth, monkeypatch):
     """ScoreFusion.apply ranks and scores as technique("fusion", combine="scores")._fuse_scores
-    of the members' complete rankings (own clip out of the statistics; one clip left unranked),
-    and its feedback as a by-hand loop of mean and deviation."""
+    of the members' complete rankings (own clip out of the statistics, which are over the best
+    ``depth`` clips; one clip left unranked), and its feedback as a by-hand loop of mean and
+    deviation."""
+    from motion_index.indexers import fusion as fusion_module
+    monkeypatch.setattr(fusion_module, "STAT_DEPTH", depth)
     d = toy(7, methods=("features", "dtw_quat", "dtw_3d"))
     d.tables["dtw_quat"].good[:, 3] = np.nan   # a clip dtw_quat does not rank: it gets its worst
     names, weights = ("features", "dtw_quat", "dtw_3d"), (0.25, 0.5, 1.0)
@@ -217,16 +221,17 @@ def test_score_fusion_equals_the_shipped_fusion():
             order = [j for j in np.argsort(-g, kind="stable") if np.isfinite(g[j])]
             sign = 1.0 if m.higher_is_better else -1.0
             lists.append([Match(d.clips[j], sign * g[j], bool(d.own_match(m.name)[r, j])) for j in order])
-        got = {x.clip: x for x in shipped._fuse_scores([lists], [1.0], seg.clip, None)}
+        got = {x.clip: x for x in shipped._fuse_scores([lists], [1.0], seg.clip, len(d.clips), len(d.clips), None)}
         for j, c in enumerate(d.clips):
             assert got[c].score == pytest.approx(fused[r, j])
             assert got[c].match == own[r, j] == d.own_match("dtw_3d")[r, j]
 
     def by_hand(g, own_clip):
-        rest = [x for c, x in zip(d.clips, g) if c != own_clip and np.isfinite(x)]
+        rest = sorted((x for c, x in zip(d.clips, g) if c != own_clip and np.isfinite(x)), reverse=True)[:depth]
         mu = sum(rest) / len(rest)
         sd = (sum((x - mu) ** 2 for x in rest) / len(rest)) ** 0.5
-        return np.array([(x if np.isfinite(x) else min(rest)) - mu for x in g]) / sd
+        worst = min(x for x in g if np.isfinite(x))
+        return np.array([(x if np.isfinite(x) else worst) - mu for x in g]) / sd
 
     fb, _ = F.ScoreFusion(names, weights, feedback=1, feedback_weight=0.7).apply(d)
     for r, s in enumerate(d.segments):

@@ -132,28 +132,32 @@ def test_top_k_equals_brute_force_fusion(seed):
         assert [m.match for m in got] == [TableB.table[m.clip] >= 0.5 for m in got]
 
 
-def brute_force_scores(tables, directions, own, weights):
+def brute_force_scores(tables, directions, own, weights, depth=50):
     """sum_m w_m (g_m - mean) / sd, g the score (negated for a distance), the mean and the
-    population deviation over the clips other than ``own``, written out clip by clip."""
+    population deviation over the ``depth`` best clips other than ``own``, clip by clip."""
     clips = sorted(tables[0])
     fused = dict.fromkeys(clips, 0.0)
     for table, higher, w in zip(tables, directions, weights):
         g = {c: table[c] if higher else -table[c] for c in clips}
-        rest = [g[c] for c in clips if c != own]
+        rest = sorted((g[c] for c in clips if c != own), reverse=True)[:depth]
         mu = sum(rest) / len(rest)
         sd = (sum((x - mu) ** 2 for x in rest) / len(rest)) ** 0.5
         for c in clips:
-            fused[c] += w * ((g[c] - mu) / sd if sd > 0 else 0.0)
+            fused[c] += w * ((g[c] - mu) / sd if sd > 1e-12 * max(1.0, abs(mu)) else 0.0)  # tied: 0
     return fused
 
 
-@pytest.mark.parametrize("seed", range(20))
-def test_score_fusion_equals_brute_force(seed):
+@pytest.mark.parametrize("seed", range(30))
+def test_score_fusion_equals_brute_force(seed, monkeypatch):
     """combine="scores" on random tables with ties, with and without feedback and the query's
-    own clip: the brute-force sum of standard scores, in order, for every top."""
+    own clip, statistics over the best few clips, small first depths: the brute-force sum of
+    standard scores, in order, for every top."""
+    from motion_index.indexers import fusion as fusion_module
+    depth = int(np.random.default_rng(seed).choice([3, 8, 50]))
+    monkeypatch.setattr(fusion_module, "STAT_DEPTH", depth)
     rng = np.random.default_rng(100 + seed)
-    clips = sorted({f"{i:02d}_{j:02d}" for i, j in zip(rng.permutation(99)[:int(rng.integers(3, 40))],
-                                                       rng.integers(1, 20, 40))})
+    clips = sorted({f"{i:02d}_{j:02d}" for i, j in zip(rng.permutation(99)[:int(rng.integers(3, 60))],
+                                                       rng.integers(1, 20, 60))})
     levels = int(rng.integers(2, 12))
     for table in (TableA, TableB, TableC):
         table.table = {c: float(rng.integers(levels)) / levels for c in clips}
@@ -163,14 +167,16 @@ def test_score_fusion_equals_brute_force(seed):
     seeds, weight = int(rng.integers(0, 3)), float(rng.choice([0.5, 1.0]))
     fusion = technique("fusion", members="test_table_a,test_table_b,test_table_c", combine="scores",
                        feedback=seeds, feedback_weight=weight, weights=",".join(f"{w:g}" for w in weights))
+    fusion.first_depth = int(rng.integers(1, 6))
     entries = [Entry(c, f"/{c}.amc", {m: {"x": np.zeros(1)} for m in ("test_table_a", "test_table_b", "test_table_c")},
                      np.arange(1, 3), 2) for c in clips]
     prepared = fusion.prepare(entries, motion=lambda entry, start, end, fps: None)
     own = str(rng.choice(clips)) if seed % 2 else ""
     directions = [False, True, False]
-    expected = brute_force_scores([TableA.table, TableB.table, TableC.table], directions, own, weights)
+    expected = brute_force_scores([TableA.table, TableB.table, TableC.table], directions, own, weights, depth)
     for s in [c for c in sorted(expected, key=lambda c: (-expected[c], c)) if c != own][:seeds]:
-        extra = brute_force_scores([t.seed_tables[s] for t in (TableA, TableB, TableC)], directions, own, weights)
+        extra = brute_force_scores([t.seed_tables[s] for t in (TableA, TableB, TableC)], directions, own, weights,
+                                   depth)
         expected = {c: expected[c] + weight * extra[c] for c in expected}
     for top in [1, 3, None]:
         got = fusion.search(Query(None, clip=own), prepared, top=top)
@@ -188,10 +194,10 @@ def test_combine_must_be_ranks_or_scores():
 
 
 def test_the_decisions_are_the_most_reliable_members():
-    assert technique("fusion").decider == 2                                    # dtw_3d
+    assert technique("fusion").members[technique("fusion").decider].name == "dtw_3d"
     assert technique("fusion", members="features,dtw_quat").decider == 1       # dtw_quat
     assert technique("fusion", decisions="majority").decider is None
-    assert technique("fusion", decisions="features").decider == 0
+    assert technique("fusion", decisions="features").decider == 2                 # members dtw_3d,pca_svd,features
     with pytest.raises(ValueError, match="decisions must be best, majority or a member"):
         technique("fusion", decisions="ppca")
 
@@ -221,7 +227,7 @@ def fused_by_hand(index, fusion, q):
     tables = [{x.clip: x.score for x in index.search(q, m, top=None)} for m in fusion.members]
     directions = [m.higher_is_better for m in fusion.members]
     if fusion.params["combine"] == "scores":
-        return brute_force_scores(tables, directions, q.clip, fusion.weights)
+        return brute_force_scores(tables, directions, q.clip, fusion.weights)   # 7 clips: all in the statistics
     return brute_force(tables, directions, fusion.params["k"], fusion.weights)
 
 
@@ -233,8 +239,8 @@ def test_library_stores_only_the_members(cmu, tmp_path, linked_library):
     fusion = technique("fusion", feedback=0)
     report = index.update([fusion], workers=1)
     assert report.reused == 0 and len(report.computed) == 7
-    again = index.update([technique(n) for n in ("features", "dtw_quat", "dtw_3d", "pca_svd")], workers=1)
-    assert not again.computed and again.reused == 4 * 7  # the members' own entries
+    again = index.update([technique(n) for n in ("features", "dtw_3d", "pca_svd")], workers=1)
+    assert not again.computed and again.reused == 3 * 7  # the members' own entries
     entries = index.entries(fusion)
     assert sorted(e.clip for e in entries) == sorted(index.clips())
     q = index.query("07_09:1-200")

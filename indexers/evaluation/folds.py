@@ -291,16 +291,18 @@ class Fusion:
 
 def standard_rows(good, own):
     """Row-wise :func:`fusion.standard_scores` of a goodness table: (g - mean) / sd over each
-    query's finite values, its own clip (``own``, a bool mask) left out of the statistics; an
-    unranked clip (not finite) gets the row's worst; 0 where the statistics are undefined."""
+    query's best STAT_DEPTH finite values, its own clip (``own``, a bool mask) left out; an
+    unranked clip (not finite) gets the row's worst; 0 where the deviation is undefined."""
+    from ..fusion import STAT_DEPTH
     g = np.asarray(good, np.float64)
     ok = np.isfinite(g) & ~own
-    cnt = ok.sum(axis=1, keepdims=True)
-    x = np.where(ok, g, 0.0)
-    mu = x.sum(axis=1, keepdims=True) / np.maximum(cnt, 1)
-    sd = np.sqrt(np.where(ok, (g - mu) ** 2, 0.0).sum(axis=1, keepdims=True) / np.maximum(cnt, 1))
-    low = np.where(ok, g, np.inf).min(axis=1, keepdims=True)
-    fine = (cnt >= 2) & (sd > 0)
+    top = -np.sort(np.where(ok, -g, np.inf), axis=1)[:, :STAT_DEPTH]   # best first, -inf padding
+    fin = np.isfinite(top)
+    cnt = fin.sum(axis=1, keepdims=True)
+    mu = np.where(fin, top, 0.0).sum(axis=1, keepdims=True) / np.maximum(cnt, 1)
+    sd = np.sqrt(np.where(fin, (top - mu) ** 2, 0.0).sum(axis=1, keepdims=True) / np.maximum(cnt, 1))
+    low = np.where(np.isfinite(g), g, np.inf).min(axis=1, keepdims=True)
+    fine = (cnt >= 2) & (sd > 1e-12 * np.maximum(1.0, np.abs(mu)))
     safe = np.where(fine, sd, 1.0)
     z = np.where(np.isfinite(g), (g - mu) / safe, (low - mu) / safe)
     return np.where(fine, z, 0.0)

@@ -311,10 +311,11 @@ class Fusion(Technique):
         def fused(clip, bound):
             total = 0.0
             for s in slots:
+                w = weights[s[0]] * self.weights[s[1]]
                 x = z[s].get(clip)
-                if x is None:
+                if x is None and w:   # (a member of weight 0 counts for nothing, listed or not)
                     x = last[s][0] if last[s][0] is not None else (last[s][1] if bound else -np.inf)
-                total += weights[s[0]] * self.weights[s[1]] * x
+                total += w * x if w else 0.0
             return total
 
         exact = {c: fused(c, False) for c in known}

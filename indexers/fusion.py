@@ -133,7 +133,7 @@ class Fusion(Technique):
     higher_is_better = True
     # k (combine="ranks"): 60 is the usual reciprocal-rank constant; on the shared labels any k from 5 to 60 is within
     # 0.01 mean AP of k = 10 on the example queries (bench/fusion_map.py --sweep); feedback = 0
-    # is plain reciprocal rank fusion
+    # is fusion without feedback
     defaults = {"members": DEFAULT_MEMBERS, "weights": "", "k": 10.0, "feedback": 1,
                 "feedback_weight": 1.0, "feedback_seconds": 4.0, "decisions": "best", "combine": "scores"}
     limits = {"k": (0, 1e6), "feedback": (0, 10), "feedback_weight": (0, 100), "feedback_seconds": (0.1, 600)}
@@ -197,7 +197,7 @@ class Fusion(Technique):
 
     def search(self, query, prepared, top=10, joints=None):
         """Fused ranking; feedback seeds need the library's motion source (``prepared.motion``,
-        given by :class:`LibraryIndex`): without one the search is plain rank fusion."""
+        given by :class:`LibraryIndex`): without one there is no feedback."""
         return self._search(query, prepared, top, joints, complete=False)
 
     def _search(self, query, prepared, top, joints, complete):

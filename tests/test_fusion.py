@@ -1,4 +1,4 @@
-"""Rank fusion against a brute-force reciprocal rank fusion of the members' complete rankings."""
+"""Fusion against brute-force versions: reciprocal rank fusion and the sum of standard scores of the members' complete rankings."""
 
 import numpy as np
 import pytest

@@ -291,8 +291,8 @@ def main(argv=None):
         return _fail(f"--top must be 0 (all matches) or more, not {args.top}")
     if getattr(args, "top", None) == 0:
         args.top = None
-    if getattr(args, "workers", None) is not None and args.workers < 1:
-        return _fail("--workers must be at least 1")
+    if getattr(args, "workers", None) is not None and not 1 <= args.workers <= max_workers():
+        return _fail(f"--workers must be from 1 to {max_workers()} (4 per core of this machine), not {args.workers}")
     try:
         with warnings.catch_warnings():
             warnings.showwarning = _show_warning
@@ -314,6 +314,11 @@ def _show_warning(message, category, filename, lineno, file=None, line=None):
         print(f"motion_index: warning: {message}", file=sys.stderr)
     else:
         print(warnings.formatwarning(message, category, filename, lineno, line), end="", file=sys.stderr)
+
+
+def max_workers():
+    """The most worker processes a build may ask for: 4 per core (thousands would only thrash)."""
+    return 4 * (os.cpu_count() or 1)
 
 
 def _fail(message, code=EXIT_USAGE):

@@ -510,6 +510,19 @@ def test_top_must_be_positive_or_none(lib, tmp_path):
     assert len(index.search("07_09", toy.ToyMean(), top=None, workers=1)) == len(ALL)
 
 
+def test_cli_workers_beyond_four_per_core_are_refused_before_any_work(lib, tmp_path):
+    """--workers 100000 would start thousands of processes on a big library: one line, exit 2,
+    no cache written; 0 is refused too."""
+    limit = 4 * (os.cpu_count() or 1)
+    for n in ("100000", str(limit + 1), "0"):
+        line = one_line_error(cli("index", "--library", lib, "--technique", "toy_mean", "--cache", tmp_path / "c",
+                                  "--workers", n), "--workers must be from 1 to", str(limit))
+        assert line.endswith(f"not {n}")
+    assert not (tmp_path / "c").exists()
+    assert cli("index", "--library", lib, "--technique", "toy_mean", "--cache", tmp_path / "c",
+               "--workers", str(limit)).returncode == 0
+
+
 def test_cli_top_minus_one_and_empty_query_are_errors(lib, tmp_path):
     one_line_error(cli("search", "--library", lib, "--technique", "toy_mean", "--cache", tmp_path / "c",
                        "--query", "07_09", "--top", "-1"), "--top must be 0 (all matches) or more")

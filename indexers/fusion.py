@@ -269,8 +269,7 @@ class Fusion(Technique):
             if depth >= n or len(ms) >= n:
                 best[g, mi] = worst[g, mi] = None  # complete: an unlisted clip is not ranked (adds 0)
             else:  # after every listed clip that is strictly better than the last one
-                last = max((v[g, mi][0] for v in known.values() if (g, mi) in v), default=1)
-                best[g, mi], worst[g, mi] = last, n
+                best[g, mi], worst[g, mi] = (known[ms[-1].clip][g, mi][0] if ms else 1), n
 
         def fused(clip, unlisted):
             got = known.get(clip, {})
@@ -283,12 +282,8 @@ class Fusion(Technique):
         if any(w is not None for w in worst.values()):
             # certain when the top clips have all their ranks (so their scores are exact) and no
             # other clip, listed somewhere or nowhere, could reach the last of them
-            if not all(len(known[c]) == len(slots) for c in cut):
-                return None
-            rivals = [fused(c, best) for c in order[len(cut):]]
-            if len(known) < n:
-                rivals.append(fused(None, best))
-            if cut and rivals and low[cut[-1]] <= max(rivals):
+            if not all(len(known[c]) == len(slots) for c in cut) or _reachable(cut, order, n, low,
+                                                                                 lambda c: fused(c, best)):
                 return None
         return self._matches(cut, known, low)
 
@@ -298,36 +293,31 @@ class Fusion(Technique):
         :meth:`_fuse`: the top clips have all their scores and no other clip can reach them; a
         clip a member did not list scores at most as its last listed one)."""
         slots, known = self._known(lists)
-        z, last = {}, {}
+        z, worst, best = {}, {}, {}   # per slot: the scores, and what an unlisted clip scores at worst, at best
         for g, mi in slots:
             ms = lists[g][mi]
             v = standard_scores([x.score for x in ms], self.members[mi].higher_is_better,
                                 np.array([x.clip == own_clip for x in ms], bool))
             z[g, mi] = dict(zip((x.clip for x in ms), v.tolist()))
-            complete = depth >= n or len(ms) >= n
-            # unlisted: a complete list did not rank it (its worst); else at most the last one
-            last[g, mi] = (float(v.min()) if len(v) else 0.0, None) if complete else (None, float(v[-1]) if len(v) else 0.0)
+            if depth >= n or len(ms) >= n:   # complete: an unlisted clip was not ranked (its worst)
+                worst[g, mi] = best[g, mi] = float(v.min()) if len(v) else 0.0
+            else:                            # at most the last listed clip's score
+                worst[g, mi], best[g, mi] = -np.inf, float(v[-1]) if len(v) else 0.0
 
-        def fused(clip, bound):
+        def fused(clip, unlisted):
             total = 0.0
             for s in slots:
                 w = weights[s[0]] * self.weights[s[1]]
-                x = z[s].get(clip)
-                if x is None and w:   # (a member of weight 0 counts for nothing, listed or not)
-                    x = last[s][0] if last[s][0] is not None else (last[s][1] if bound else -np.inf)
-                total += w * x if w else 0.0
+                if w:   # (a member of weight 0 counts for nothing, listed or not)
+                    total += w * z[s].get(clip, unlisted[s])
             return total
 
-        exact = {c: fused(c, False) for c in known}
+        exact = {c: fused(c, worst) for c in known}
         order = sorted(known, key=lambda c: (-exact[c], c))
         cut = order if top is None else order[:top]
-        if any(v[1] is not None for v in last.values()):
-            if not all(np.isfinite(exact[c]) for c in cut):
-                return None
-            rivals = [fused(c, True) for c in order[len(cut):]]
-            if len(known) < n:
-                rivals.append(fused(None, True))
-            if cut and rivals and exact[cut[-1]] <= max(rivals):
+        if worst != best:   # a list is not complete: certain when the top is exact and out of reach
+            if not all(np.isfinite(exact[c]) for c in cut) or _reachable(cut, order, n, exact,
+                                                                         lambda c: fused(c, best)):
                 return None
         return self._matches(cut, known, exact)
 
@@ -358,6 +348,14 @@ class Fusion(Technique):
             out.append(Match(c, float(score[c]), bool(match), where.start if where else None,
                              where.end if where else None, any_match.path))
         return out
+
+
+def _reachable(cut, order, n, score, bound):
+    """Whether a clip outside the fused top ``cut`` (listed in ``order`` or, when ``order`` has
+    fewer than ``n`` clips, listed nowhere: ``bound(None)``) could reach its last score, its
+    ``bound`` being the most it can score."""
+    rivals = [bound(c) for c in order[len(cut):]] + ([bound(None)] if len(order) < n else [])
+    return bool(cut and rivals and score[cut[-1]] <= max(rivals))
 
 
 def _view(entry, member):

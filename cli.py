@@ -138,7 +138,7 @@ def cmd_evaluate(args):
     report = _update(index, techs, args)
     print(report.summary())
     if args.folds is not None:   # the folds hold the clips the build indexed, not those it skipped
-        indexed = set.intersection(*({e.clip for e in index.entries(t, update=False)} for t in techs))
+        indexed = set.intersection(*(index.indexed_clips(t) for t in techs))
         _check_folds(args, index, labels, indexed)
     for text in evaluation_warnings(index, labels, queries, args.labels):
         print(f"motion_index: warning: {text}", file=sys.stderr)

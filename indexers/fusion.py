@@ -102,20 +102,32 @@ COMBINE = ("ranks", "scores")
 STAT_DEPTH = 50   # standard scores: a member's mean and deviation are over its best 50 clips
 
 
+def standard_rows(good, own):
+    """Standard scores of a goodness table (a row a query, higher better): (g - mean) / sd, the
+    mean and deviation over each row's best STAT_DEPTH finite values other than the query's own
+    clip (``own``, a bool mask), so that they need only the top of a ranking; an unranked clip
+    (not finite) gets the row's worst; 0 where the deviation is undefined (fewer than 2 clips, or
+    all tied to rounding)."""
+    g = np.asarray(good, np.float64)
+    ok = np.isfinite(g) & ~np.asarray(own, bool)
+    top = -np.sort(np.where(ok, -g, np.inf), axis=1)[:, :STAT_DEPTH]   # best first, -inf padding
+    fin = np.isfinite(top)
+    cnt = fin.sum(axis=1, keepdims=True)
+    mu = np.where(fin, top, 0.0).sum(axis=1, keepdims=True) / np.maximum(cnt, 1)
+    sd = np.sqrt(np.where(fin, (top - mu) ** 2, 0.0).sum(axis=1, keepdims=True) / np.maximum(cnt, 1))
+    low = np.where(np.isfinite(g), g, np.inf).min(axis=1, keepdims=True)
+    fine = (cnt >= 2) & (sd > 1e-12 * np.maximum(1.0, np.abs(mu)))
+    safe = np.where(fine, sd, 1.0)
+    z = np.where(np.isfinite(g), (g - mu) / safe, (low - mu) / safe)
+    return np.where(fine, z, 0.0)
+
+
 def standard_scores(scores, higher_is_better, own=None):
-    """A member's ranking of one query (scores best first) as standard scores, higher better:
-    (g - mean) / sd of the goodness g (the score, negated for a distance), the mean and deviation
-    over its first STAT_DEPTH clips other than the query's ``own`` clip (a bool mask), so that
-    they need only the top of a ranking; an unranked clip (a score that is not finite) gets the
-    worst of the others; all 0 when the deviation is undefined (fewer than 2 clips, or all tied)."""
+    """:func:`standard_rows` of one member's ranking of one query (a score a clip; a distance is
+    negated into a goodness)."""
     g = np.asarray(scores, np.float64) * (1.0 if higher_is_better else -1.0)
-    ok = np.isfinite(g) & (~own if own is not None else True)
-    head = g[ok][:STAT_DEPTH]
-    mu, sd = (head.mean(), head.std()) if len(head) >= 2 else (0.0, 0.0)
-    if not sd > 1e-12 * max(1.0, abs(mu)):   # tied (to rounding): no spread to standardise by
-        return np.zeros(len(g))
-    low = g[np.isfinite(g)].min()
-    return np.where(np.isfinite(g), (g - mu) / sd, (low - mu) / sd)
+    own = np.zeros(len(g), bool) if own is None else np.asarray(own, bool)
+    return standard_rows(g[None], own[None])[0]
 
 
 def competition_ranks(scores, higher_is_better=False):

@@ -148,6 +148,25 @@ def test_technique_failure_on_one_clip_skips_it(lib, tmp_path):
     assert skip.path.endswith("07_11.amc") and "cannot handle 07_11" in skip.reason
 
 
+def test_indexed_clips_from_the_catalogue_match_the_entries(lib, tmp_path, monkeypatch):
+    """indexed_clips names the clips entries(update=False) returns: not a clip the technique
+    failed on, nor one whose stored features are another technique's or for older content, and
+    it reads no array file."""
+    fails, other = toy.FailsOn(fail="07_11"), toy.ToyMean()
+    index = LibraryIndex(lib, cache=tmp_path / "cache")
+    index.update([fails, other], workers=1)
+    amc = lib / "09" / "09_06.amc"
+    amc.write_bytes(b"# edited\n" + amc.read_bytes())
+    index.update([other], workers=1)   # 09_06's catalogue row is new; fails' features are old
+    want = {t.name: set(stored(index, t)) for t in (fails, other)}
+    assert want[fails.name] == {"02_02", "07_09", "07_10"} and len(want[other.name]) == 5
+
+    def no_reads(*a, **k):
+        raise AssertionError("indexed_clips read an array file")
+    monkeypatch.setattr(index.store, "load_features", no_reads)
+    assert {t.name: index.indexed_clips(t) for t in (fails, other)} == want
+
+
 def test_crashed_worker_leaves_old_index_usable(lib, tmp_path):
     good = toy.ToyMean()
     index = LibraryIndex(lib, cache=tmp_path / "cache")

@@ -23,6 +23,7 @@ import numpy as np
 
 from .measures import measures_from_counts, tie_aware_average_precision
 from ..dtw.dtw_3d import SPREAD_FLOOR, SPREAD_REFERENCE
+from ..fusion import standard_rows
 from ...io_amc.errors import ParameterError
 
 
@@ -289,29 +290,10 @@ class Fusion:
         return f"fusion[{w} k={self.k:g}{' fb' if self.feedback else ''}]"
 
 
-def standard_rows(good, own):
-    """Row-wise :func:`fusion.standard_scores` of a goodness table: (g - mean) / sd over each
-    query's best STAT_DEPTH finite values, its own clip (``own``, a bool mask) left out; an
-    unranked clip (not finite) gets the row's worst; 0 where the deviation is undefined."""
-    from ..fusion import STAT_DEPTH
-    g = np.asarray(good, np.float64)
-    ok = np.isfinite(g) & ~own
-    top = -np.sort(np.where(ok, -g, np.inf), axis=1)[:, :STAT_DEPTH]   # best first, -inf padding
-    fin = np.isfinite(top)
-    cnt = fin.sum(axis=1, keepdims=True)
-    mu = np.where(fin, top, 0.0).sum(axis=1, keepdims=True) / np.maximum(cnt, 1)
-    sd = np.sqrt(np.where(fin, (top - mu) ** 2, 0.0).sum(axis=1, keepdims=True) / np.maximum(cnt, 1))
-    low = np.where(np.isfinite(g), g, np.inf).min(axis=1, keepdims=True)
-    fine = (cnt >= 2) & (sd > 1e-12 * np.maximum(1.0, np.abs(mu)))
-    safe = np.where(fine, sd, 1.0)
-    z = np.where(np.isfinite(g), (g - mu) / safe, (low - mu) / safe)
-    return np.where(fine, z, 0.0)
-
-
 @dataclass(frozen=True)
 class ScoreFusion(Fusion):
     """The shipped fusion's ``combine="scores"``: the weighted sum of the members' standard
-    scores per query (:func:`standard_rows`), the feedback seed's added with
+    scores per query (:func:`..fusion.standard_rows`), the feedback seed's added with
     ``feedback_weight``; decisions as :class:`Fusion`'s."""
 
     def _standard(self, view, own, seeds=None):

@@ -761,6 +761,16 @@ class LibraryIndex:
             self.update([technique], workers=workers, progress=progress, cancel=cancel)
         return entries
 
+    def indexed_clips(self, technique):
+        """The clips whose ``technique`` features are stored for their current content (those
+        :meth:`entries` returns without an update), from the catalogue alone: no array is read."""
+        parts = technique.stored_techniques()
+        if parts != [technique]:
+            return set.intersection(*(self.indexed_clips(m) for m in parts))
+        rows = self.store.clips()
+        have = self.store.feature_rows(technique_key(technique, self.fps)[0])
+        return {c for c, row in rows.items() if c in have and have[c].content == row.content}
+
     def clip_path(self, clip):
         """The ClipFile of a clip id; a path-qualified id (``A/07/07_01``, with or without ``.amc``)
         names its file whatever the other files are; a stem used by several files is ambiguous."""

@@ -21,6 +21,7 @@ from .indexers.library.index import LibraryIndex
 
 EXIT_USAGE = 2
 EXIT_INTERNAL = 70   # EX_SOFTWARE: an internal error
+EXIT_PIPE = 141      # 128 + SIGPIPE: what a shell shows for a tool stopped by a closed pipe
 
 
 class CliError(Exception):
@@ -276,6 +277,40 @@ def _parser():
 
 
 def main(argv=None):
+    """Run one command; its exit code. Output that cannot be written fails the command, so a
+    script never takes lost output for success: a closed stdout is refused before any work (2),
+    a closed pipe (``| head -1``) ends it quietly with EXIT_PIPE, any other write error (a full
+    disk) is one line (2)."""
+    if sys.stdout is None:   # started with fd 1 closed (``>&-``): print() would drop everything
+        return _fail("standard output is closed; send it to a file or to /dev/null")
+    try:
+        code = _main(argv)
+    except BrokenPipeError:
+        return _output_lost(EXIT_PIPE)
+    except SystemExit as e:   # argparse: --help, a usage error
+        code = e.code
+    try:
+        sys.stdout.flush()
+    except BrokenPipeError:
+        return _output_lost(EXIT_PIPE)
+    except (OSError, ValueError) as e:   # a full disk; a stdout closed in this process
+        return _output_lost(EXIT_USAGE, f"standard output: {getattr(e, 'strerror', None) or e}")
+    return code
+
+
+def _output_lost(code, message=None):
+    """Give up on stdout: what is still buffered goes to /dev/null, so the interpreter's own flush
+    at exit adds no "Exception ignored" lines (Python's documented recipe for BrokenPipeError)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
+    except (OSError, ValueError, AttributeError):   # not a real file (a test's capture)
+        pass
+    return code if message is None else _fail(message, code)
+
+
+def _main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "demo":
         try:
@@ -299,6 +334,8 @@ def main(argv=None):
             return args.run(args) or 0
     except (CliError, MotionIndexError) as e:
         return _fail(str(e))
+    except BrokenPipeError:   # stdout's reader has gone (``| head -1``): main ends quietly
+        raise
     except OSError as e:  # an unwritable cache folder, an unreadable file
         return _fail(f"{e.filename or ''}: {e.strerror or e}" if e.filename else str(e))
     except KeyboardInterrupt:

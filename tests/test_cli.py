@@ -6,6 +6,7 @@ import pathlib
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 TESTS = pathlib.Path(__file__).resolve().parent
@@ -387,3 +388,101 @@ def test_a_bug_is_reported_as_an_internal_error_not_as_the_users_mistake(tmp_pat
     code = cli.main(["search", "--library", str(tmp_path / "nothing"), "--query", str(tmp_path / "missing.amc")])
     err = capsys.readouterr().err
     assert code == cli.EXIT_USAGE and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+
+
+# ---- output that cannot be written ----------------------------------------------------------------
+
+def _command(cmu, tmp_path, linked_library, command):
+    """``command``'s arguments on a two-clip library (features, one worker)."""
+    lib = linked_library(tmp_path / "lib", ["07_01", "07_02"])
+    common = ["--library", lib, "--technique", "features", "--cache", tmp_path / "cache", "--workers", "1"]
+    return [str(a) for a in {
+        "index": ["index", *common],
+        "search": ["search", *common, "--query", "07_01"],
+        "evaluate": ["evaluate", *common, "--labels", cmu / "labels.tsv", "--queries",
+                     _tsv(tmp_path / "queries.tsv", QUERY_HEADER, [("w", "07_01", 1, 100, "walk")]),
+                     "--out", tmp_path / "out"],
+        "bench-pairs": ["bench-pairs", *common, "--clips", "07_01,07_02"],
+        "demo": ["demo", "--no-search", "--clips", "07_01", "--out", tmp_path / "demo.blend"],
+    }[command]]
+
+
+def _unbuffered(flag):
+    env = dict(os.environ)
+    env.pop("PYTHONUNBUFFERED", None)
+    return dict(env, PYTHONUNBUFFERED="1") if flag else env
+
+
+@pytest.mark.parametrize("command", ["index", "search", "evaluate", "bench-pairs", "demo"])
+def test_a_closed_stdout_is_refused_in_one_line_before_any_work(cmu, tmp_path, linked_library, command):
+    """``... >&-``: Python sets sys.stdout to None and print() drops everything, so every command
+    gave exit 0 with its output lost; now one line and exit 2, before anything is written."""
+    args = _command(cmu, tmp_path, linked_library, command)
+    r = subprocess.run([sys.executable, "-m", "motion_index", *args], stdout=subprocess.DEVNULL,
+                       stderr=subprocess.PIPE, text=True, timeout=300, preexec_fn=lambda: os.close(1))
+    _error(r, "standard output is closed")
+    assert "Traceback" not in r.stderr
+    assert not any((tmp_path / p).exists() for p in ("cache", "out", "demo.blend"))
+
+
+@pytest.mark.parametrize("unbuffered", [False, True])
+@pytest.mark.parametrize("command", ["index", "search", "evaluate"])
+def test_a_closed_pipe_ends_the_command_quietly_and_non_zero(cmu, tmp_path, linked_library, command, unbuffered):
+    """``... | head -c0``: the reader has gone before the output. Before, exit 120 and Python's
+    "Exception ignored ... BrokenPipeError" (buffered stdout) or exit 2 and "error: [Errno 32]
+    Broken pipe" (PYTHONUNBUFFERED); now nothing on stderr and exit 141, as a tool SIGPIPE stopped."""
+    args = _command(cmu, tmp_path, linked_library, command)
+    p = subprocess.Popen([sys.executable, "-m", "motion_index", *args], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, env=_unbuffered(unbuffered))
+    p.stdout.close()   # before the child has started Python: its first write meets no reader
+    err = p.communicate(timeout=300)[1].decode()
+    assert p.returncode == 141 and err == "", (p.returncode, err)
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+@pytest.mark.parametrize("unbuffered", [False, True])
+def test_a_full_disk_under_stdout_is_one_line(cmu, tmp_path, linked_library, unbuffered):
+    """Before (buffered stdout): exit 120 and Python's "Exception ignored ... OSError" lines."""
+    args = _command(cmu, tmp_path, linked_library, "search")
+    with open("/dev/full", "w") as full:
+        r = subprocess.run([sys.executable, "-m", "motion_index", *args], stdout=full, stderr=subprocess.PIPE,
+                           text=True, timeout=300, env=_unbuffered(unbuffered))
+    _error(r, "No space left on device")
+    assert "Traceback" not in r.stderr and "Exception ignored" not in r.stderr
+
+
+# ---- a file at a score table's name in --tables ----------------------------------------------------
+
+def test_evaluate_tables_replace_a_damaged_table_and_leave_a_file_they_did_not_write(cmu, tmp_path, linked_library):
+    """A table that does not check out is computed again and replaced when it is in the form the
+    program writes (np.savez, clips.npy first); any other file at its name is refused in one line
+    naming it and left as it was. Before, such files gave a TypeError traceback (exit 70), were
+    read as scores, or were overwritten."""
+    from motion_index.indexers.evaluation.score_table import load_table
+    lib = linked_library(tmp_path / "lib", ["02_01", "02_02", "07_01", "07_02"])
+    queries = _tsv(tmp_path / "queries.tsv", QUERY_HEADER, [("w", "02_01", 1, 200, "walk")])
+    args = ["evaluate", "--library", lib, "--technique", "toy_mean", "--labels", cmu / "labels.tsv",
+            "--queries", queries, "--cache", tmp_path / "cache", "--folds", "0", "--query-sets", "tsv",
+            "--workers", "1", "--tables", tmp_path / "tables"]
+    r = run(*args, "--out", tmp_path / "out", toy=True)
+    assert r.returncode == 0, r.stderr
+    (table,) = (tmp_path / "tables").glob("*.npz")
+    good = load_table(table)
+    rows = json.loads((tmp_path / "out" / "report.json").read_text())["heldout"]["rows"]
+    seg = np.array([[s.qid, s.clip, str(s.start), str(s.end)] for s in good.segments])
+    ours = dict(clips=np.array(good.clips), segments=seg, good=good.good, match=good.match,
+                seconds=np.array(1.0), technique=np.array(good.technique))
+    for bad in (dict(good=good.good.astype(str)), dict(match=good.good), dict(seconds=np.array([1.0, 2.0])),
+                dict(segments=seg[:, 0]), dict(clips=np.array(good.clips[:-1])), dict(good=good.good[:, :1])):
+        np.savez(table, **(ours | bad))
+        r = run(*args, "--out", tmp_path / "out", toy=True)
+        assert r.returncode == 0 and "Traceback" not in r.stderr, (list(bad), r.stderr)
+        assert np.array_equal(load_table(table).good, good.good)   # computed again and replaced
+        assert json.loads((tmp_path / "out" / "report.json").read_text())["heldout"]["rows"] == rows
+    np.save(tmp_path / "array.npy", good.good)
+    npy = (tmp_path / "array.npy").read_bytes()
+    for content in (b"my notes\n", b"", npy, b"PK\x03\x04 not quite a zip"):
+        table.write_bytes(content)
+        r = run(*args, "--out", tmp_path / "out", toy=True)
+        _error(r, str(table), "not a score table this program wrote", "left as it is")
+        assert "Traceback" not in r.stderr and table.read_bytes() == content

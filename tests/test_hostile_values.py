@@ -3,8 +3,13 @@ probing the CLI): implausible frame rates, parameters of the wrong type or size,
 size, a motionless query, a damaged score table. Each is refused with one line that names the file
 and line or the parameter, before any large allocation."""
 
+import io
 import math
+import os
+import pathlib
 import shutil
+import signal
+import tempfile
 
 import numpy as np
 import pytest
@@ -17,8 +22,13 @@ from motion_index.indexers.registry import TECHNIQUES, load_all
 from motion_index.io_amc import AcclaimError, load_clip
 from motion_index.io_amc.bvh import read_bvh
 from motion_index.io_amc.bvh_canonical import LISTED_JOINTS, canonical_motion
-from motion_index.io_amc.errors import ParameterError
+from motion_index.io_amc.errors import MotionIndexError, ParameterError
 from motion_index.indexers.motion_data import motion_data
+
+try:
+    from hypothesis import given, settings, strategies as st
+except ImportError:   # the property test needs hypothesis (make venv installs it)
+    given = None
 
 load_all()
 
@@ -246,6 +256,138 @@ def test_a_damaged_score_table_is_computed_again(tmp_path, damage):
     assert len(calls) == 2 and np.array_equal(again.good, first.good)
     assert score_table.cached_table(str(tmp_path), "toy", {}, entries, SEGS, compute).good.shape == (1, 2)
     assert len(calls) == 2   # the replaced table is read
+
+
+ENTRIES = [type("E", (), {"clip": c})() for c in ("07_01", "07_02")]
+
+
+def _table_path(folder):
+    return os.path.join(folder, f"toy-{score_table.table_key('toy', {}, ['07_01', '07_02'], SEGS)}.npz")
+
+
+@pytest.mark.parametrize("kind", ["folder", "link to a user's file", "dangling link", "fifo"])
+def test_a_file_at_a_tables_name_that_is_no_table_file_is_refused_and_left_alone(tmp_path, kind):
+    """Before: a folder was computed and then not saved (IsADirectoryError), a link was replaced
+    by a table, a FIFO blocked the run for ever. Now each is refused before it is opened."""
+    path = pathlib.Path(_table_path(str(tmp_path)))
+    mine = tmp_path / "mine.txt"
+    mine.write_text("a user's file\n")
+    if kind == "folder":
+        path.mkdir()
+    elif kind == "fifo":
+        os.mkfifo(path)
+    else:
+        path.symlink_to(mine if kind.startswith("link") else tmp_path / "nowhere")
+
+    class Blocked(Exception):   # not an OSError, which the old code caught
+        pass
+
+    def expire(signum, frame):
+        raise Blocked("the FIFO was opened, and the read blocked")
+    old = signal.signal(signal.SIGALRM, expire)
+    signal.alarm(5)
+    try:
+        with pytest.raises(MotionIndexError) as info:
+            score_table.cached_table(str(tmp_path), "toy", {}, ENTRIES, SEGS, _table)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    assert str(path) in str(info.value) and "not a score table this program wrote" in str(info.value)
+    assert os.path.lexists(path) and mine.read_text() == "a user's file\n"
+    assert path.is_dir() if kind == "folder" else path.is_fifo() if kind == "fifo" else path.is_symlink()
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["mine.txt", path.name])
+
+
+def _saved_table_bytes():
+    with tempfile.TemporaryDirectory() as d:
+        score_table.save_table(os.path.join(d, "t.npz"), _table())
+        return pathlib.Path(d, "t.npz").read_bytes()
+
+
+if given is not None:
+    VALID = _saved_table_bytes()
+    _T = _table()
+    _ARRAYS = dict(clips=np.array(_T.clips), segments=np.array([["q1", "07_01", "1", "30"]]), good=_T.good,
+                   match=_T.match, seconds=np.array(0.1), technique=np.array("toy"))
+    def _our_form(data):
+        """Whether ``data`` begins as np.savez writes a table: a zip whose first member is clips.npy."""
+        return data[:4] == b"PK\x03\x04" and data[26:28] == b"\x09\x00" and data[30:39] == b"clips.npy"
+
+    _WRONG = [None, "text", "float", "int", "0-d", "3-d", "object"]
+
+    def _wrong(a, how):
+        if how == "text":
+            return a.astype(str)
+        if how in ("float", "int"):
+            return np.zeros(a.shape, float if how == "float" else int)
+        if how == "0-d":
+            return np.array(a.flat[0]) if a.size else np.array(0)
+        if how == "3-d":
+            return a.reshape((1,) * 3 + a.shape)
+        return np.array([object(), 1], dtype=object)   # pickled on saving; allow_pickle=False refuses it
+
+    @st.composite
+    def table_files(draw):
+        """A saved table with up to three byte edits (cut, set, insert, drop), an npz of the
+        table's arrays with some of them missing or of another type or shape, or any bytes."""
+        kind = draw(st.sampled_from(["edited", "crafted", "bytes"]))
+        if kind == "bytes":
+            return kind, draw(st.binary(max_size=300))
+        if kind == "crafted":
+            arrays = {}
+            for k, a in _ARRAYS.items():
+                how = draw(st.sampled_from(["ours", "ours"] + _WRONG))
+                if how != "ours" and how is not None:
+                    arrays[k] = _wrong(a, how)
+                elif how == "ours":
+                    arrays[k] = a
+            if draw(st.booleans()):
+                arrays = dict(reversed(list(arrays.items())))
+            buf = io.BytesIO()
+            np.savez(buf, **arrays)
+            return kind, buf.getvalue()
+        data = bytearray(VALID)
+        for _ in range(draw(st.integers(1, 3))):
+            if not data:
+                break
+            op, i = draw(st.sampled_from(["cut", "set", "insert", "drop"])), draw(st.integers(0, len(data) - 1))
+            if op == "cut":
+                del data[i:]
+            elif op == "set":
+                data[i] = draw(st.integers(0, 255))
+            elif op == "insert":
+                data[i:i] = draw(st.binary(min_size=1, max_size=8))
+            else:
+                del data[i:i + draw(st.integers(1, 64))]
+        return kind, bytes(data)
+
+    @settings(derandomize=True, max_examples=300, deadline=None, database=None)
+    @given(table_files())
+    def test_any_bytes_at_a_tables_name_give_a_table_or_one_line_and_are_replaced_only_in_our_form(case):
+        """Whatever the file holds: a table of the right clips, queries and types (the file's own
+        when it checks out, else computed again and the file replaced, only when it begins as
+        save_table's files do) or one ScoreTableError line naming it, the file left as it was.
+        Before: TypeError tracebacks (an .npy, a 1-d segments or 2-element seconds array), text
+        scores read as a table, a user's file replaced."""
+        kind, data = case
+        with tempfile.TemporaryDirectory() as d:
+            path = _table_path(d)
+            pathlib.Path(path).write_bytes(data)
+            try:
+                got = score_table.cached_table(d, "toy", {}, ENTRIES, SEGS, _table)
+            except MotionIndexError as e:
+                assert path in str(e) and len(str(e).splitlines()) == 1
+                assert pathlib.Path(path).read_bytes() == data and os.listdir(d) == [os.path.basename(path)]
+                assert not _our_form(data)   # a file in our form is never refused
+                return
+            assert got.clips == _T.clips and got.segments == SEGS
+            assert got.good.dtype.kind == "f" and got.match.dtype == bool and got.good.shape == got.match.shape == (1, 2)
+            if pathlib.Path(path).read_bytes() == data:   # read as it is
+                if kind == "edited":   # every member's checksum held: the scores are the saved ones
+                    assert np.array_equal(got.good, _T.good) and np.array_equal(got.match, _T.match)
+            else:   # replaced: only a file in save_table's form, and by the computed table
+                assert _our_form(data) and np.array_equal(got.good, _T.good)
+                assert np.array_equal(score_table.load_table(path).good, _T.good)
 
 
 # ---- a clip of another skeleton in a CMU library ------------------------------------------------

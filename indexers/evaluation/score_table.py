@@ -19,14 +19,17 @@ import ast
 import hashlib
 import json
 import os
+import stat
+import struct
 import zipfile
+import zlib
 from dataclasses import dataclass
 
 import numpy as np
 
 from ..base import Query
 from ..code_version import ROOT as CODE_ROOT, source_files
-from ...io_amc.errors import ParameterError
+from ...io_amc.errors import MotionIndexError, ParameterError
 
 WINDOW_SECONDS = (2.0, 6.0)
 WINDOW_SEED = 10
@@ -161,34 +164,101 @@ def save_table(path, table):
     seg = np.array([[s.qid, s.clip, str(s.start), str(s.end)] for s in table.segments], dtype=str).reshape(-1, 4)
     arrays = dict(clips=np.array(table.clips, dtype=str), segments=seg, good=table.good,
                   match=table.match, seconds=np.array(table.seconds), technique=np.array(table.technique))
-    atomic_write(path, lambda f: np.savez(f, **arrays))
+    atomic_write(path, lambda f: np.savez(f, **arrays))   # clips first: see _not_ours
+
+
+# each array's dtype kind and dimensions, as save_table writes them
+_ARRAYS = {"clips": ("U", 1), "segments": ("U", 2), "good": ("f", 2), "match": ("b", 2),
+           "seconds": ("f", 0), "technique": ("U", 0)}
+_KIND = {"U": "text", "f": "floats", "b": "booleans"}
 
 
 def load_table(path):
-    """The table saved at ``path``; ValueError when its arrays do not fit one another."""
-    with np.load(path, allow_pickle=False) as z:
-        segs = [Segment(str(a), str(b), int(c), int(d)) for a, b, c, d in z["segments"]]
-        table = ScoreTable(str(z["technique"]), [str(c) for c in z["clips"]], segs, z["good"].copy(),
-                           z["match"].copy(), float(z["seconds"]))
+    """The table saved at ``path``; ValueError saying what does not check out: not an npz, a
+    member whose checksum fails, a missing array, an array of another type or shape (an object
+    array, which allow_pickle=False refuses), arrays that do not fit one another."""
+    if not os.path.isfile(path):   # a folder; a FIFO would block the read
+        raise ValueError("not a file")
+    try:
+        with open(path, "rb") as f:
+            if f.read(4) != b"PK\x03\x04":
+                raise ValueError("not an npz file")
+            f.seek(0)
+            with np.load(f, allow_pickle=False) as z:
+                bad = z.zip.testzip()   # every member's CRC: a changed byte is not read as a score
+                if bad is not None:
+                    raise ValueError(f"{bad} fails its checksum")
+                missing = [k for k in _ARRAYS if k not in z.files]
+                if missing:
+                    raise ValueError(f"no {', '.join(missing)} array")
+                a = {k: z[k] for k in _ARRAYS}
+    except (EOFError, KeyError, NotImplementedError, MemoryError, zipfile.BadZipFile, zlib.error,
+            struct.error) as e:   # cut short, a member header that lies, an unknown compression
+        raise ValueError(f"not a readable npz file: {type(e).__name__}: {e}") from None
+    for k, (kind, ndim) in _ARRAYS.items():
+        if a[k].dtype.kind != kind or a[k].ndim != ndim:
+            raise ValueError(f"array {k} holds {a[k].dtype} in {a[k].ndim} dimension(s), "
+                             f"not {_KIND[kind]} in {ndim}")
+    if a["segments"].shape[1] != 4:
+        raise ValueError(f"segments of {a['segments'].shape[1]} columns, not 4 (id, clip, start, end)")
+    try:
+        segs = [Segment(str(q), str(c), int(b), int(e)) for q, c, b, e in a["segments"]]
+    except ValueError:
+        raise ValueError("segment frames that are not whole numbers") from None
+    table = ScoreTable(str(a["technique"]), [str(c) for c in a["clips"]], segs, a["good"], a["match"],
+                       float(a["seconds"]))
     shape = (len(table.segments), len(table.clips))
     if table.good.shape != shape or table.match.shape != shape:
-        raise ValueError(f"{path}: scores of shape {table.good.shape} and decisions of shape "
+        raise ValueError(f"scores of shape {table.good.shape} and decisions of shape "
                          f"{table.match.shape} for {shape[0]} queries and {shape[1]} clips")
     return table
 
 
+class ScoreTableError(MotionIndexError):
+    """A file at a score table's name that this code did not write: it is left as it is."""
+
+
+def _not_ours(path):
+    """Why ``path`` is not a file save_table wrote, or None when it may be: a regular file (not a
+    link) that begins as np.savez writes a table, a zip whose first member is clips.npy (a table
+    cut short keeps that beginning)."""
+    try:
+        st = os.lstat(path)
+        if stat.S_ISLNK(st.st_mode) or not stat.S_ISREG(st.st_mode):
+            return ("a symbolic link" if stat.S_ISLNK(st.st_mode) else "a folder" if stat.S_ISDIR(st.st_mode)
+                    else "not a regular file")
+        with open(path, "rb") as f:
+            head = f.read(39)
+    except OSError as e:
+        return f"unreadable: {e.strerror or e}"
+    if head[:4] != b"PK\x03\x04" or head[26:28] != b"\x09\x00" or head[30:39] != b"clips.npy":
+        return ""   # what does not check out says why
+    return None
+
+
 def cached_table(cache_dir, label, params, entries, segments, compute):
     """The table from ``cache_dir`` when one with the same key is there, else ``compute()``
-    (saved there). ``cache_dir`` None: always computed."""
+    (saved there). ``cache_dir`` None: always computed. A file of the table's name that does not
+    check out (cut short, arrays of another type, shape or clips) is computed again and replaced
+    when it is one that save_table wrote; any other file there is never replaced or removed: a
+    ScoreTableError names it."""
     if cache_dir is None:
         return compute()
-    key = table_key(label, params, [e.clip for e in entries], segments)
+    clips = [e.clip for e in entries]
+    key = table_key(label, params, clips, segments)
     path = os.path.join(cache_dir, f"{label.replace('/', '_')}-{key}.npz")
-    if os.path.exists(path):
+    if os.path.lexists(path):
         try:
-            return load_table(path)
-        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):
-            pass  # unreadable or damaged: computed again and replaced
+            table = load_table(path)
+            if table.clips != clips or table.segments != list(segments):
+                raise ValueError("a table of other clips or queries")
+            return table
+        except (OSError, ValueError) as e:
+            why = _not_ours(path)
+            if why is not None:
+                raise ScoreTableError(f"not a score table this program wrote ({why or e}), so it is left as "
+                                      "it is; remove it or choose another --tables folder", path) from None
+            # one of ours, damaged: computed again and replaced
     table = compute()
     os.makedirs(cache_dir, exist_ok=True)
     save_table(path, table)

@@ -1,6 +1,7 @@
 """Acclaim skeleton files (.asf): units, root, bones and hierarchy as plain arrays."""
 
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -125,6 +126,38 @@ def _order(token, path, line):
 def read_asf(path):
     """Read an ASF file; raises AcclaimError naming file, line and reason."""
     return parse_asf(read_bytes(path, MAX_ASF_BYTES, "an ASF file"), path)
+
+
+MEMO_SIZE = 256  # skeletons read_asf_memo keeps (a CMU skeleton takes about 32 KB)
+_memo = {}  # (path as given, resolved path, size, mtime_ns) -> Skeleton
+
+
+def _memo_key(path):
+    st = os.stat(path)
+    return os.fspath(path), os.path.realpath(path), st.st_size, st.st_mtime_ns
+
+
+def read_asf_memo(path):
+    """:func:`read_asf`, remembered: a file read before in this process whose resolved path, size and
+    mtime_ns are the same gives the same :class:`Skeleton` object again, so a library build parses
+    each ASF once, not once per clip. Callers must not change the skeleton. A file that fails to read
+    is not remembered: every call raises the reader's own error (file, line, reason) again."""
+    try:
+        key = _memo_key(path)
+    except OSError:
+        return read_asf(path)  # the reader says why it cannot be read
+    skeleton = _memo.get(key)
+    if skeleton is None:
+        skeleton = read_asf(path)
+        try:
+            same = _memo_key(path) == key  # not changed while it was read
+        except OSError:
+            same = False
+        if same:
+            if len(_memo) >= MEMO_SIZE:
+                _memo.clear()  # bounded; dict operations only, so threads and forked workers are safe
+            _memo[key] = skeleton
+    return skeleton
 
 
 def parse_asf(data, path="<text>"):

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ...io_amc.amc import MAX_AMC_BYTES
-from ...io_amc.asf import MAX_ASF_BYTES, read_asf
+from ...io_amc.asf import MAX_ASF_BYTES, read_asf_memo
 from ...io_amc import canonical as bvh_table
 from ...io_amc.bvh import MAX_BYTES as MAX_BVH_BYTES, read_bvh
 from ...io_amc.bvh_canonical import CanonicalMotion, canonical_motion
@@ -67,7 +67,9 @@ def load_bvh_data(path, fps=INDEX_FPS, start=None, end=None):
 def read_library_clip(f):
     """A library clip (:class:`ClipFile`) as read: an AMC :class:`Clip` with its skeleton, or a BVH
     file's :class:`CanonicalMotion`."""
-    return canonical_motion(read_bvh(f.path)) if is_bvh(f.path) else load_clip(f.path, f.asf)
+    if is_bvh(f.path):
+        return canonical_motion(read_bvh(f.path))
+    return load_clip(f.path, f.asf, skeleton=read_asf_memo(f.asf) if f.asf else None)
 
 
 def clip_frames(clip):
@@ -290,7 +292,7 @@ def _compute(clip_id, amc, asf, jobs, fps):
             notes = clip.warnings
             frames = clip.file_frames
         else:
-            clip = load_clip(amc, asf)
+            clip = load_clip(amc, skeleton=read_asf_memo(asf))  # each ASF parsed once per process
             frames = clip.frame_count
     except MotionIndexError as e:
         return ("error", clip_id, e.path or amc, e.line, e.reason, True)
@@ -554,7 +556,7 @@ class LibraryIndex:
             known = self._skeletons.get(asf)
             if known is None or known[0] != stat:
                 try:
-                    skeleton = read_asf(asf)
+                    skeleton = read_asf_memo(asf)  # remembered for the clips' reading (and forked workers)
                 except AcclaimError:
                     known = (stat, [])
                 else:

@@ -4,6 +4,7 @@ panel's operator runs it (entries loaded once, as the panel keeps them).
 
     nice .venv/bin/python bench/find_similar.py                       # dtw_3d (the panel default)
     nice .venv/bin/python bench/find_similar.py --technique fusion
+    nice .venv/bin/python bench/find_similar.py --technique fusion --params members=dtw_3d   # dtw_3d + feedback
 
 Prints the median, 90th percentile and maximum seconds, and the slowest clips with their length,
 for two passes over the clips: in the first, each search also measures the reference statistics and
@@ -35,6 +36,8 @@ DATA = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", pathlib.Path(__file__).r
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--technique", default="dtw_3d")
+    ap.add_argument("--params", action="append", default=[], metavar="KEY=VALUE",
+                    help="a parameter of the technique (repeatable), e.g. --params members=dtw_3d")
     ap.add_argument("--cache", default="/tmp/motion_index_features")
     ap.add_argument("--top", type=int, default=10)
     ap.add_argument("--forget", action="store_true", help="remove the stored two-way values first")
@@ -42,7 +45,7 @@ def main(argv=None):
                     help="also time each query with its arrays kept per search and computed per candidate")
     args = ap.parse_args(argv)
     index = LibraryIndex(str(DATA / "asfamc"), cache=args.cache, labels=str(DATA / "labels.tsv"))
-    tech = technique(args.technique)
+    tech = technique(args.technique, **dict(p.split("=", 1) for p in args.params))
     index.update([tech])
     entries = index.entries(tech, update=False)
     state = getattr(index.prepare(tech, entries).state, "two_way", None)

@@ -193,6 +193,11 @@ def heldout_rows(data, methods, folds, fusion=True, grid_weights=(0.0, 1.0), fas
     if fusion and all(m in methods for m in SCORE_MEMBERS):
         rows.append(_row("fusion of standard scores, weights chosen on folds", data, folds,
                          method_and_rule(score_fusion_grid(SCORE_MEMBERS, feedback=feedback))))
+    if fusion and "dtw_3d" in methods and 1 in feedback:
+        # dtw_3d's own feedback (fusion members=dtw_3d): with or without it chosen on folds
+        alone = ScoreRanking(("dtw_3d",), (1.0,), feedback=1)
+        rows.append(_row("dtw_3d with or without feedback, chosen on folds", data, folds,
+                         method_and_rule([Single("dtw_3d"), alone])))
     if fusion and all(m in methods for m in RANK_MEMBERS):
         for fb in feedback:
             fu = FusionRanking(RANK_MEMBERS, (1.0, 1.0, 1.0), 10.0, fb)

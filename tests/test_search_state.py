@@ -3,6 +3,7 @@
 first; a changed clip, a damaged or hostile file, or another parameter set is computed again."""
 
 import os
+import shutil
 
 import numpy as np
 import pytest
@@ -227,3 +228,24 @@ def test_values_stored_by_other_code_are_not_read(lib, monkeypatch):
     monkeypatch.setattr(code_version, "_DIGEST", "0123456789abcdef")
     assert known(LibraryIndex(str(root), cache=str(cache)), tech) == (0, 0)
     assert ranking(LibraryIndex(str(root), cache=str(cache)), tech) == first
+
+
+def test_a_changed_library_gets_a_new_state_without_the_kept_active_parts(lib, cmu):
+    """The candidates' active parts are kept on the two-way state, which the index builds again when
+    the entries change: a clip whose motion changed is cut again, and the ranking is a fresh
+    index's; unchanged entries keep the state and its parts."""
+    root, cache = lib
+    tech = technique("dtw_3d")
+    index = LibraryIndex(str(root), cache=str(cache))
+    first = ranking(index, tech)
+    old = index.prepare(tech, index.entries(tech)).state.two_way
+    assert len(old._active) == 8                 # every clip was a candidate
+    assert ranking(index, tech) == first and index.prepare(tech, index.entries(tech)).state.two_way is old
+    shutil.copyfile(cmu / "asfamc" / "07" / "07_02.amc", root / "07" / "07_09.amc")   # other motion, same skeleton
+    got = ranking(index, tech)
+    new = index.prepare(tech, index.entries(tech)).state.two_way
+    assert new is not old and len(new._active) == 8
+    fresh = LibraryIndex(str(root), cache=str(cache.parent / "fresh"))
+    fresh.prepare(tech, fresh.entries(tech)).state.two_way._active.clear()   # nothing kept, whatever shares it
+    assert got == ranking(fresh, tech)
+    assert got != first

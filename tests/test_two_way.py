@@ -2,6 +2,7 @@
 float64 with the textbook recurrence, on real clips; the batched kernel against the textbook DTW;
 the fast path against the complete ranking; ``two_way=0`` is the one-way search."""
 
+import dataclasses
 import hashlib
 
 import numpy as np
@@ -246,3 +247,77 @@ def test_hubness_pruning_equals_scoring_every_piece(amc_path):
         scores = (1 - rs) * (fwd - sd["mu"]) / sd["sd"] + rs * (back - state.mu[k]) / state.sd[k]
         want = np.sort(scores[sd["clips"] != k])[:5].mean()
         assert state.hub[k] == pytest.approx(want, abs=1e-4)
+
+
+def _same_part(a, b):
+    """Two (side, row weights) pairs bit for bit alike (arrays, dtypes and shapes)."""
+    (sa, ra), (sb, rb) = a, b
+    pairs = list(zip(sa, sb)) + [(ra, rb)]
+    return len(sa) == len(sb) and all(
+        (x is None and y is None) or (x is not None and y is not None and np.asarray(x).dtype == np.asarray(y).dtype
+                                      and np.array_equal(x, y)) for x, y in pairs)
+
+
+def test_kept_active_parts_rank_as_a_fresh_state(library, amc_path, monkeypatch):
+    """Each candidate's active part is cut once per state and kept: searches repeated and
+    alternating between body parts rank exactly (clips, scores, frames) as a fresh state does for
+    each search, and no search after a joint set's first cuts a part again."""
+    _, entries = library
+    tech = technique("dtw_3d")            # hub and poses on: every path that cuts active parts
+    queries = [Query(motion_data(load_clip(amc_path("35_02")), 30, 1, 200)),
+               Query(motion_data(load_clip(amc_path("60_02")), 30, 1, 1500))]
+    order = [None, "legs", None, "upper", "legs", None, "upper"]
+    cuts = []
+    shipped = TW.active_rows
+    monkeypatch.setattr(TW, "active_rows", lambda *a: cuts.append(1) or shipped(*a))
+    kept, got = {}, []
+    for joints in order:
+        p = kept.setdefault(joints, tech.prepare(entries, joints))
+        got.extend([dataclasses.astuple(m) for m in tech.search(q, p, top=4, joints=joints)] for q in queries)
+    assert len(cuts) == len(kept) * len(entries)    # every clip is a candidate here, cut once per state
+    for p in kept.values():
+        assert len(p.state.two_way._active) == len(entries)
+    want = []
+    for joints in order:
+        want.extend([dataclasses.astuple(m) for m in tech.search(q, tech.prepare(entries, joints), top=4,
+                                                                  joints=joints)] for q in queries)
+    assert got == want
+    assert got[0] != got[2] and got[1] != got[3]    # the body parts score differently
+
+
+def test_kept_active_parts_are_per_joints_weights_frame_rate_and_parameters(library):
+    """One state asked in turn for the active parts of other joints, joint weights, frame rates and
+    parameters gets each one's own, bit for bit what a fresh state cuts, however they alternate."""
+    tech, entries = library
+    state = tech.prepare(entries).state.two_way
+    names = [str(s) for s in entries[0].features["joint_names"]]
+    legs, w_legs = tech._joints(names, "legs")
+    uneven = np.arange(1.0, len(state.w) + 1) / np.arange(1.0, len(state.w) + 1).sum()
+    variants = [(tech, state.idx, state.w, 30.0), (tech, legs, w_legs, 30.0), (tech, state.idx, uneven, 30.0),
+                (tech, state.idx, state.w, 24.0),
+                (technique("dtw_3d", poses=0.0, hub=0.0, max_query_seconds=4.0), state.idx, state.w, 30.0),
+                (technique("dtw_3d", poses=0.0, hub=0.0, weighting="none"), state.idx, state.w, 30.0)]
+    fresh = [[TW.TwoWayState(t, entries, idx, w, fps).active(t, k) for k in range(len(entries))]
+             for t, idx, w, fps in variants]
+    for f in fresh[1:]:   # every variant differs from the first in some clip
+        assert not all(_same_part(a, b) for a, b in zip(fresh[0], f))
+    for i in [0, 1, 0, 2, 3, 4, 5, 1, 3, 0, 5, 2, 4]:
+        t, state.idx, state.w, state.fps = variants[i]
+        for k in range(len(entries)):
+            assert _same_part(state.active(t, k), fresh[i][k]), (i, k)
+    assert len(state._active) == len(variants) * len(entries)
+
+
+def test_kept_active_parts_stay_within_their_budget(library, monkeypatch):
+    """Beyond ACTIVE_BYTES the least recently used parts are dropped (and cut again when met)."""
+    tech, entries = library
+    state = tech.prepare(entries).state.two_way
+    sizes = [sum(a.nbytes for a in (*side, rw)) for side, rw in
+             (TW.TwoWayState(tech, entries, state.idx, state.w, state.fps).active(tech, k) for k in range(3))]
+    monkeypatch.setattr(TW, "ACTIVE_BYTES", sizes[0] + sizes[1] + sizes[2] - 1)
+    for k in (0, 1, 0, 2):
+        state.active(tech, k)
+    assert [key[0] for key in state._active] == [0, 2] and state._active_bytes == sizes[0] + sizes[2]
+    side, rw = state.active(tech, 1)
+    assert [key[0] for key in state._active] == [2, 1] and state._active_bytes <= TW.ACTIVE_BYTES
+    assert not side[0].flags.writeable and not rw.flags.writeable

@@ -33,6 +33,7 @@ nearest-neighbour retrieval).
 
 import hashlib
 import json
+from collections import OrderedDict
 
 import numpy as np
 
@@ -48,6 +49,10 @@ HUB_SECONDS = 4.0     # each the middle of a clip, as fusion's feedback seeds
 HUB_NEIGHBOURS = 5    # h_c: the mean of a clip's best this many scores among the pieces
 STATE_VERSION = 1     # of what :meth:`TwoWayState.fingerprint` covers; raise it when the values change
 VALUE_FREE = ("poses",)   # parameters no stored value depends on (the pose-set score is per search)
+# bytes of candidate clips' active parts (cost sides and row weights) one state keeps between
+# searches, the least recently used dropped beyond: dtw_3d's defaults take 600 bytes a row (18
+# joints; at most 240 rows, 8 s: 144 kB a clip), up to 600 MB for a library of a million rows
+ACTIVE_BYTES = 160 * 2 ** 20
 
 
 def slice_features(features, rows):
@@ -156,7 +161,8 @@ class TwoWayState:
     """A library's reference pieces, and each clip's reverse statistics (``mu``, ``sd``: its active
     part's costs over the pieces), computed the first time the clip is a candidate and kept: a
     search re-ranks a short list, so a session pays for the clips it meets, not for the library.
-    Active parts are cut again when needed (cheap) rather than held for every clip."""
+    The candidates' active parts (cost side and row weights) are kept too, up to ACTIVE_BYTES
+    (least recently used dropped first): the next search that meets the clip reuses them."""
 
     def __init__(self, tech, entries, idx, w, fps):
         self.entries, self.idx, self.w, self.fps = entries, idx, w, fps
@@ -170,6 +176,8 @@ class TwoWayState:
         self.hub = np.full(len(entries), np.nan)
         self._seeds = None
         self._pose_refs = None
+        self._active = OrderedDict()   # (clip index, _active_key) -> (side, row weights, bytes)
+        self._active_bytes = 0
         self.dirty = False  # values computed since they were last stored (library/search_state.py)
 
     def _middle(self, tech, k, seconds):
@@ -177,11 +185,36 @@ class TwoWayState:
         f = self.entries[k].features
         return slice_features(f, middle_rows(len(tech.feature_points(f, self.idx)), self.fps, seconds))
 
-    def active(self, tech, k):
-        """(operands, motion weights) of clip ``k``'s active part."""
+    def _active_key(self, tech):
+        """What an active part depends on besides its clip: the technique and its parameters, the
+        joints, their weights and the frame rate."""
+        return (tech.name, repr(sorted(tech.params.items())), np.asarray(self.idx).tobytes(),
+                np.asarray(self.w, np.float64).tobytes(), float(self.fps))
+
+    def active(self, tech, k, key=None):
+        """(operands, motion weights) of clip ``k``'s active part, kept (read-only) for the next
+        search that meets the clip; ``key``: :meth:`_active_key` when the caller has it."""
+        key = (int(k), key or self._active_key(tech))
+        hit = self._active.get(key)
+        if hit is not None:
+            try:
+                self._active.move_to_end(key)
+            except KeyError:   # dropped meanwhile by a search in another thread
+                pass
+            return hit[0], hit[1]
         e = self.entries[k]
         part = slice_features(e.features, active_rows(tech, e.features, self.idx, self.w, self.fps))
-        return tech.cost_side(part, self.idx, self.w), row_weights_of(tech, part, self.idx, self.w, self.fps)
+        side, rw = tech.cost_side(part, self.idx, self.w), row_weights_of(tech, part, self.idx, self.w, self.fps)
+        arrays = [a for a in (*side, rw) if isinstance(a, np.ndarray) and a is not self.w]
+        for a in arrays:
+            a.setflags(write=False)
+        size = sum(a.nbytes for a in arrays)
+        if size <= ACTIVE_BYTES:
+            self._active[key] = (side, rw, size)
+            self._active_bytes += size
+            while self._active_bytes > ACTIVE_BYTES and self._active:
+                self._active_bytes -= self._active.popitem(last=False)[1][2]
+        return side, rw
 
     def statistics(self, tech, ks, parts=None):
         """Fill ``mu`` and ``sd`` of clips ``ks`` that have none yet (``parts``: their active parts
@@ -225,7 +258,8 @@ class TwoWayState:
         todo = [k for k in dict.fromkeys(int(k) for k in ks) if np.isnan(self.hub[k])]
         if not todo:
             return
-        parts = {k: self.active(tech, k) for k in todo}   # cut once, for the statistics and below
+        key = self._active_key(tech)
+        parts = {k: self.active(tech, k, key) for k in todo}   # cut once, for the statistics and below
         self.statistics(tech, todo, parts)
         sd = self.seeds(tech)
         edges, n = sd["edges"], sd["sizes"]
@@ -338,7 +372,8 @@ class TwoWayState:
         ks = np.array(list(ks), int)
         if not len(ks):
             return np.zeros(0)
-        parts = {int(k): self.active(tech, k) for k in dict.fromkeys(ks.tolist())}
+        key = self._active_key(tech)
+        parts = {int(k): self.active(tech, k, key) for k in dict.fromkeys(ks.tolist())}
         self.statistics(tech, ks, parts)
         mats = [_weighted(tech.side_cost(parts[int(k)][0], q_side), parts[int(k)][1]) for k in ks]
         return (best_costs(mats) - self.mu[ks]) / self.sd[ks]

@@ -281,6 +281,8 @@ def main(argv=None):
     script never takes lost output for success: a closed stdout is refused before any work (2),
     a closed pipe (``| head -1``) ends it quietly with EXIT_PIPE, any other write error (a full
     disk) is one line (2)."""
+    if sys.stderr is None:   # started with fd 2 closed: messages are lost, never written to stdout instead
+        sys.stderr = open(os.devnull, "w")
     if sys.stdout is None:   # started with fd 1 closed (``>&-``): print() would drop everything
         return _fail("standard output is closed; send it to a file or to /dev/null")
     try:

@@ -425,6 +425,16 @@ def test_a_closed_stdout_is_refused_in_one_line_before_any_work(cmu, tmp_path, l
     assert not any((tmp_path / p).exists() for p in ("cache", "out", "demo.blend"))
 
 
+@pytest.mark.parametrize("args", [["search", "--library", "/nonexistent/lib", "--query", "35_01"],
+                                  ["search", "--library", "/nonexistent/lib"]])   # ours; argparse's
+def test_a_closed_stderr_never_sends_an_error_to_stdout(args):
+    """``... 2>&-``: an error message went to stdout (print and argparse write to stdout when
+    sys.stderr is None), mixing with a script's data; now it is lost, and the exit code says it."""
+    r = subprocess.run([sys.executable, "-m", "motion_index", *args], stdout=subprocess.PIPE,
+                       stderr=subprocess.DEVNULL, text=True, timeout=120, preexec_fn=lambda: os.close(2))
+    assert r.returncode == 2 and r.stdout == ""
+
+
 @pytest.mark.parametrize("unbuffered", [False, True])
 @pytest.mark.parametrize("command", ["index", "search", "evaluate"])
 def test_a_closed_pipe_ends_the_command_quietly_and_non_zero(cmu, tmp_path, linked_library, command, unbuffered):

@@ -442,6 +442,37 @@ def test_lower_body_bvh_query_is_searched_on_the_joints_it_has(tmp_path, name):
     index.close()
 
 
+@needs_data
+def test_a_lower_body_query_keeps_its_prepared_state_across_searches(tmp_path):
+    """The index prepares (and keeps) the state for the joints the search will use: before, a
+    legs-only query's state was prepared for all joints and the search made its own again, twice,
+    on every search (1.7 to 2.4 s a search on the 95 clips against 0.2 s). The ranking is the
+    technique's own over the plain entries."""
+    from motion_index.indexers import technique
+    from motion_index.indexers.library.index import LibraryIndex
+    lib = tmp_path / "lib"
+    for clip in ("16_15", "35_01", "07_01", "09_06"):
+        d = lib / clip[:2]
+        d.mkdir(parents=True, exist_ok=True)
+        os.symlink(os.path.join(DATA, "asfamc", clip[:2], f"{clip}.amc"), d / f"{clip}.amc")
+        if not (d / f"{clip[:2]}.asf").exists():
+            os.symlink(os.path.join(DATA, "asfamc", clip[:2], f"{clip[:2]}.asf"), d / f"{clip[:2]}.asf")
+    index = LibraryIndex(str(lib), cache=str(tmp_path / "cache"))
+    tech = technique("dtw_3d")
+    entries = index.entries(tech)
+    query = index.query(os.path.join(DATA, "bvh", "16_15_imusim-legs-only.bvh"))
+    calls = []
+    real = tech.prepare
+    tech.prepare = lambda *a, **k: calls.append(1) or real(*a, **k)
+    got = [[(m.clip, m.score, m.start, m.end) for m in index.search(query, tech, top=3, entries=entries)]
+           for _ in range(3)]
+    assert len(calls) == 1 and got[0] == got[1] == got[2]
+    del tech.prepare
+    plain = technique("dtw_3d").search(query, entries, top=3)
+    assert got[0] == [(m.clip, m.score, m.start, m.end) for m in plain]
+    index.close()
+
+
 @pytest.mark.parametrize("above", ["Root", "Bip01"])
 def test_a_joint_named_like_the_pelvis_above_the_hips_is_not_taken_for_the_pelvis(cmu, tmp_path, above):
     """Game-engine exports put a floor-level "Root" above the hips; with the hips' motion under it,

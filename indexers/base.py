@@ -147,5 +147,11 @@ class Technique:
         list of entries also works), best first; ``top=None`` ranks every clip."""
         raise NotImplementedError
 
+    def measured_joints(self, qdata, joints):
+        """The joints a search of query data ``qdata`` uses for ``joints`` (the library prepares
+        its kept state for them): as given, unless a technique searches a query on the joints it
+        has (dtw)."""
+        return joints
+
     def joint_indices(self, data, joints):
         return resolve_joints(data.joint_names, joints)

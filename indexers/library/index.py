@@ -876,8 +876,7 @@ class LibraryIndex:
             entries = self.entries(technique, update=update, workers=workers)
         # the joints the technique will search (a lower-body query: the default joints it has), so
         # that the prepared state kept for them is the one the search uses, not made again each time
-        measured = getattr(technique, "measured_joints", None)
-        joints = measured(q.data, joints) if measured is not None and q.data is not None else joints
+        joints = technique.measured_joints(q.data, joints)
         prepared = self.prepare(technique, entries, joints)
         matches = technique.search(q, prepared, top=top, joints=joints)
         if self._store is not None:

@@ -14,6 +14,7 @@ from motion_index.io_amc import asf as asf_module
 from motion_index.io_amc.errors import AcclaimError
 
 import motion_index_test_toy as toy  # noqa: E402  (loaded by conftest.py)
+from motion_index_test_library import assert_same_entries  # noqa: E402  (tests/library_copies.py)
 
 CLIPS = ["35_01", "35_02", "35_03", "35_04", "35_05", "35_06"]
 
@@ -54,16 +55,6 @@ def parses(monkeypatch, tmp_path):
     return lambda: len(log.read_text().splitlines()) if log.exists() else 0
 
 
-def same_entries(got, direct):
-    assert sorted(got) == sorted(e.clip for e in direct)
-    for e in direct:
-        g = got[e.clip]
-        assert g.frames == e.frames and np.array_equal(g.frame_map, e.frame_map)
-        assert g.features.keys() == e.features.keys()
-        for k in e.features:
-            assert np.array_equal(g.features[k], e.features[k])
-
-
 def test_each_asf_is_parsed_once_per_build(lib35, tmp_path, parses):
     tech = toy.ToyMean()
     index = LibraryIndex(lib35.parent, cache=tmp_path / "cache")
@@ -71,7 +62,7 @@ def test_each_asf_is_parsed_once_per_build(lib35, tmp_path, parses):
     assert sorted(report.computed) == CLIPS and not report.skipped
     assert parses() == 1  # was 1 + 6: once for the skeleton warnings, then once per clip
     got = {e.clip: e for e in index.entries(tech, update=False)}
-    same_entries(got, entries_from_paths(tech, sorted(lib35.glob("*.amc"))))  # read without the memo
+    assert_same_entries(got, entries_from_paths(tech, sorted(lib35.glob("*.amc"))))  # read without the memo
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="counts parses in forked workers")
@@ -86,7 +77,7 @@ def test_workers_do_not_parse_the_asf_per_clip(lib35, tmp_path, parses, monkeypa
     assert sorted(report.computed) == CLIPS and not report.skipped
     assert parses() - before <= 1 + 2  # at most once in the build's process and once per worker (was 7)
     got = {e.clip: e for e in index.entries(tech, update=False)}
-    same_entries(got, serial.entries(tech, update=False))
+    assert_same_entries(got, serial.entries(tech, update=False))
 
 
 def test_an_asf_edited_between_builds_is_read_again(lib35, tmp_path, parses):
@@ -108,7 +99,7 @@ def test_an_asf_edited_between_builds_is_read_again(lib35, tmp_path, parses):
     assert sorted(report.computed) == CLIPS and not report.skipped
     assert parses() == count + 1
     got = {e.clip: e for e in index.entries(tech, update=False)}
-    same_entries(got, entries_from_paths(tech, sorted(lib35.glob("*.amc"))))
+    assert_same_entries(got, entries_from_paths(tech, sorted(lib35.glob("*.amc"))))
     assert all(not np.allclose(got[c].features["mean"], before[c]) for c in CLIPS)
 
 

@@ -413,19 +413,13 @@ def test_name_table_structure(pairs, want):
 
 @needs_data
 @pytest.mark.parametrize("name", ["dtw_3d", "dtw_quat"])
-def test_lower_body_bvh_query_is_searched_on_the_joints_it_has(tmp_path, name):
+def test_lower_body_bvh_query_is_searched_on_the_joints_it_has(tmp_path, linked_library, name):
     """16_15_imusim-legs-only.bvh has no upper body (placed at rest, ``MotionData.absent``): a DTW
     search without a body part uses the default joints it has, and finds its AMC twin, where the
     whole-body search put it at rank 41 (bench/bvh_twins.py before the change)."""
     from motion_index.indexers import technique
     from motion_index.indexers.library.index import LibraryIndex
-    lib = tmp_path / "lib"
-    for clip in ("16_15", "35_01", "35_16", "07_01", "09_06"):
-        d = lib / clip[:2]
-        d.mkdir(parents=True, exist_ok=True)
-        os.symlink(os.path.join(DATA, "asfamc", clip[:2], f"{clip}.amc"), d / f"{clip}.amc")
-        if not (d / f"{clip[:2]}.asf").exists():
-            os.symlink(os.path.join(DATA, "asfamc", clip[:2], f"{clip[:2]}.asf"), d / f"{clip[:2]}.asf")
+    lib = linked_library(tmp_path / "lib", ["16_15", "35_01", "35_16", "07_01", "09_06"])
     index = LibraryIndex(str(lib), cache=str(tmp_path / "cache"))
     query = index.query(os.path.join(DATA, "bvh", "16_15_imusim-legs-only.bvh"))
     assert {"thorax", "lhumerus", "head"} <= set(query.data.absent)
@@ -443,20 +437,14 @@ def test_lower_body_bvh_query_is_searched_on_the_joints_it_has(tmp_path, name):
 
 
 @needs_data
-def test_a_lower_body_query_keeps_its_prepared_state_across_searches(tmp_path):
+def test_a_lower_body_query_keeps_its_prepared_state_across_searches(tmp_path, linked_library):
     """The index prepares (and keeps) the state for the joints the search will use: before, a
     legs-only query's state was prepared for all joints and the search made its own again, twice,
     on every search (1.7 to 2.4 s a search on the 95 clips against 0.2 s). The ranking is the
     technique's own over the plain entries."""
     from motion_index.indexers import technique
     from motion_index.indexers.library.index import LibraryIndex
-    lib = tmp_path / "lib"
-    for clip in ("16_15", "35_01", "07_01", "09_06"):
-        d = lib / clip[:2]
-        d.mkdir(parents=True, exist_ok=True)
-        os.symlink(os.path.join(DATA, "asfamc", clip[:2], f"{clip}.amc"), d / f"{clip}.amc")
-        if not (d / f"{clip[:2]}.asf").exists():
-            os.symlink(os.path.join(DATA, "asfamc", clip[:2], f"{clip[:2]}.asf"), d / f"{clip[:2]}.asf")
+    lib = linked_library(tmp_path / "lib", ["16_15", "35_01", "07_01", "09_06"])
     index = LibraryIndex(str(lib), cache=str(tmp_path / "cache"))
     tech = technique("dtw_3d")
     entries = index.entries(tech)

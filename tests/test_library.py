@@ -19,7 +19,7 @@ from motion_index.io_amc.clip import load_clip
 
 import motion_index_test_toy as toy  # noqa: E402  (loaded by conftest.py)
 
-from motion_index_test_library import SMALL, make_library  # noqa: E402  (tests/library_copies.py)
+from motion_index_test_library import SMALL, assert_same_entries, make_library  # noqa: E402  (tests/library_copies.py)
 
 
 @pytest.fixture
@@ -47,15 +47,7 @@ def test_first_build_matches_direct_computation(lib, tmp_path):
     assert sorted(report.computed) == sorted(sum(SMALL.values(), []))
     assert report.reused == 0 and not report.skipped and report.clips == 5
     got = stored(index, tech)
-    direct = entries_from_paths(tech, sorted(lib.rglob("*.amc")))  # no cache at all
-    assert sorted(got) == sorted(e.clip for e in direct)
-    for e in direct:
-        g = got[e.clip]
-        assert g.frames == e.frames and np.array_equal(g.frame_map, e.frame_map)
-        assert g.features.keys() == e.features.keys()
-        for k in e.features:
-            assert g.features[k].dtype == e.features[k].dtype
-            assert np.array_equal(g.features[k], e.features[k])
+    assert_same_entries(got, entries_from_paths(tech, sorted(lib.rglob("*.amc"))))  # no cache at all
 
 
 def test_incremental_updates(lib, tmp_path):

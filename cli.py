@@ -28,6 +28,31 @@ class CliError(Exception):
     """A one-line error for the user (exit code 2)."""
 
 
+class _HelpNotWritten(Exception):
+    """argparse's output to stdout (--help, a subcommand's --help) could not be written."""
+
+    def __init__(self, error):
+        super().__init__(getattr(error, "strerror", None) or str(error))
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose output to stdout (``--help``) fails like every other output:
+    argparse drops a failed write (its ``_print_message`` ignores OSError) and exits 0, so
+    ``--help | head -c0`` gave exit 0 with the help lost. A closed pipe propagates as
+    BrokenPipeError (:func:`main`: exit 141, quietly), any other failure as one line (exit 2).
+    Its messages to stderr (a usage error) are written as argparse writes them."""
+
+    def _print_message(self, message, file=None):
+        if not message or file is None or file is not sys.stdout:
+            return super()._print_message(message, file)
+        try:
+            file.write(message)
+        except BrokenPipeError:
+            raise
+        except (OSError, ValueError, AttributeError) as e:   # a full disk; a stdout closed here
+            raise _HelpNotWritten(e) from None
+
+
 def _techniques(name, params=()):
     """Technique objects for a name or ``all`` (every technique module present)."""
     known = names()
@@ -122,8 +147,9 @@ def cmd_evaluate(args):
     from .indexers.evaluation.report import check_report_folder, write_report
     check_report_folder(args.out)   # before the run: a user's file there is refused, not replaced
     tables = getattr(args, "tables", None)
-    if tables and os.path.exists(tables) and not os.path.isdir(tables):
-        raise CliError(f"{tables}: is not a folder; --tables names the folder for the score tables")
+    if tables:   # before the run: a file, a folder that cannot be written (again below, with the names)
+        from .indexers.evaluation.score_table import check_tables_folder
+        check_tables_folder(tables)
     techs = _techniques(args.technique, args.param)
     labels = read_labels(args.labels)
     queries = read_queries(args.queries)
@@ -135,6 +161,7 @@ def cmd_evaluate(args):
         except MotionIndexError as e:
             raise LabelsError(args.queries, q.line, f"query {q.name}: {e.reason}") from None
     sets = _check_folds(args, index, labels) if args.folds is not None else None
+    held = _tables(args, index, techs, labels, queries, sets) if args.folds is not None and tables else None
     t0 = time.perf_counter()
     report = _update(index, techs, args)
     print(report.summary())
@@ -145,7 +172,7 @@ def cmd_evaluate(args):
         print(f"motion_index: warning: {text}", file=sys.stderr)
     result = run_evaluation(index, techs, queries, labels, built=built)
     if args.folds is not None:
-        result["heldout"] = _heldout(args, index, techs, labels, queries, sets, indexed)
+        result["heldout"] = _heldout(args, index, techs, labels, queries, sets, indexed, held)
     result["seconds"] = time.perf_counter() - t0
     js, page = write_report(result, args.out)
     print(f"{'technique':<10} {'query':<10} {'FP ratio':>9} {'FN ratio':>9} {'prec':>6} {'recall':>6} "
@@ -180,15 +207,35 @@ def _check_folds(args, index, labels, known=None):
     return sets
 
 
-def _heldout(args, index, techs, labels, queries, sets, clips):
+def _seeds(methods):
+    """Whether the held-out run needs the seed tables (fusion's feedback)."""
+    return "fusion" in methods or len(methods) > 1
+
+
+def _tables(args, index, techs, labels, queries, sets):
+    """The score tables of ``evaluate --folds --tables``, made before any indexing so that the
+    folder and the files at the names the run will write are checked first (``Tables.check``):
+    a file there that this program did not write was refused only after the whole library had
+    been indexed. A clip that cannot be read is left out, as the build leaves it out."""
+    from .indexers.evaluation.heldout import Tables
+    tables = Tables(index, labels, queries, cache_dir=args.tables, unreadable=True)
+    methods = [t.name for t in techs]
+    tables.check(methods, sets, seeds=_seeds(methods))
+    return tables
+
+
+def _heldout(args, index, techs, labels, queries, sets, clips, tables=None):
     """``evaluate --folds``: subject-disjoint folds over the query sets (see
     indexers/evaluation/folds.py; checked by :func:`_check_folds`) of the indexed ``clips``;
-    prints the held-out table and returns its rows."""
+    prints the held-out table and returns its rows. ``tables``: those :func:`_tables` made."""
     from .indexers.evaluation import folds as F
     from .indexers.evaluation.heldout import Tables, format_rows, heldout_rows
     methods = [t.name for t in techs]
-    tables = Tables(index, labels, queries, cache_dir=args.tables, clips=clips)
-    data = {s: tables.labelled(methods, s, seeds="fusion" in methods or len(methods) > 1) for s in sets}
+    if tables is None:
+        tables = Tables(index, labels, queries, cache_dir=args.tables, clips=clips)
+    else:
+        tables.keep(clips)
+    data = {s: tables.labelled(methods, s, seeds=_seeds(methods)) for s in sets}
     subjects = data[sets[0]].subjects()
     folds = F.subject_folds(subjects, args.folds or None)
     rows = heldout_rows(data, [m for m in methods if m != "fusion"], folds)
@@ -219,7 +266,7 @@ def cmd_bench_pairs(args):
 
 
 def _parser():
-    p = argparse.ArgumentParser(prog="motion_index", description="Index and search CMU motion capture clips.")
+    p = Parser(prog="motion_index", description="Index and search CMU motion capture clips.")
     sub = p.add_subparsers(dest="command", required=True)
 
     def common(sp, technique_default=None):
@@ -289,6 +336,8 @@ def main(argv=None):
         code = _main(argv)
     except BrokenPipeError:
         return _output_lost(EXIT_PIPE)
+    except _HelpNotWritten as e:
+        return _output_lost(EXIT_USAGE, f"standard output: {e}")
     except SystemExit as e:   # argparse: --help, a usage error
         code = e.code
     try:
@@ -322,7 +371,7 @@ def _main(argv=None):
             if e.name != f"{__package__}.demo":
                 raise
             return _fail("the demo command needs demo.py, which is not in this installation")
-        return demo.main(argv[1:]) or 0
+        return demo.main(argv[1:], parser_class=Parser) or 0
     args = _parser().parse_args(argv)
     if getattr(args, "top", None) is not None and args.top < 0:
         return _fail(f"--top must be 0 (all matches) or more, not {args.top}")

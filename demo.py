@@ -22,8 +22,9 @@ def data_dir(explicit=None):
     return pathlib.Path(env) if env else ROOT.parent / "shared" / "cmu"
 
 
-def main(argv=None):
-    parser = argparse.ArgumentParser(prog="motion_index demo", description=__doc__.splitlines()[0])
+def main(argv=None, parser_class=argparse.ArgumentParser):
+    """``parser_class``: cli.py's, whose --help fails like other output when stdout cannot take it."""
+    parser = parser_class(prog="motion_index demo", description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="demo.blend", help="the .blend to write (default demo.blend)")
     parser.add_argument("--data", help="CMU library folder holding asfamc/ (default $MOTION_INDEX_DATA "
                                        "or ../shared/cmu)")

@@ -22,16 +22,28 @@ import sys
 import time
 
 from motion_index.indexers.evaluation import folds as F
+from motion_index.indexers.evaluation.score_table import check_tables_folder
 from motion_index.indexers.evaluation.heldout import QUERY_SETS, Tables, format_rows, heldout_rows
 from motion_index.indexers.evaluation.report import json_safe
 from motion_index.indexers.library.index import LibraryIndex
 from motion_index.indexers.library.labels import read_labels, read_queries
+from motion_index.io_amc.errors import MotionIndexError
 
 DATA = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", pathlib.Path(__file__).resolve().parents[2] / "shared" / "cmu"))
 SINGLE = ("pca_svd", "ppca", "features", "dtw_quat", "dtw_3d")
 
 
 def main(argv=None):
+    """Exit 0; 2 with one line ``error: ...`` for an error the user can fix (MotionIndexError: a
+    file in --tables this program did not write, a library or labels file that cannot be read)."""
+    try:
+        return run(argv)
+    except MotionIndexError as e:
+        print(f"error: {' '.join(str(e).split())}", file=sys.stderr)
+        return 2
+
+
+def run(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--library", default=str(DATA / "asfamc"))
     ap.add_argument("--labels", default=str(DATA / "labels.tsv"))
@@ -58,7 +70,9 @@ def main(argv=None):
         if done == total or done % 25 == 0:
             print(f"  {label} {set_name}: {done}/{total} ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
 
+    check_tables_folder(args.tables)   # before the clips are read: a file, a folder that cannot be written
     tables = Tables(index, labels, read_queries(args.queries), cache_dir=args.tables, progress=progress)
+    tables.check(methods, sets)   # and a file at a table's name that is not ours, before any indexing
     data = {s: tables.labelled(methods, s) for s in sets}
     print(f"tables ready in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     if args.compute_only:

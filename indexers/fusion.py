@@ -37,6 +37,7 @@ The library index stores no features of its own for fusion: it builds and caches
 """
 
 import re
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -136,6 +137,24 @@ def competition_ranks(scores, higher_is_better=False):
     return 1 + np.searchsorted(s, s, side="left")
 
 
+@dataclass(frozen=True)
+class MemberJoints:
+    """The joints of a fusion search when its members search the query on different joints
+    (:meth:`Fusion.measured_joints`): ``given``, the joints as given (the feedback seeds are
+    searched on them), and ``members``, the joints each member searches the query on."""
+
+    given: object
+    members: tuple
+
+
+class MemberViews(list):
+    """A fusion's prepared state: each member's :class:`Prepared` view for the joints it searches the
+    query on, and ``seeds``: the views for the joints the feedback seeds are searched on (the same
+    objects where those are the same joints; None without feedback)."""
+
+    seeds = None
+
+
 @register
 class Fusion(Technique):
     name = "fusion"
@@ -181,11 +200,20 @@ class Fusion(Technique):
         return list(self.members)
 
     def warm(self, prepared, joints=None, progress=None, stop=None):
-        """Every member's :meth:`warm` on its own prepared view (dtw_3d's two-way values); the
+        """Every member's :meth:`warm` on its own prepared views (dtw_3d's two-way values); the
         number of clips computed, summed over the members."""
         p = self.prepared(prepared, joints)
-        return sum(m.warm(view, joints, progress=progress, stop=stop)
-                   for m, view in zip(self.members, p.state or []) if hasattr(m, "warm"))
+        given, own = self._split(joints)
+        return sum(m.warm(view, j, progress=progress, stop=stop)
+                   for m, view, j in self._views(p.state, own, given) if hasattr(m, "warm"))
+
+    def _views(self, views, own, given):
+        """(member, view, its joints) of every view in ``views`` (a :class:`MemberViews`), each once."""
+        if not views:
+            return []
+        out = list(zip(self.members, views, own))
+        out += [(m, s, given) for m, s, v in zip(self.members, views.seeds or (), views) if s is not v]
+        return out
 
     def cache_key(self):
         return {"members": [[m.name, m.cache_key()] for m in self.members]}
@@ -196,12 +224,40 @@ class Fusion(Technique):
 
     state_depends_on_joints = True
 
+    def measured_joints(self, qdata, joints):
+        """``joints`` as given when every member searches ``qdata`` on them; else a
+        :class:`MemberJoints` of the joints each member searches it on (dtw_3d: the default joints a
+        lower-body BVH has, :meth:`Technique.measured_joints`), so that the library prepares and keeps
+        the members' views for those joints rather than each search preparing them again."""
+        if isinstance(joints, MemberJoints):
+            return joints
+        own = tuple(m.measured_joints(qdata, joints) for m in self.members)
+        if all(repr(j) == repr(joints) for j in own):
+            return joints
+        return MemberJoints(joints, own)
+
+    def _split(self, joints):
+        """(the joints as given, the joints of each member) of plain joints or a :class:`MemberJoints`."""
+        if isinstance(joints, MemberJoints):
+            return joints.given, tuple(joints.members)
+        return joints, (joints,) * len(self.members)
+
     def prepare(self, entries, joints=None, motion=None):
-        """The members' own :class:`Prepared` views of the joined ``entries`` (the state); the
-        library's ``motion`` source gives the feedback seeds' frames."""
+        """The members' own :class:`Prepared` views of the joined ``entries`` (the state, a
+        :class:`MemberViews`): each member's for its joints (``joints`` a :class:`MemberJoints`:
+        :meth:`measured_joints`), and, with feedback and the library's ``motion`` source (which
+        gives the seeds' frames), the views for the joints as given that the seeds (library clips)
+        are searched on (the same view where they are the same joints)."""
         entries = list(entries)
-        members = [m.prepare([_view(e, m.name) for e in entries], joints, motion) for m in self.members]
-        return Prepared(self.prepare_key(joints), entries, joints, members if entries else None, motion)
+        if not entries:
+            return Prepared(self.prepare_key(joints), entries, joints, None, motion)
+        given, own = self._split(joints)
+        views = MemberViews(m.prepare([_view(e, m.name) for e in entries], j, motion)
+                            for m, j in zip(self.members, own))
+        if int(self.params["feedback"]) and motion is not None:
+            views.seeds = [v if v.key == m.prepare_key(given) else m.prepare(v.entries, given, motion)
+                           for m, v in zip(self.members, views)]
+        return Prepared(self.prepare_key(joints), entries, joints, views, motion)
 
     def _search_plain(self, query, prepared, top, joints):
         """The reference: the same fusion of the members' complete rankings, cut to ``top``."""
@@ -217,11 +273,13 @@ class Fusion(Technique):
             return self._fused_search(query, prepared, top, joints, complete)
 
     def _fused_search(self, query, prepared, top, joints, complete):
+        joints = self.measured_joints(query.data, joints)
         p = self.prepared(prepared, joints)
         entries = p.entries
         if not entries:
             return []
         views = p.state
+        joints = self._split(joints)[0]   # each member measures each query itself (_rank)
         memo = {}
         groups = [(1.0, query)]
         seeds = int(self.params["feedback"]) if p.motion is not None else 0
@@ -260,7 +318,8 @@ class Fusion(Technique):
             for _, q in groups:
                 key = (id(q), depth)
                 if key not in memo:
-                    memo[key] = [m.search(q, v, top=depth, joints=joints) for m, v in zip(self.members, views)]
+                    memo[key] = [m.search(q, v, top=depth, joints=j)
+                                 for m, (v, j) in zip(self.members, self._member_views(views, q, joints))]
                 lists.append(memo[key])
             weights = [w for w, _ in groups]
             result = (self._fuse_scores(lists, weights, groups[0][1].clip, n, depth, top) if scores
@@ -268,6 +327,19 @@ class Fusion(Technique):
             if result is not None:
                 return result
             depth = min(n, 4 * depth)
+
+    def _member_views(self, views, query, joints):
+        """Per member: (the prepared view, the joints) it searches ``query`` with (the joints
+        :meth:`Technique.measured_joints` gives for it): the view prepared for them, of the
+        user's query or of the seeds; else (a seed that is itself a lower-body clip) the seeds'
+        view, which the member prepares again for the search, as before."""
+        out = []
+        for i, m in enumerate(self.members):
+            j = m.measured_joints(query.data, joints)
+            kept = [views[i]] + ([views.seeds[i]] if views.seeds else [])
+            want = m.prepare_key(j)
+            out.append((next((v for v in kept if v.key == want), kept[-1]), j))
+        return out
 
     def _fuse(self, lists, weights, n, depth, top):
         """Fused matches best first, or None when the lists are too short to be certain.

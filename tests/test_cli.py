@@ -449,6 +449,55 @@ def test_a_closed_pipe_ends_the_command_quietly_and_non_zero(cmu, tmp_path, link
     assert p.returncode == 141 and err == "", (p.returncode, err)
 
 
+HELP = [["--help"], ["-h"], ["search", "--help"], ["evaluate", "-h"], ["demo", "--help"]]
+
+
+@pytest.mark.parametrize("unbuffered", [False, True])
+@pytest.mark.parametrize("args", HELP)
+def test_help_on_a_closed_pipe_ends_quietly_and_non_zero(args, unbuffered):
+    """``--help | head -c0``: argparse drops a failed write of its help and exits 0, so with
+    PYTHONUNBUFFERED (the write meets the closed pipe inside argparse) the help was lost with exit
+    0; now exit 141 and nothing on stderr, as every other command's output."""
+    p = subprocess.Popen([sys.executable, "-m", "motion_index", *args], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, env=_unbuffered(unbuffered))
+    p.stdout.close()
+    err = p.communicate(timeout=120)[1].decode()
+    assert p.returncode == 141 and err == "", (p.returncode, err)
+
+
+@pytest.mark.parametrize("args", HELP)
+def test_help_on_a_closed_stdout_is_one_line(args):
+    r = subprocess.run([sys.executable, "-m", "motion_index", *args], stdout=subprocess.DEVNULL,
+                       stderr=subprocess.PIPE, text=True, timeout=120, preexec_fn=lambda: os.close(1))
+    _error(r, "standard output is closed")
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
+@pytest.mark.parametrize("unbuffered", [False, True])
+@pytest.mark.parametrize("args", HELP)
+def test_help_on_a_full_disk_is_one_line(args, unbuffered):
+    """Before (PYTHONUNBUFFERED): exit 0, the help lost without a word."""
+    with open("/dev/full", "w") as full:
+        r = subprocess.run([sys.executable, "-m", "motion_index", *args], stdout=full, stderr=subprocess.PIPE,
+                           text=True, timeout=120, env=_unbuffered(unbuffered))
+    _error(r, "No space left on device")
+
+
+def test_help_to_a_stdout_closed_in_the_process_is_one_line(monkeypatch, capsys):
+    """A stdout closed inside the process: argparse's write raised ValueError, a traceback."""
+    import io
+    from motion_index import cli
+    closed = io.StringIO()
+    closed.close()
+    monkeypatch.setattr(sys, "stdout", closed)
+    code = cli.main(["search", "--help"])
+    monkeypatch.undo()
+    err = capsys.readouterr().err
+    assert code == 2 and "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert "standard output" in err
+    assert cli.main(["--help"]) == 0 and "usage: motion_index" in capsys.readouterr().out
+
+
 @pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full")
 @pytest.mark.parametrize("unbuffered", [False, True])
 def test_a_full_disk_under_stdout_is_one_line(cmu, tmp_path, linked_library, unbuffered):

@@ -3,8 +3,10 @@ and the report files."""
 
 import itertools
 import json
+import os
 import pathlib
 import re
+import tempfile
 from types import SimpleNamespace
 
 import numpy as np
@@ -163,3 +165,96 @@ def test_an_earlier_report_is_replaced(tmp_path):
     pathlib.Path(js).write_text(json.dumps(EMPTY))
     write_report(EMPTY, tmp_path)
     assert json.loads(pathlib.Path(js).read_text())["generator"] == "motion_index evaluate"
+
+
+# ---- the --tables folder, checked before any indexing ---------------------------------------------
+
+def _load_bench(name):
+    import importlib.util
+    path = pathlib.Path(__file__).resolve().parents[1] / "bench" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"motion_index_bench_{name}", path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.fixture
+def held_out(cmu, tmp_path, linked_library, monkeypatch, capsys):
+    """held_out(tables, bench=False): ``evaluate --folds 0 --tables tables`` (or
+    bench/generalisation.py) on four clips of two subjects with features, in this process; returns
+    (exit code, stderr, the number of builds the run started: LibraryIndex.update calls)."""
+    from motion_index import cli
+    lib = linked_library(tmp_path / "lib", ["02_01", "02_02", "07_01", "07_02"])
+    queries = tmp_path / "queries.tsv"
+    queries.write_text("query\tclip\tstart_frame\tend_frame\tclass\nw\t02_01\t1\t200\twalk\n")
+    builds = []
+    real = LibraryIndex.update
+    monkeypatch.setattr(LibraryIndex, "update", lambda self, *a, **k: builds.append(1) or real(self, *a, **k))
+    common = ["--library", lib, "--labels", cmu / "labels.tsv", "--queries", queries, "--cache", tmp_path / "cache"]
+
+    def run(tables, bench=False):
+        builds.clear()
+        capsys.readouterr()
+        if bench:
+            code = _load_bench("generalisation").main([str(a) for a in [*common, "--methods", "features", "--sets",
+                                                                        "tsv", "--tables", tables, "--compute-only"]])
+        else:
+            code = cli.main([str(a) for a in ["evaluate", *common, "--technique", "features", "--folds", "0",
+                                              "--query-sets", "tsv", "--workers", "1", "--tables", tables,
+                                              "--out", tmp_path / "out"]])
+        return code, capsys.readouterr().err, len(builds)
+    return run
+
+
+def _one_line(err, *words):
+    lines = [s for s in err.strip().splitlines() if "warning:" not in s]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert all(w in lines[0] for w in words), lines[0]
+    return lines[0]
+
+
+@pytest.mark.parametrize("bench", [False, True])
+def test_a_file_in_the_tables_folder_that_is_not_ours_is_refused_before_any_indexing(held_out, tmp_path, bench):
+    """A file at a score table's name that this program did not write is refused in one line naming
+    it, before the library is indexed (before, only after the whole library had been indexed, and
+    bench/generalisation.py showed a traceback); it is left as it was. A table of ours that is cut
+    short is computed again (after the build) as before."""
+    tables = tmp_path / "tables"
+    code, err, builds = held_out(tables, bench)
+    assert code == 0 and builds >= 1, err
+    written = sorted(tables.glob("*.npz"))
+    assert len(written) == (2 if bench else 1)   # the bench keeps the seed tables too
+    from motion_index.indexers.evaluation.score_table import load_table
+    for table in written:
+        good, scores = table.read_bytes(), load_table(table).good
+        for content in (b"my notes\n", b"", b"PK\x03\x04 not quite a zip"):
+            table.write_bytes(content)
+            code, err, builds = held_out(tables, bench)
+            assert code == 2 and builds == 0, (code, builds, err)
+            line = _one_line(err, str(table), "not a score table this program wrote", "left as it is")
+            assert line.startswith("error: " if bench else "motion_index: error: ")
+            assert table.read_bytes() == content
+        table.write_bytes(good[: len(good) // 2])   # ours, cut short: computed again and replaced
+        code, err, builds = held_out(tables, bench)
+        assert code == 0 and builds >= 1 and np.array_equal(load_table(table).good, scores), err
+
+
+@pytest.mark.parametrize("bench", [False, True])
+def test_a_tables_folder_that_cannot_hold_the_tables_is_refused_before_any_indexing(held_out, tmp_path, bench):
+    """A file, a folder under a file, and (when /sys refuses writes, as it does to a container's
+    root) a folder that cannot be written: one line, exit 2, nothing indexed. Before, all but the
+    first failed only after the build (bench/generalisation.py: a traceback)."""
+    notes = tmp_path / "notes.txt"
+    notes.write_text("a user's file\n")
+    cases = [(notes, "is not a folder"), (notes / "tables", "is not a folder")]
+    try:
+        fd, probe = tempfile.mkstemp(dir="/sys")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError:
+        cases += [("/sys", "cannot be written"), ("/sys/motion_index_tables", "cannot be written")]
+    for tables, words in cases:
+        code, err, builds = held_out(tables, bench)
+        assert code == 2 and builds == 0, (tables, code, builds, err)
+        _one_line(err, str(tables), words)
+    assert notes.read_text() == "a user's file\n"

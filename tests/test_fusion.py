@@ -296,3 +296,36 @@ def test_one_member_keeps_its_order():
     entries = [Entry(c, "", {"test_table_c": {"x": np.zeros(1)}}, np.arange(1, 3), 2) for c in clips]
     got = [m.clip for m in fusion.search(Query(None), entries, top=None)]
     assert got == sorted(clips, key=lambda c: TableC.table[c])
+
+
+@pytest.mark.parametrize("feedback", [1, 0])
+def test_a_lower_body_query_keeps_the_members_views_across_searches(cmu, tmp_path, linked_library, feedback):
+    """A legs-only BVH query: the index prepares (and keeps) every member's view for the joints
+    the member searches it on (dtw_3d: the default joints the query has), and, with feedback, the
+    views the seeds (whole-body library clips) are searched on. Before, dtw_3d prepared its view
+    again for every search it made (feedback=1: 4 times a fusion search, 7 prepares for the first
+    search and 4 more for each repeat; 40 s a repeated search on the 95 clips). The ranking is the
+    reference's (the members' complete rankings), and, without feedback, the fusion by hand."""
+    lib = linked_library(tmp_path / "lib", ["16_15", "35_01", "07_01", "09_06", "07_02"])
+    index = LibraryIndex(str(lib), cache=str(tmp_path / "cache"))
+    fusion = technique("fusion", feedback=feedback)
+    entries = index.entries(fusion, workers=1)
+    query = index.query(str(cmu / "bvh" / "16_15_imusim-legs-only.bvh"))
+    calls = []
+    for m in fusion.members:
+        real = m.prepare
+        m.prepare = (lambda real, name: lambda *a, **k: calls.append(name) or real(*a, **k))(real, m.name)
+    got = [[(x.clip, x.score, x.match, x.start, x.end) for x in index.search(query, fusion, top=3, entries=entries)]
+           for _ in range(3)]
+    # one view per member; dtw_3d one more, for the seeds' joints (all of them), with feedback
+    assert sorted(calls) == sorted(["dtw_3d", "pca_svd", "features"] + ["dtw_3d"] * feedback), calls
+    assert got[0] == got[1] == got[2]
+    for m in fusion.members:
+        del m.prepare
+    reference = technique("fusion", feedback=feedback)
+    plain = reference._search_plain(query, reference.prepare(entries, motion=index.motion), 3, None)
+    assert got[0] == [(x.clip, x.score, x.match, x.start, x.end) for x in plain]
+    if not feedback:
+        expected = fused_by_hand(index, fusion, query)
+        assert [x[1] for x in got[0]] == pytest.approx(sorted(expected.values(), reverse=True)[:3], abs=1e-12)
+    index.close()

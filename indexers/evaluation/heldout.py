@@ -11,6 +11,7 @@ import json
 
 import numpy as np
 
+from ...io_amc.errors import MotionIndexError
 from ..base import Query
 from ..registry import technique
 from ..library.index import clip_frames, clip_motion_data, read_library_clip
@@ -18,7 +19,7 @@ from .folds import (Labelled, Rule, Single, apply_choice, cross_validate, fixed,
                     rule_only, scaled_rule, score_fusion_grid, summarise_folds)
 from .folds import Fusion as FusionRanking
 from .folds import ScoreFusion as ScoreRanking
-from .score_table import cached_table, query_set, rank_table
+from .score_table import cached_table, check_tables_folder, query_set, rank_table, table_path
 
 QUERY_SETS = ("tsv", "clips", "windows")
 # the fusion grid of the tenth stop (fusion's combine="scores"): dtw_3d weighted 1, the others relative to it
@@ -43,7 +44,8 @@ class Tables:
     ``clips``: the clip ids to use (default: every library clip), e.g. those a build indexed, so
     that a clip the build skipped is not read again."""
 
-    def __init__(self, index, labels, tsv=None, cache_dir=None, progress=None, seed=None, clips=None):
+    def __init__(self, index, labels, tsv=None, cache_dir=None, progress=None, seed=None, clips=None,
+                 unreadable=False):
         self.index = index
         self.labels = labels
         known = index.clips()
@@ -57,9 +59,45 @@ class Tables:
         self._spreads = {}
         self.frames = {}   # {clip: (file frame count, file frames per second)}
         for c in self.clip_ids:
-            count, _, fps = clip_frames(self.clip(c))
+            try:
+                count, _, fps = clip_frames(self.clip(c))
+            except (MotionIndexError, OSError):
+                if not unreadable:   # ``unreadable``: left out, as the build will leave it out
+                    raise
+                continue
             self.frames[c] = (count, fps)
+        self.clip_ids = [c for c in self.clip_ids if c in self.frames]
         self.seed = seed
+
+    def keep(self, clips):
+        """Only ``clips`` from now on (those a build indexed, known once it has run)."""
+        clips = set(clips)
+        self.clip_ids = [c for c in self.clip_ids if c in clips]
+        self.frames = {c: self.frames[c] for c in self.clip_ids}
+        self._entries, self._spreads = {}, {}
+        return self
+
+    def check(self, methods, sets, seeds=True):
+        """Refuse now, before any table is computed, a ``cache_dir`` the tables cannot be kept in, or
+        a file that is not a table this program wrote at the name of a table of ``methods`` for
+        ``sets`` (and the seed set): :func:`check_tables_folder`. The names are those of the clips
+        known now (every labelled clip that reads); a clip the build then skips changes the names,
+        and a file at one of those is refused when its table is wanted, as before."""
+        if self.cache_dir is None:
+            return
+        planned = []
+        for set_name in list(sets) + (["seeds"] if seeds else []):
+            segs = self.segments(set_name)
+            for label in methods:
+                name, params = parse_label(label)
+                path = table_path(self.cache_dir, f"{label}-{set_name}", self._table_params(name, params),
+                                  self.clip_ids, segs)
+                planned.append((path, self.clip_ids, segs))
+        check_tables_folder(self.cache_dir, planned)
+
+    def _table_params(self, name, params):
+        tech = technique(name, **params)
+        return tech.cache_key() | {"_class": name, "_search": {k: str(v) for k, v in tech.params.items()}}
 
     def clip(self, c):
         """The clip ``c`` as read (an AMC clip or a BVH file's canonical motion), read once."""
@@ -87,9 +125,7 @@ class Tables:
         tech, entries = self.entries(name, params)
         segs = self.segments(set_name)
         show = None if self.progress is None else (lambda d, n: self.progress(label, set_name, d, n))
-        search = {k: str(v) for k, v in tech.params.items()}
-        return cached_table(self.cache_dir, f"{label}-{set_name}", tech.cache_key() | {"_class": name,
-                            "_search": search}, entries, segs,
+        return cached_table(self.cache_dir, f"{label}-{set_name}", self._table_params(name, params), entries, segs,
                             lambda: rank_table(tech, entries, segs, self.query_data, label, show))
 
     def spreads(self, label, set_name):

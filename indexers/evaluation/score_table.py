@@ -21,6 +21,7 @@ import json
 import os
 import stat
 import struct
+import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -236,29 +237,69 @@ def _not_ours(path):
     return None
 
 
+def table_path(cache_dir, label, params, clips, segments):
+    """Where :func:`cached_table` keeps the table of ``label`` over ``clips`` and ``segments``."""
+    key = table_key(label, params, list(clips), segments)
+    return os.path.join(cache_dir, f"{label.replace('/', '_')}-{key}.npz")
+
+
+def _kept(path, clips, segments):
+    """The table at ``path`` when it is one for ``clips`` and ``segments``; None when there is none,
+    or one of ours that does not check out (computed again and replaced); ScoreTableError for any
+    other file (:func:`cached_table`)."""
+    if not os.path.lexists(path):
+        return None
+    try:
+        table = load_table(path)
+        if table.clips != list(clips) or table.segments != list(segments):
+            raise ValueError("a table of other clips or queries")
+        return table
+    except (OSError, ValueError) as e:
+        why = _not_ours(path)
+        if why is not None:
+            raise ScoreTableError(f"not a score table this program wrote ({why or e}), so it is left as "
+                                  "it is; remove it or choose another --tables folder", path) from None
+        return None   # one of ours, damaged: computed again and replaced
+
+
+def check_tables_folder(cache_dir, planned=()):
+    """Refuse, before any work, a tables folder the run could not keep its tables in: a name that is
+    not a folder (a file, a link to one), a folder that cannot be written (or cannot be made), or a
+    file at a name of ``planned`` ((path, clips, segments) of the tables the run will write) that
+    :func:`cached_table` would refuse once the tables are computed. A file in the form save_table
+    writes is not read here (it is read or replaced when its table is wanted)."""
+    if os.path.lexists(cache_dir) and not os.path.isdir(cache_dir):
+        raise ScoreTableError("is not a folder; --tables names the folder for the score tables", cache_dir)
+    folder = os.path.abspath(cache_dir)   # or, when it is not there yet, the folder it will be made in
+    while not os.path.lexists(folder) and os.path.dirname(folder) != folder:
+        folder = os.path.dirname(folder)
+    if not os.path.isdir(folder):
+        raise ScoreTableError(f"cannot be made: {folder} is not a folder", cache_dir)
+    try:   # a real write: permissions, a read-only file system (os.access guesses, and root passes it)
+        fd, probe = tempfile.mkstemp(prefix=".tmp-probe-", suffix=".npz", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        where = "in this folder" if folder == os.path.abspath(cache_dir) else f"in {folder}, where it would be made"
+        raise ScoreTableError(f"the score tables cannot be written {where}: {e.strerror or e}", cache_dir) from None
+    for path, clips, segments in planned:
+        if os.path.lexists(path) and _not_ours(path) is not None:
+            _kept(path, clips, segments)   # raises for a file it would refuse
+
+
 def cached_table(cache_dir, label, params, entries, segments, compute):
     """The table from ``cache_dir`` when one with the same key is there, else ``compute()``
     (saved there). ``cache_dir`` None: always computed. A file of the table's name that does not
     check out (cut short, arrays of another type, shape or clips) is computed again and replaced
     when it is one that save_table wrote; any other file there is never replaced or removed: a
-    ScoreTableError names it."""
+    ScoreTableError names it (:func:`check_tables_folder` finds such files before the run)."""
     if cache_dir is None:
         return compute()
     clips = [e.clip for e in entries]
-    key = table_key(label, params, clips, segments)
-    path = os.path.join(cache_dir, f"{label.replace('/', '_')}-{key}.npz")
-    if os.path.lexists(path):
-        try:
-            table = load_table(path)
-            if table.clips != clips or table.segments != list(segments):
-                raise ValueError("a table of other clips or queries")
-            return table
-        except (OSError, ValueError) as e:
-            why = _not_ours(path)
-            if why is not None:
-                raise ScoreTableError(f"not a score table this program wrote ({why or e}), so it is left as "
-                                      "it is; remove it or choose another --tables folder", path) from None
-            # one of ours, damaged: computed again and replaced
+    path = table_path(cache_dir, label, params, clips, segments)
+    table = _kept(path, clips, segments)
+    if table is not None:
+        return table
     table = compute()
     os.makedirs(cache_dir, exist_ok=True)
     save_table(path, table)

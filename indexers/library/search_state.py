@@ -24,12 +24,14 @@ def _state(prepared):
 
 def holders(technique, prepared):
     """The (technique, prepared) pairs whose states hold such values: the technique itself, or a
-    fusion's members with their own prepared views (their files are the members' own, shared
-    with the member searched alone)."""
+    fusion's members with their own prepared views, those its feedback seeds are searched on too
+    when they are others (their files are the members' own, shared with the member searched
+    alone)."""
     members = getattr(technique, "members", None)
     state = getattr(prepared, "state", None)
     if members is not None and isinstance(state, list) and len(state) == len(members):
-        return list(zip(members, state))
+        seeds = getattr(state, "seeds", None) or ()
+        return list(zip(members, state)) + [(m, s) for m, s, v in zip(members, seeds, state) if s is not v]
     return [(technique, prepared)]
 
 

@@ -5,6 +5,14 @@ import sys
 
 
 def main(argv=None):
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:   # Ctrl-C before cli's own handling is in place (while importing)
+        print("motion_index: error: interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         from . import cli

@@ -60,9 +60,9 @@ def main(argv=None, parser_class=argparse.ArgumentParser):
 
     bpy.ops.wm.read_factory_settings(use_empty=True)
     by_asf = {}
-    for p in paths:
-        by_asf.setdefault(find_asf(p), []).append(p)
     try:
+        for p in paths:
+            by_asf.setdefault(find_asf(p), []).append(p)
         imported = []
         for k, (asf, amcs) in enumerate(by_asf.items()):
             obj, actions = importer.import_clips(bpy.context, asf, amcs, set_scene_fps=True)
@@ -72,7 +72,11 @@ def main(argv=None, parser_class=argparse.ArgumentParser):
         print(f"motion_index demo: {e}", file=sys.stderr)
         return 1
     if not args.no_search:
-        find_similar(bpy.context, folder / "asfamc", imported[0][0], args.technique)
+        try:
+            find_similar(bpy.context, folder / "asfamc", imported[0][0], args.technique)
+        except RuntimeError as e:   # an operator's error report (a cache folder that cannot be used)
+            print(f"motion_index demo: {' '.join(str(e).split()).removeprefix('Error: ')}", file=sys.stderr)
+            return 1
     try:
         bpy.ops.wm.save_as_mainfile(filepath=out)
     except RuntimeError as e:   # the folder went away or is read-only: Blender's reason in one line

@@ -31,6 +31,7 @@ from ...io_amc.symlinks import own_asf
 from ...io_amc.textfile import not_regular
 from ...io_amc.units import auto_scale, size_warning
 from ..base import Query
+from ..code_version import code_version
 from .cache import CacheError, ClipRow, CorruptEntry, FeatureStore, content_hash, file_sha256, technique_key
 from ..entries import Entry
 from .labels import LabelsError, find_labels, read_labels
@@ -258,11 +259,12 @@ def clip_ids(paths, library):
 
 
 def duplicate_notes(clips):
-    """One line per stem used by several files (their ids are then path-qualified)."""
+    """One line per stem used by several files (their ids are then path-qualified, with the
+    extension when an .amc and a .bvh share a folder and stem)."""
     by_stem = {}
     for c in clips:
-        if "/" in c.clip:
-            by_stem.setdefault(c.clip.rsplit("/", 1)[1], []).append(c.clip)
+        if c.clip != _stem(c.path):
+            by_stem.setdefault(_stem(c.path), []).append(c.clip)
     return [f"clip id {stem} is used by {len(ids)} files; they are indexed as {', '.join(ids)}"
             for stem, ids in sorted(by_stem.items()) if len(ids) > 1]
 
@@ -276,13 +278,28 @@ def _stat(path):
     return st.st_size, st.st_mtime_ns
 
 
-def _compute(clip_id, amc, asf, jobs, fps):
+def _compute(clip_id, amc, asf, jobs, fps, content=None):
     """Worker: read one clip and compute the features of every (key, technique) in ``jobs``.
 
     Returns ("ok", clip, frames, src_fps, frame_map, {key: features}, reader warnings, refusals) or
     ("error", clip, path, line, reason, parse_error); never raises, whatever the file holds. A
     technique that refuses the clip (too short, other joints) gives a reason in ``refusals`` and
-    leaves the clip to the others. Runs in a worker process (or inline when workers=1)."""
+    leaves the clip to the others. ``content``: the clip's content hash when the build listed it;
+    files that no longer have it (changed since: the features would be stored under the old
+    content) give an error. Runs in a worker process (or inline when workers=1)."""
+    result = _compute_clip(clip_id, amc, asf, jobs, fps)
+    if content is not None:
+        try:
+            same = clip_content_hash(amc, asf) == content
+        except (OSError, MotionIndexError):
+            same = False
+        if not same:
+            return ("error", clip_id, amc, None, "the file or its skeleton changed while the library was "
+                                                 "being indexed: it is read again at the next build", False)
+    return result
+
+
+def _compute_clip(clip_id, amc, asf, jobs, fps):
     notes = ()
     try:
         if is_bvh(amc):
@@ -606,7 +623,7 @@ class LibraryIndex:
         # clips known to be unreadable with unchanged files are reported, not read again
         for clip in list(todo):
             row = rows[clip]
-            stat = repr(row.stat_key())
+            stat = repr((row.stat_key(), code_version()))   # a new reader reads it again
             failure_stats[row.path] = stat
             old = failures.get(row.path)
             if old is not None and old[0] == stat:
@@ -621,7 +638,8 @@ class LibraryIndex:
         for clip, (content, notes) in sorted(stored_notes.items()):
             if clip in rows and clip not in todo and clip not in unreadable and content == rows[clip].content:
                 report.warnings += [n for n in notes if n not in report.warnings]
-        tasks = [(clip, rows[clip].path, rows[clip].asf, jobs, self.fps) for clip, jobs in todo.items()]
+        tasks = [(clip, rows[clip].path, rows[clip].asf, jobs, self.fps, rows[clip].content)
+                 for clip, jobs in todo.items()]
         report.todo = len(tasks)
         done = 0
 
@@ -783,7 +801,7 @@ class LibraryIndex:
         by_path = [f for f in files.values() if _relative_id(f.path, self.library) == want]
         if len(by_path) == 1:
             return by_path[0]
-        same = sorted(c for c in files if c.rsplit("/", 1)[-1] == clip)
+        same = sorted(c for c, f in files.items() if clip in (_stem(f.path), _relative_id(f.path, self.library)))
         if same:
             raise LibraryError(f"clip id {clip} is ambiguous: {len(same)} files have it; use one of "
                                f"{', '.join(same)}")
@@ -800,13 +818,16 @@ class LibraryIndex:
         if not spec.strip():
             raise ParameterError("the query is empty: give a clip id (35_01), a range (35_01:1-240) or an "
                                  ".amc path")
-        if spec.lower().endswith((".amc", ".bvh")) and (os.sep in spec or "/" in spec):
+        motion_file = spec.lower().endswith((".amc", ".bvh"))
+        if motion_file and not os.path.lexists(spec) and spec in self.clips():
+            motion_file = False   # the id of an .amc beside a .bvh of its stem (amc/07_01.bvh), not a path
+        if motion_file and (os.sep in spec or "/" in spec):
             if not os.path.exists(spec):
                 raise LibraryError(f"{spec}: no such file")
             kind = not_regular(spec)   # a FIFO or folder was "clip ... is not in the library"
             if kind:
                 raise LibraryError(f"{spec}: {kind}, not a regular file: only regular files are read")
-        if spec.lower().endswith((".amc", ".bvh")) and os.path.isfile(spec):
+        if motion_file and os.path.isfile(spec):
             real = os.path.realpath(spec)
             own = next((c.clip for c in self.clips().values() if os.path.realpath(c.path) == real), "")
             if is_bvh(spec):

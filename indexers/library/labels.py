@@ -52,6 +52,9 @@ def _rows(path, required):
     if not lines:
         raise LabelsError(path, None, "empty file")
     header = [h.strip() for h in lines[0].split("\t")]
+    twice = sorted({h for h in header if h and header.count(h) > 1})
+    if twice:   # the last column of the name would win, without a word
+        raise LabelsError(path, 1, f"column(s) {', '.join(twice)} named twice in the header: keep one of each")
     missing = [c for c in required if c not in header]
     if missing:
         raise LabelsError(path, 1, f"missing column(s) {', '.join(missing)}; header is {', '.join(header)}")

@@ -1,0 +1,172 @@
+"""Defects found by a probe of the command line and the library API (headless): a reader upgrade
+that never reread a clip it once refused, a clip changed while a build ran whose features were
+kept under its old content, clip ids of an .amc beside a .bvh that no query could name, a labels
+file with a column named twice, and the demo's tracebacks."""
+
+import os
+import shutil
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from motion_index.indexers.entries import entries_from_paths
+from motion_index.indexers.library import index as index_mod
+from motion_index.indexers.library.index import LibraryError, LibraryIndex
+from motion_index.indexers.library.labels import LabelsError, read_labels, read_queries
+from motion_index.io_amc import load_clip
+
+import motion_index_test_toy as toy  # noqa: E402  (loaded by conftest.py)
+from motion_index_test_library import make_library  # noqa: E402  (tests/library_copies.py)
+
+
+@pytest.fixture
+def tech():
+    return toy.ToyMean()
+
+
+def test_a_clip_refused_by_an_older_reader_is_read_again_after_an_upgrade(cmu, tmp_path, monkeypatch, tech):
+    """The build remembers clips that failed to read by their files' stats only, so a reader that
+    now takes the file (an upgrade: the code digest changes) still skipped it with the old
+    reader's reason until the file itself changed."""
+    lib = make_library(cmu, tmp_path / "lib", {"07": ["07_01"]})
+    shutil.copyfile(cmu / "broken" / "07_12_truncated.amc", lib / "07" / "07_12.amc")
+    index = LibraryIndex(str(lib), cache=str(tmp_path / "cache"))
+    first = index.update([tech], workers=1)
+    assert first.clips == 1 and any("07_12" in str(s) and "truncated" in str(s) for s in first.skipped)
+    # the "new reader": keeps the complete frames of a truncated file, under a new code digest
+    monkeypatch.setattr(index_mod, "code_version", lambda: "0123456789abcdef", raising=False)
+    monkeypatch.setattr(index_mod, "load_clip", lambda amc, *a, **k: load_clip(amc, *a, keep_complete=True, **k))
+    again = LibraryIndex(str(lib), cache=str(tmp_path / "cache")).update([tech], workers=1)
+    assert "07_12" in again.computed and not again.skipped, again.summary()
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_a_clip_changed_during_the_build_is_not_stored_under_its_old_content(cmu, tmp_path, monkeypatch,
+                                                                             tech, workers):
+    """A build hashes every clip first and reads them later (minutes later in a big library). A
+    clip edited in between had the new file's features stored under the old file's content hash;
+    once the edit was undone, the next build took those features as the original file's."""
+    lib = make_library(cmu, tmp_path / "lib", {"07": ["07_01", "07_02"]})
+    clip, other = lib / "07" / "07_01.amc", lib / "07" / "07_02.amc"
+    original = clip.read_bytes()
+    real_sync = LibraryIndex._sync_catalogue
+
+    def sync_then_edit(self, report, cancel=None):
+        rows = real_sync(self, report, cancel)
+        shutil.copyfile(other, clip)          # the user saves another motion over 07_01 now
+        return rows
+
+    monkeypatch.setattr(LibraryIndex, "_sync_catalogue", sync_then_edit)
+    report = LibraryIndex(str(lib), cache=str(tmp_path / "cache")).update([tech], workers=workers, isolate=True)
+    assert "07_01" not in report.computed
+    assert any("07_01" in str(s) and "changed while" in str(s) for s in report.skipped), report.summary()
+    monkeypatch.undo()
+    clip.write_bytes(original)                # ... and undoes it: the file is the one hashed again
+    index = LibraryIndex(str(lib), cache=str(tmp_path / "cache"))
+    got = {e.clip: e for e in index.entries(tech, workers=1)}
+    want = {e.clip: e for e in entries_from_paths(tech, [clip, other])}
+    assert sorted(got) == ["07_01", "07_02"]
+    for c in got:
+        assert np.allclose(got[c].features["mean"], want[c].features["mean"]), c
+
+
+@pytest.fixture
+def mixed(cmu, tmp_path):
+    """07_01.amc and 07_01.bvh in one folder (ids with the extension) and 07_02.amc."""
+    lib = make_library(cmu, tmp_path / "lib", {"07": ["07_01", "07_02"]})
+    shutil.copyfile(cmu / "bvh" / "07_01.bvh", lib / "07" / "07_01.bvh")
+    return lib
+
+
+def test_ids_of_an_amc_beside_a_bvh_of_its_stem_can_be_queried(mixed, tmp_path, monkeypatch, tech):
+    """Such clips are indexed as 07/07_01.amc and 07/07_01.bvh; asking for either was
+    '07/07_01.amc: no such file' (taken for a path from the working folder), 07_01 and 07/07_01
+    were 'not in the library', and the build gave no note about the ids."""
+    monkeypatch.chdir(tmp_path)   # not the library folder: the ids are not paths from here
+    index = LibraryIndex(str(mixed), cache=str(tmp_path / "cache"))
+    report = index.update([tech], workers=1)
+    assert sorted(index.clips()) == ["07/07_01.amc", "07/07_01.bvh", "07_02"]
+    assert any("07_01 is used by 2 files" in n and "07/07_01.amc, 07/07_01.bvh" in n for n in report.notes)
+    amc = index.query("07/07_01.amc")
+    bvh = index.query("07/07_01.bvh")
+    assert (amc.clip, amc.start, amc.end) == ("07/07_01.amc", 1, 316)
+    assert bvh.clip == "07/07_01.bvh" and bvh.end == 317   # the BVH has a T-pose first frame
+    assert index.search("07/07_01.amc", tech, top=1, update=False)[0].clip == "07/07_01.amc"
+    for bare in ("07_01", "07/07_01"):
+        with pytest.raises(LibraryError, match="ambiguous.*07/07_01.amc, 07/07_01.bvh"):
+            index.query(bare)
+    with pytest.raises(LibraryError, match="no such file"):   # a path that is no clip id stays a path
+        index.query("07/07_03.amc")
+
+
+def test_a_path_that_exists_is_still_read_as_a_file(mixed, tmp_path, monkeypatch, tech, cmu):
+    """A relative path that exists is the file at that path, as before, even where it looks like an id."""
+    elsewhere = tmp_path / "work" / "07"
+    elsewhere.mkdir(parents=True)
+    shutil.copyfile(cmu / "asfamc" / "07" / "07.asf", elsewhere / "07.asf")
+    shutil.copyfile(cmu / "asfamc" / "07" / "07_02.amc", elsewhere / "07_01.amc")
+    monkeypatch.chdir(tmp_path / "work")
+    q = LibraryIndex(str(mixed), cache=str(tmp_path / "cache")).query("07/07_01.amc")
+    assert q.clip == "" and q.end == load_clip(elsewhere / "07_01.amc").frame_count   # 07_02's frames
+
+
+@pytest.mark.parametrize("reader, header", [
+    (read_labels, "clip\tclasses\tclasses"),
+    (read_queries, "query\tclip\tstart_frame\tend_frame\tclass\tclip"),
+])
+def test_a_column_named_twice_is_refused(tmp_path, reader, header):
+    """labels.tsv with two 'classes' columns was read with the last one's classes, without a word."""
+    path = tmp_path / "t.tsv"
+    rows = "07_01\twalk\trun\n" if reader is read_labels else "w\t35_01\t1\t10\twalk\t07_01\n"
+    path.write_text(header + "\n" + rows)
+    with pytest.raises(LabelsError, match="named twice") as e:
+        reader(str(path))
+    assert e.value.line == 1
+
+
+def test_an_interrupt_while_starting_is_one_line(monkeypatch, capsys):
+    """Ctrl-C while the command was still importing (before cli's own handling) printed a
+    KeyboardInterrupt traceback."""
+    from motion_index import __main__ as entry
+    from motion_index import cli
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_parser", interrupted)
+    try:
+        code = entry.main(["index", "--library", "x", "--technique", "features"])
+    except KeyboardInterrupt:
+        pytest.fail("the KeyboardInterrupt reached the interpreter (a traceback)")
+    assert code == 130
+    err = capsys.readouterr().err
+    assert err.strip() == "motion_index: error: interrupted"
+
+
+def _demo(cmu, *args, **env):
+    pytest.importorskip("bpy")
+    return subprocess.run([sys.executable, "-m", "motion_index", "demo", *map(str, args)], capture_output=True,
+                          text=True, timeout=300, env=dict(os.environ, MOTION_INDEX_DATA=str(cmu), **env))
+
+
+def test_demo_clip_without_a_skeleton_is_one_line(cmu, tmp_path):
+    """A clip whose folder has no ASF gave an AcclaimError traceback."""
+    (tmp_path / "data" / "asfamc" / "99").mkdir(parents=True)
+    shutil.copyfile(cmu / "asfamc" / "35" / "35_01.amc", tmp_path / "data" / "asfamc" / "99" / "99_01.amc")
+    r = _demo(cmu, "--data", tmp_path / "data", "--clips", "99_01", "--no-search", "--out", tmp_path / "d.blend")
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 1 and len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
+    assert "99_01.amc: no skeleton found" in lines[0] and not (tmp_path / "d.blend").exists()
+
+
+def test_demo_search_that_fails_is_one_line(cmu, tmp_path):
+    """A cache folder that cannot be made (a file given as the cache base) gave a RuntimeError
+    traceback from the Build Index operator."""
+    (tmp_path / "file").write_text("not a folder\n")
+    r = _demo(cmu, "--clips", "35_01", "--out", tmp_path / "d.blend", MOTION_INDEX_CACHE=str(tmp_path / "file"))
+    assert r.returncode == 1 and "Traceback" not in r.stderr, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("motion_index demo: Build failed: ") and "not a folder" in lines[0]
+    assert not (tmp_path / "d.blend").exists() and (tmp_path / "file").read_text() == "not a folder\n"

@@ -107,6 +107,12 @@ def is_building():
     return _JOB is not None and _JOB.thread.is_alive()
 
 
+def job_running():
+    """True from Build Index until the build's end is applied: what the panel shows as building
+    (a scene's ``is_building`` alone may be stale: saved in a file, or brought back by undo)."""
+    return _JOB is not None
+
+
 # ---------------------------------------------------------------- index state
 
 def index_state(settings):
@@ -196,6 +202,7 @@ class BuildJob:
     def __init__(self, library, cache, techniques, workers, scene_name):
         self.library, self.cache, self.techniques, self.workers = library, cache, techniques, workers
         self.scene_name = scene_name
+        self.filepath = bpy.data.filepath  # another file opened since: its scenes are not the build's
         self.queue = queue.Queue()
         self.cancel = threading.Event()
         self.thread = threading.Thread(target=self.run, name="motion_index_build", daemon=True)
@@ -215,12 +222,14 @@ class BuildJob:
                 index.close()
 
 
-def _settings_of(scene_name):
+def _settings_of(scene_name, filepath=None):
     """The scene of the build: by its name, else (renamed since the build began) the scene whose
-    settings say a build runs (one build runs at a time)."""
+    settings say a build runs (one build runs at a time); none when another file was opened since
+    (``filepath``: the file the build began in)."""
     scene = bpy.data.scenes.get(scene_name)
     if scene is None or not scene.motion_index.is_building:
-        scene = next((s for s in bpy.data.scenes if s.motion_index.is_building), scene)
+        building = next((s for s in bpy.data.scenes if s.motion_index.is_building), None)
+        scene = building or (scene if filepath is None or filepath == bpy.data.filepath else None)
     return (scene, scene.motion_index) if scene is not None else (None, None)
 
 
@@ -247,7 +256,7 @@ def _poll_job():
     job = _JOB
     if job is None:
         return None
-    scene, settings = _settings_of(job.scene_name)
+    scene, settings = _settings_of(job.scene_name, job.filepath)
     if scene is not None:
         job.scene_name = scene.name
     wm = bpy.context.window_manager
@@ -338,7 +347,7 @@ class MOTIONINDEX_OT_build_index(bpy.types.Operator):
         settings.build_status = "starting"
         context.window_manager.progress_begin(0, 1000)
         job.thread.start()
-        bpy.app.timers.register(_poll_job, first_interval=0.1)
+        bpy.app.timers.register(_poll_job, first_interval=0.1, persistent=True)  # also after File > Open
         self.report({"INFO"}, f"Building the {settings.technique} index of {library} in the background")
         return {"FINISHED"}
 

@@ -25,6 +25,9 @@ def group_files(paths):
     asfs = [p for p in paths if p.lower().endswith(".asf")]
     amcs = [p for p in paths if p.lower().endswith(".amc")]
     other = [p for p in paths if p not in asfs and p not in amcs]
+    folders = [p for p in other if os.path.isdir(p)]
+    if folders:   # the file browser's Import with no file chosen gives its folder
+        raise AcclaimError(folders[0], None, "a folder: select the .asf and .amc files in it")
     if other:
         raise AcclaimError(other[0], None, "not an .asf or .amc file")
     gone = [p for p in paths if not os.path.isfile(p)]

@@ -33,6 +33,15 @@ class Created:
         self.objects, self.armatures, self.actions, self.tracks = [], [], [], []
         self.restore = []  # (object, previous action, previous slot)
         self.scenes = []   # (scene, its frame rate and range before the import changed them)
+        self.selection = None  # (view layer, active object, its mode, selected objects) before the import
+
+    def keep_selection(self, context):
+        """Remember the active object, its mode and the selection (once) before the import changes them."""
+        view_layer = context.view_layer
+        if self.selection is None and view_layer is not None:
+            active = view_layer.objects.active
+            self.selection = (view_layer, active, active.mode if active is not None else None,
+                              [o for o in view_layer.objects if o is not None and o.select_get()])
 
     def keep_scene(self, scene):
         """Remember ``scene``'s frame rate and range (once) before the import changes them."""
@@ -65,6 +74,19 @@ class Created:
                     kind.remove(idb, do_unlink=True)
                 except (ReferenceError, RuntimeError):
                     pass
+        if self.selection is not None:
+            self._restore_selection(*self.selection)
+
+    @staticmethod
+    def _restore_selection(view_layer, active, mode, selected):
+        try:
+            for o in selected:
+                o.select_set(True)
+            view_layer.objects.active = active
+            if active is not None and mode not in (None, 'OBJECT') and active.mode != mode:
+                bpy.ops.object.mode_set(mode=mode)   # back to the Pose or Edit mode the user was in
+        except (ReferenceError, RuntimeError, ValueError):
+            pass
 
 
 def _object_mode(context):
@@ -250,6 +272,7 @@ def build_import(context, skeleton, parsed, *, scale=None, frame_start=1, fps=No
     created = created or Created()
     try:
         if armature is None:
+            created.keep_selection(context)
             obj = build_armature(context, name or skeleton.subject, brest, rotation_mode,
                                  use_limits, created)
         else:

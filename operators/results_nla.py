@@ -25,6 +25,7 @@ from .state import USER_ERRORS, SceneError, report_error, settings_of
 RESULTS_NAME = "Motion Index Results"
 RESULT_MARK = "motion_index_result"  # custom property on actions imported for results
 RESULTS_MARK = "motion_index_results"  # custom property on the results armature
+SOURCE_STAMP = "motion_index_source_stamp"  # custom property on result actions: their file's size and time
 BVH_RESULTS_NAME = "Motion Index Results BVH"
 
 
@@ -80,12 +81,29 @@ def scene_fps(scene):
     return scene.render.fps / scene.render.fps_base
 
 
+def file_stamp(path):
+    """Size and modification time of a clip file ('' when it cannot be read): a result action
+    imported from it is reused only while the file is unchanged."""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return ""
+    return f"{st.st_size} {st.st_mtime_ns}"
+
+
+def mark_result(action, path):
+    action[RESULT_MARK] = True
+    action[SOURCE_STAMP] = file_stamp(path)
+
+
 def cached_action(path, fps):
-    """An action imported earlier for this clip file at this rate (marked as a result), else None."""
-    want = _real(path)
+    """An action imported earlier for this clip file at this rate (marked as a result), while the
+    file is as it was then, else None."""
+    want, stamp = _real(path), file_stamp(path)
     for action in bpy.data.actions:
         if (action.get(RESULT_MARK) and _real(action.get("source_path", "")) == want
-                and abs(float(action.get("frame_rate", 0.0)) - fps) < 1e-6):
+                and abs(float(action.get("frame_rate", 0.0)) - fps) < 1e-6
+                and stamp and action.get(SOURCE_STAMP) == stamp):
             return action
     return None
 
@@ -123,7 +141,7 @@ def bvh_results_armature(context, path):
         _restore_selection(context, active, selected)
     obj.name = BVH_RESULTS_NAME
     obj[RESULTS_MARK] = True
-    action[RESULT_MARK] = True
+    mark_result(action, path)
     obj.animation_data.action = None
     return obj
 
@@ -146,7 +164,7 @@ def import_result_action(context, obj, path):
             raise SceneError(str(e)) from None
         finally:
             _restore_selection(context, active, selected)
-        action[RESULT_MARK] = True
+        mark_result(action, path)
         return action
     active, selected = _keep_selection(context)
     adt = obj.animation_data
@@ -158,7 +176,7 @@ def import_result_action(context, obj, path):
     finally:
         _restore_selection(context, active, selected)
     action = actions[0]
-    action[RESULT_MARK] = True
+    mark_result(action, path)
     obj.animation_data.action = before
     return action
 

@@ -43,7 +43,7 @@ def result_track(settings, index):
     if not (0 <= index < len(settings.results)):
         raise SceneError(f"No result number {index + 1} (there are {len(settings.results)})")
     item = settings.results[index]
-    obj = bpy.data.objects.get(item.armature_name) if item.armature_name else settings.results_object
+    obj = results_armature_of(settings, item)
     if obj is None or obj.animation_data is None:
         raise SceneError("The results armature is gone: search again")
     track = obj.animation_data.nla_tracks.get(item.track_name) if item.track_name else None
@@ -52,6 +52,20 @@ def result_track(settings, index):
     if track.strips[0].action is None:
         raise SceneError(f"Result {item.clip} has lost its action (deleted?): search again")
     return obj, track, track.strips[0]
+
+
+def results_armature_of(settings, item):
+    """The results armature holding a result row's track: the object of the row's name, else (the
+    user renamed it) the results armature that has the row's track."""
+    from .results_nla import RESULTS_MARK
+    obj = bpy.data.objects.get(item.armature_name) if item.armature_name else settings.results_object
+    if obj is not None and obj.get(RESULTS_MARK) or not item.track_name:
+        return obj
+    for other in [settings.results_object] + list(bpy.data.objects):
+        adt = other.animation_data if other is not None and other.get(RESULTS_MARK) else None
+        if adt is not None and adt.nla_tracks.get(item.track_name) is not None:
+            return other
+    return obj
 
 
 def leave_tweak_mode(obj):

@@ -101,6 +101,10 @@ def query_data(context, obj, action, slot, a0, a1):
         raise SceneError(f"{action.name!r} frames {a0}-{a1} last {(a1 - a0 + 1) / fps / 60:.0f} min at {fps:g} "
                          f"frames/s; a query may last {MAX_QUERY_SECONDS // 60} min: pick a strip of the part to find")
     if not obj.get("asf_path") and bvh_blender.is_bvh_armature(obj):
+        animated = {root_motion.bone_of(fc.data_path) for fc in ac.fcurves(action, slot)}
+        if not animated & set(obj.data.bones.keys()):
+            raise SceneError(f"Action {action.name!r} animates none of the bones of {obj.name!r} "
+                             "(nothing to compare)")
         canon = bvh_blender.canonical_from_armature(obj, action, a0, a1, slot, fps=fps)
         sampled = (canon.positions,)
         data = canonical_data(canon, INDEX_FPS)
@@ -208,8 +212,10 @@ def run_search(context, settings):
     settings.results_query = query.label
     settings.results_technique = name
     settings.results_higher_is_better = bool(getattr(tech, "higher_is_better", False))
-    if info["object"] is not None and settings.splice_target is None:
-        settings.splice_target = info["object"]
+    # a query from a result strip does not make the results armature the splice target
+    source = info["object"]
+    if source is not None and settings.splice_target is None and not source.get(results_nla.RESULTS_MARK):
+        settings.splice_target = source
     return matches, info, warnings
 
 

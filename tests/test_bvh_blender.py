@@ -314,3 +314,24 @@ def test_a_result_blenders_importer_refuses(cmu, registered, tmp_path, monkeypat
     else:
         (line,) = warned
         assert f"bad_{bad_clip}" in line and str(bad) in line and "Blender's BVH importer failed" in line
+
+
+def test_a_strip_that_moves_no_bone_of_a_bvh_armature_is_refused(library, registered, tmp_path):
+    """A strip of an action keyed by hand (object location, a bone the armature lacks) on an armature
+    Blender's BVH importer made: refused as on an ASF armature, nothing changed (before: searched as
+    the rest pose, every result with the same score)."""
+    settings = fresh_scene(library, tmp_path)
+    settings.technique = "features"
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    obj = import_bvh_by_hand(library / "bvh" / "07_03.bvh")
+    from motion_index.operators import anim_compat as ac
+    action, _, bag = ac.new_action(bpy.data, "not a mocap action")
+    ac.add_fcurve(bag, "location", 0, [1, 50], [0.0, 1.0])
+    ac.add_fcurve(bag, 'pose.bones["tail"].location', 2, [1, 50], [0.0, 1.0])
+    obj.animation_data.nla_tracks.new().strips.new("odd", 1, action).select = True
+    settings.query_source = "STRIP"
+    objects, actions = sorted(o.name for o in bpy.data.objects), sorted(a.name for a in bpy.data.actions)
+    with pytest.raises(RuntimeError, match="animates none of the bones"):
+        bpy.ops.motion_index.search()
+    assert (sorted(o.name for o in bpy.data.objects), sorted(a.name for a in bpy.data.actions)) == (objects, actions)
+    assert not len(settings.results)

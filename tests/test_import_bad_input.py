@@ -274,3 +274,35 @@ def test_a_selected_file_that_does_not_exist_is_named_as_missing(good, scene):
         bpy.ops.import_anim.asf_amc(directory=str(folder), files=[{"name": "07.asf"}, {"name": "07_99.amc"}])
     assert "07_99.amc: no such file" in str(info.value)
     assert snapshot() == before
+
+
+def test_a_failed_import_leaves_the_selection_and_mode_as_they_were(cmu, tmp_path, scene):
+    """The first of two skeletons is built before the second fails: the user's armature is active,
+    selected and in Pose mode again, as before the import (it was left in Object mode, with nothing
+    active or selected)."""
+    for subject, clip in (("07", "07_01"), ("09", "09_12")):
+        (tmp_path / subject).mkdir()
+        for name in (f"{subject}.asf", f"{clip}.amc"):
+            shutil.copy(cmu / "asfamc" / subject / name, tmp_path / subject / name)
+    mine = bpy.data.objects["35"]
+    bpy.context.view_layer.objects.active = mine
+    mine.select_set(True)
+    bpy.ops.object.mode_set(mode="POSE")
+    before = snapshot()
+    start = importer.MAX_FRAME - load_clip(tmp_path / "07" / "07_01.amc").frame_count - 10
+    with pytest.raises(RuntimeError, match="outside Blender's frames"):
+        bpy.ops.import_anim.asf_amc(directory=str(tmp_path), frame_start=start, fps_mode='CUSTOM', fps=120.0,
+                                    files=[{"name": "07/07_01.amc"}, {"name": "09/09_12.amc"}])
+    assert snapshot() == before
+    assert bpy.context.view_layer.objects.active == mine and mine.select_get() and mine.mode == "POSE"
+    bpy.ops.object.mode_set(mode="OBJECT")
+
+
+def test_a_folder_given_as_the_file_says_so(good, scene):
+    """Import pressed in the file browser with no file chosen passes the folder."""
+    folder, _, _ = good
+    before = snapshot()
+    with pytest.raises(RuntimeError) as info:
+        bpy.ops.import_anim.asf_amc(filepath=str(folder) + os.sep)
+    assert "a folder: select the .asf and .amc files in it" in str(info.value)
+    assert snapshot() == before

@@ -257,3 +257,76 @@ def test_states_found_by_probing_the_panel(registered, small_library, small_cach
     long.action_frame_end = 1048000
     long.select = True
     fails(bpy.ops.motion_index.search, "a query may last 10 min")
+
+
+def test_a_renamed_results_armature_keeps_its_results(registered, small_library, small_cache, amc_path):
+    """The user renames the results armature: Preview, Stop Preview and Splice still find its
+    tracks (they said 'The results armature is gone: search again'). A search from one of its
+    strips does not make it the splice target (a splice onto it is refused)."""
+    settings = fresh(small_library, small_cache)
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    arm = import_clip(amc_path("35_01"))
+    settings.query_source = "ACTION"
+    settings.top_k = 2
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    res = settings.results_object
+    res.name = "my results"
+    assert bpy.ops.motion_index.preview(index=1) == {"FINISHED"}
+    track = res.animation_data.nla_tracks[settings.results[1].track_name]
+    assert track.is_solo
+    assert bpy.ops.motion_index.stop_preview() == {"FINISHED"}
+    assert not track.is_solo
+    settings.splice_target = arm
+    assert bpy.ops.motion_index.splice(index=0) == {"FINISHED"}
+    assert arm.animation_data.nla_tracks[-1].strips[0].action["source_path"].endswith(
+        settings.results[0].clip + ".amc")
+    # a query from a result strip
+    settings.splice_target = None
+    bpy.context.view_layer.objects.active = res
+    settings.query_source = "STRIP"
+    res.animation_data.nla_tracks[0].strips[0].select = True
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    assert settings.splice_target is None
+
+
+def _keep_frames(path, n):
+    """Cut an AMC file after frame n."""
+    out = []
+    for line in path.read_text(encoding="latin-1").splitlines(True):
+        if line.strip().isdigit() and int(line.strip()) > n:
+            break
+        out.append(line)
+    path.write_text("".join(out), encoding="latin-1")
+
+
+def test_a_result_whose_file_changed_is_imported_again(registered, cmu, amc_path, tmp_path):
+    """A library file replaced after a search (here cut to 50 frames) and indexed again: the next
+    search places the file as it is now (before: the action imported from the old file was reused,
+    406 frames under the new file's matched range). A file deleted since is not placed."""
+    for subject, clips in (("35", ("35_02", "35_03")), ("07", ("07_01",))):
+        (tmp_path / "lib" / subject).mkdir(parents=True)
+        for name in (f"{subject}.asf",) + tuple(f"{c}.amc" for c in clips):
+            shutil.copy(cmu / "asfamc" / subject / name, tmp_path / "lib" / subject / name)
+    settings = fresh(tmp_path / "lib", tmp_path / "cache")
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    import_clip(amc_path("35_01"))
+    settings.query_source = "ACTION"
+    settings.top_k = 3
+
+    def placed():
+        res = settings.results_object
+        return {r.clip: res.animation_data.nla_tracks[r.track_name].strips[0] for r in settings.results
+                if r.track_name}
+
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    assert placed()["35_02"].action["source_frames"] == 406
+    _keep_frames(tmp_path / "lib" / "35" / "35_02.amc", 50)
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    strip = placed()["35_02"]
+    assert strip.action["source_frames"] == 50
+    assert strip.action_frame_end <= strip.action.frame_range[1]
+    # deleted after indexing: listed, not placed (before: placed from the action of the old file)
+    os.remove(tmp_path / "lib" / "07" / "07_01.amc")
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    assert "07_01" in [r.clip for r in settings.results] and "07_01" not in placed()

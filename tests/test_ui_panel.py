@@ -259,7 +259,8 @@ def _draw_all(context):
     return log
 
 
-def test_panels_draw(registered, small_library, tmp_path):
+def test_panels_draw(registered, small_library, tmp_path, monkeypatch):
+    from motion_index.operators import build_index
     settings = fresh(small_library, tmp_path / "cache")
     assert hasattr(bpy.types.UILayout.bl_rna.functions, "get") and "progress" in bpy.types.UILayout.bl_rna.functions
     log = _draw_all(bpy.context)
@@ -274,9 +275,11 @@ def test_panels_draw(registered, small_library, tmp_path):
     assert ("label", "No index yet") in log
     # while building: a progress bar and Cancel instead of Build
     settings.is_building, settings.build_progress, settings.build_status = True, 0.25, "1/4 35_01"
+    monkeypatch.setattr(build_index, "_JOB", SimpleNamespace(thread=SimpleNamespace(is_alive=lambda: True)))
     log = _draw_all(bpy.context)
     assert ("progress", 0.25, "1/4 35_01") in log
     assert ("operator", "motion_index.cancel_build") in log and ("operator", "motion_index.build_index") not in log
+    monkeypatch.setattr(build_index, "_JOB", None)
     settings.is_building = False
     settings.technique = "dtw_3d"
     assert "rho" in [e[1] for e in _draw_all(bpy.context) if e[0] == "prop"]
@@ -332,6 +335,27 @@ def test_build_in_worker_thread_and_cancel(registered, cmu, tmp_path):
     assert not settings.is_building and "cancelled" in settings.index_message
     assert 0 < settings.index_clips < 95  # the clips done before the cancel are kept
     assert not bpy.app.timers.is_registered(build_index._poll_job)
+
+
+def test_a_build_outlives_opening_a_file_saved_while_it_ran(registered, small_library, tmp_path):
+    """Saved during a background build and opened again: the timer still applies the build's end
+    (a file load removed it: the progress never ended) and the panel offers Build Index (it
+    showed the saved 'building' state with a Cancel Build that could not run, until the next build)."""
+    from motion_index.operators import build_index
+    settings = fresh(small_library, tmp_path / "cache")
+    assert bpy.ops.motion_index.build_index(threaded=True, workers=1) == {"FINISHED"}
+    path = str(tmp_path / "during.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    assert bpy.app.timers.is_registered(build_index._poll_job)
+    assert build_index.wait_for_build(timeout=300)
+    settings = bpy.context.scene.motion_index
+    assert settings.index_clips == 3 and not settings.is_building
+    bpy.ops.wm.open_mainfile(filepath=path)   # the file still says a build runs; none does
+    assert bpy.context.scene.motion_index.is_building
+    log = _draw_all(bpy.context)
+    assert ("operator", "motion_index.build_index") in log and ("operator", "motion_index.cancel_build") not in log
+    assert not [e for e in log if e[0] == "progress"]
 
 
 def test_a_build_in_the_worker_thread_prepares_the_searches(registered, small_library, tmp_path):

@@ -40,7 +40,8 @@ def draw_library(layout, context):
             box.prop(group, key)
     elif not keys:
         layout.label(text=f"{settings.technique}: technique not available", icon="ERROR")
-    if build_index.is_building() or settings.is_building:
+    building = build_index.job_running()
+    if building:
         draw_progress(layout, settings.build_progress, settings.build_status or "Building")
         layout.operator("motion_index.cancel_build", icon="CANCEL")
     else:
@@ -58,7 +59,7 @@ def draw_library(layout, context):
         col.label(text="No index yet", icon="INFO")
     if settings.index_message:
         col.label(text=settings.index_message)
-    if settings.build_status and not settings.is_building:
+    if settings.build_status and not building:
         col.label(text=settings.build_status, icon="ERROR")
 
 

@@ -23,7 +23,8 @@ import time
 
 from motion_index.indexers.evaluation import folds as F
 from motion_index.indexers.evaluation.score_table import check_tables_folder
-from motion_index.indexers.evaluation.heldout import QUERY_SETS, Tables, format_rows, heldout_rows
+from motion_index.indexers.evaluation.heldout import (QUERY_SETS, Tables, class_ap, format_class_ap, format_rows,
+                                                      heldout_rows)
 from motion_index.indexers.evaluation.report import json_safe
 from motion_index.indexers.library.index import LibraryIndex
 from motion_index.indexers.library.labels import read_labels, read_queries
@@ -58,6 +59,8 @@ def run(argv=None):
                                    "bench/find_similar.py): one more row choosing among them on folds")
     ap.add_argument("--no-fusion", action="store_true")
     ap.add_argument("--details", action="store_true", help="per fold choices")
+    ap.add_argument("--classes", action="store_true",
+                    help="mean AP per class of every method, all subjects (no choice involved), per query set")
     ap.add_argument("--json", help="write the rows to this file")
     args = ap.parse_args(argv)
     methods = args.methods.split(";") if ";" in args.methods else args.methods.split(",")
@@ -77,6 +80,10 @@ def run(argv=None):
     print(f"tables ready in {time.perf_counter() - t0:.0f} s", file=sys.stderr)
     if args.compute_only:
         return 0
+    if args.classes:
+        for s in sets:
+            print(f"{s}: mean AP per class, all subjects, no choice involved")
+            print("\n".join(format_class_ap(class_ap(data[s], methods), methods)))
     subjects = data[sets[0]].subjects()
     folds = F.subject_folds(subjects, args.folds)
     print(f"{len(subjects)} subjects, {len(folds)} folds ({'leave one subject out' if len(folds) == len(subjects) else 'subject folds'})")

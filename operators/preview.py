@@ -13,7 +13,7 @@ import bpy
 import numpy as np
 
 from . import root_motion
-from .results_shared import ResultOperator, result_track
+from .results_shared import ResultOperator
 from .state import report_error, settings_of
 
 
@@ -102,8 +102,10 @@ def align_to_query(settings, obj, strip):
 
 
 def start_preview(context, settings, index, play=True):
-    """Solo result ``index``'s track, set the preview range to its strip and (with a window) play."""
-    obj, track, strip = result_track(settings, index)
+    """Solo result ``index``'s track, set the preview range to its strip and (with a window) play
+    (a result placed at another frame rate than the scene's now is placed at this one first)."""
+    from .results_nla import at_scene_rate  # results_nla imports this module
+    obj, track, strip = at_scene_rate(context, settings, index)
     if not settings.preview_state:
         save_state(context, settings, obj)
     adt = obj.animation_data

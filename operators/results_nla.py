@@ -19,12 +19,12 @@ from ..io_amc.symlinks import own_asf
 from . import anim_compat as ac
 from . import bvh_blender
 from . import preview
-from .results_shared import ResultOperator, action_frame, leave_tweak_mode
+from .results_shared import ResultOperator, action_frame, first_key, leave_tweak_mode, result_track
 from .state import USER_ERRORS, SceneError, report_error, settings_of
 
 RESULTS_NAME = "Motion Index Results"
 RESULT_MARK = "motion_index_result"  # custom property on actions imported for results
-RESULTS_MARK = "motion_index_results"  # custom property on the results armature
+RESULTS_MARK = "motion_index_results"  # custom property on the results armature (a copy keeps it too)
 SOURCE_STAMP = "motion_index_source_stamp"  # custom property on result actions: their file's size and time
 BVH_RESULTS_NAME = "Motion Index Results BVH"
 
@@ -108,11 +108,29 @@ def cached_action(path, fps):
     return None
 
 
+def is_results_armature(settings, obj):
+    """True for a results armature the add-on made: marked, and the settings' ``results_object`` or
+    one of its ``bvh_results_objects``. A copy the user makes of one (Shift+D, ``obj.copy()``) keeps
+    the mark and the tracks, but no setting points to it: it is the user's, never cleared or deleted."""
+    if obj is None or not _alive(obj) or obj.type != "ARMATURE" or not obj.get(RESULTS_MARK):
+        return False
+    if obj == settings.results_object:
+        return True
+    return any(r.object == obj for r in settings.bvh_results_objects)
+
+
+def _forget_gone(settings):
+    """Drop the BVH results armatures removed since (their pointer is None then)."""
+    for i in reversed(range(len(settings.bvh_results_objects))):
+        if settings.bvh_results_objects[i].object is None:
+            settings.bvh_results_objects.remove(i)
+
+
 def results_armature(context, settings, path):
     """The results armature (created from this clip's skeleton on first use, without an action)."""
     from .importer import import_clips
     if is_bvh(path):
-        return bvh_results_armature(context, path), None
+        return bvh_results_armature(context, settings, path), None
     obj = settings.results_object
     if (obj is not None and obj.name in context.scene.objects and obj.type == "ARMATURE"
             and not bvh_blender.armature_signature(obj)):
@@ -127,12 +145,12 @@ def results_armature(context, settings, path):
     return obj, None
 
 
-def bvh_results_armature(context, path):
+def bvh_results_armature(context, settings, path):
     """The results armature of a BVH file's skeleton: found by its signature, else imported from
     the file (its own action is kept as this result's cached action)."""
     sig = bvh_blender.signature(bvh_blender.read_bvh(path))
     for obj in context.scene.objects:
-        if obj.type == "ARMATURE" and obj.get(RESULTS_MARK) and bvh_blender.armature_signature(obj) == sig:
+        if is_results_armature(settings, obj) and bvh_blender.armature_signature(obj) == sig:
             return obj
     active, selected = _keep_selection(context)
     try:
@@ -141,6 +159,8 @@ def bvh_results_armature(context, path):
         _restore_selection(context, active, selected)
     obj.name = BVH_RESULTS_NAME
     obj[RESULTS_MARK] = True
+    _forget_gone(settings)
+    settings.bvh_results_objects.add().object = obj
     mark_result(action, path)
     obj.animation_data.action = None
     return obj
@@ -181,9 +201,10 @@ def import_result_action(context, obj, path):
     return action
 
 
-def results_armatures(context):
-    """Every results armature in the scene (the ASF one and one per BVH skeleton)."""
-    return [o for o in context.scene.objects if o.type == "ARMATURE" and o.get(RESULTS_MARK)]
+def results_armatures(context, settings):
+    """Every results armature in the scene (the ASF one and one per BVH skeleton), not the user's
+    copies of them."""
+    return [o for o in context.scene.objects if is_results_armature(settings, o)]
 
 
 def clear_tracks(obj):
@@ -200,6 +221,12 @@ def place_strip(obj, action, name, frame, a_start, a_end, mute=True, prev=None):
     track = adt.nla_tracks.new(prev=prev)
     name = ac.id_name(name, ac.NLA_NAME_BYTES)
     track.name = name
+    strip = _new_strip(track, action, name, frame, a_start, a_end)
+    track.mute = mute
+    return track, strip
+
+
+def _new_strip(track, action, name, frame, a_start, a_end):
     strip = track.strips.new(name, int(round(frame)), action)
     slot = ac.action_slot(action)
     if slot is not None and strip.action_slot != slot:
@@ -209,8 +236,44 @@ def place_strip(obj, action, name, frame, a_start, a_end, mute=True, prev=None):
     strip.frame_start = float(frame)  # keep the start where asked (the length follows the range)
     strip.extrapolation = "NOTHING"
     strip.blend_type = "REPLACE"
-    track.mute = mute
-    return track, strip
+    return strip
+
+
+def at_scene_rate(context, settings, index):
+    """(results armature, track, strip) of result ``index`` with its strip keyed at the scene's
+    frame rate now. A result placed at another rate (the scene's rate was changed after the search)
+    gets its clip's action at this rate (imported once per rate), over the same matched seconds, so
+    Preview and Splice play it in the clip's own time. SceneError when the clip cannot be imported
+    again (its file changed since or is gone: search again)."""
+    obj, track, strip = result_track(settings, index)
+    old_action = strip.action
+    old = float(old_action.get("frame_rate", 0) or 0)
+    fps = scene_fps(context.scene)
+    if old <= 0 or abs(old - fps) < 1e-6:
+        return obj, track, strip
+    item = settings.results[index]
+    path = old_action.get("source_path", "") or item.path
+    stamp = file_stamp(path)
+    if not stamp or old_action.get(SOURCE_STAMP) != stamp:
+        raise SceneError(f"{item.clip} was placed at {old:g} frames/s and its file has changed since: "
+                         f"search again to get it at the scene's {fps:g} frames/s")
+    leave_tweak_mode(obj)
+    action = import_result_action(context, obj, path)
+    rate = float(action.get("frame_rate", 0) or 0) or fps
+
+    def frame_of(a):  # the action frame, at the new rate, of the same time in the clip
+        return first_key(action) + (a - first_key(old_action)) / old * rate
+
+    a0, a1 = frame_of(strip.action_frame_start), frame_of(strip.action_frame_end)
+    a1 = min(a1, float(action.frame_range[1]))
+    if a1 <= a0:
+        a1 = a0 + 1.0
+    name, frame, mute = strip.name, strip.frame_start, strip.mute
+    track.strips.remove(strip)
+    strip = _new_strip(track, action, name, frame, a0, a1)
+    strip.mute = mute
+    item.action_name = action.name
+    return obj, track, strip
 
 
 def matched_range(action, start, end, whole=False):
@@ -234,7 +297,7 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
     Tracks are stacked so rank 1 is the top track in the NLA editor. Returns (results armature,
     [warning lines]); results whose clip cannot be imported stay in the list without a track
     (their warning says why)."""
-    for other in results_armatures(context):
+    for other in results_armatures(context, settings):
         leave_tweak_mode(other)   # a result strip the user tweaks (Tab): the action is read-only then
     preview.stop_preview(context, settings)
     warnings, placed, obj = [], [], None
@@ -263,7 +326,7 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
         settings.results_index = -1
         if obj is None:
             return settings.results_object, warnings
-        for other in results_armatures(context):
+        for other in results_armatures(context, settings):
             clear_tracks(other)
         adt = obj.animation_data or obj.animation_data_create()
         adt.action = None
@@ -301,7 +364,7 @@ def forget_results(context, settings, delete_armature=True):
         settings.results_index = -1
     finally:
         settings.lock_updates = False
-    for other in results_armatures(context):
+    for other in results_armatures(context, settings):
         if other != settings.results_object:
             clear_tracks(other)
             if delete_armature:
@@ -309,6 +372,7 @@ def forget_results(context, settings, delete_armature=True):
                 bpy.data.objects.remove(other, do_unlink=True)
                 if data is not None and data.users == 0:
                     bpy.data.armatures.remove(data)
+    _forget_gone(settings)
     obj = settings.results_object
     if obj is None:
         return

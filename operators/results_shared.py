@@ -56,16 +56,17 @@ def result_track(settings, index):
 
 def results_armature_of(settings, item):
     """The results armature holding a result row's track: the object of the row's name, else (the
-    user renamed it) the results armature that has the row's track."""
-    from .results_nla import RESULTS_MARK
+    user renamed it) the results armature that has the row's track; never a copy the user made of
+    one (it has the mark and the tracks, but it is the user's); None when there is none."""
+    from .results_nla import is_results_armature
     obj = bpy.data.objects.get(item.armature_name) if item.armature_name else settings.results_object
-    if obj is not None and obj.get(RESULTS_MARK) or not item.track_name:
+    if not item.track_name or is_results_armature(settings, obj):
         return obj
-    for other in [settings.results_object] + list(bpy.data.objects):
-        adt = other.animation_data if other is not None and other.get(RESULTS_MARK) else None
+    for other in [settings.results_object] + [r.object for r in settings.bvh_results_objects]:
+        adt = other.animation_data if is_results_armature(settings, other) else None
         if adt is not None and adt.nla_tracks.get(item.track_name) is not None:
             return other
-    return obj
+    return None
 
 
 def leave_tweak_mode(obj):

@@ -214,7 +214,7 @@ def run_search(context, settings):
     settings.results_higher_is_better = bool(getattr(tech, "higher_is_better", False))
     # a query from a result strip does not make the results armature the splice target
     source = info["object"]
-    if source is not None and settings.splice_target is None and not source.get(results_nla.RESULTS_MARK):
+    if source is not None and settings.splice_target is None and not results_nla.is_results_armature(settings, source):
         settings.splice_target = source
     return matches, info, warnings
 

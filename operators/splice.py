@@ -17,7 +17,7 @@ from . import anim_compat as ac
 from . import bvh_blender
 from . import root_motion
 from . import preview
-from .results_nla import RESULT_MARK, place_strip
+from .results_nla import RESULT_MARK, at_scene_rate, place_strip
 from .importer import MAX_FRAME
 from .results_shared import ResultOperator, refuse_tweak_mode, result_track
 from .state import SceneError, report_error
@@ -173,6 +173,10 @@ def splice(context, settings, index, frame=None):
     part = settings.splice_part
     part_bones(part)  # validate before changing anything
     refuse_tweak_mode(target, "splice onto it")
+    # a result placed at another rate than the scene's now is placed again at this rate (after the
+    # checks above: this may import its clip again), so the splice plays in the clip's own time
+    source_obj, _, source_strip = at_scene_rate(context, settings, index)
+    source = source_strip.action
     frame = context.scene.frame_current if frame is None else frame
     a0, a1 = source_strip.action_frame_start, source_strip.action_frame_end
     if frame + (a1 - a0) > MAX_FRAME or frame < -MAX_FRAME:

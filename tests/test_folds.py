@@ -149,6 +149,30 @@ def test_ap_and_cross_subject_ap_against_brute_force():
                 assert exact[u] == pytest.approx(want) and fast[u] == pytest.approx(want)
 
 
+def test_class_ap_is_the_mean_of_each_class_units_brute_force_ap():
+    """bench/generalisation.py --classes: per class, the mean over its units of the AP of the
+    query's ranking (own clip left out), and how many subjects have the class."""
+    from motion_index.indexers.evaluation.heldout import class_ap
+    d = toy(3)
+    got = class_ap(d, ["m1", "m3"])
+    want = {}
+    for r, c in d.units():
+        s = d.segments[r]
+        for m in ("m1", "m3"):
+            good = d.good(m)[r]
+            ranked = [j for j in np.argsort(-good, kind="stable") if d.clips[j] != s.clip]
+            want.setdefault(c, {}).setdefault(m, []).append(average_precision([c in d.classes_of[d.clips[j]] for j in ranked]))
+    assert sorted(got) == sorted(want) == sorted(CLASSES)
+    for c in CLASSES:
+        n, subjects, ap = got[c]
+        assert n == len(want[c]["m1"]) == sum(1 for _, k in d.units() if k == c)
+        assert subjects == len({d.subject_of[x] for x in d.clips if c in d.classes_of[x]})
+        for m in ("m1", "m3"):
+            assert ap[m] == pytest.approx(np.mean(want[c][m]))
+    # walk: 4 walks and the two kicks that also walk (subjects c and d), held by all 4 subjects
+    assert got["walk"][:2] == (6, 4) and got["kick"][:2] == (4, 4)
+
+
 def test_cross_subject_ap_removes_the_same_subject_bias():
     # a ranking that puts the query subject's clips first: plain AP rewards it, cross AP does not
     d = toy(4, methods=("m1",), noise=(0.0,), bias=1.5, multi=False)

@@ -330,3 +330,101 @@ def test_a_result_whose_file_changed_is_imported_again(registered, cmu, amc_path
     os.remove(tmp_path / "lib" / "07" / "07_01.amc")
     assert bpy.ops.motion_index.search() == {"FINISHED"}
     assert "07_01" in [r.clip for r in settings.results] and "07_01" not in placed()
+
+
+def test_a_copy_of_the_results_armature_is_the_users(registered, small_library, small_cache, amc_path):
+    """The user duplicates the results armature (Shift+D, and obj.copy()): the copies keep its mark
+    and tracks but are the user's. Find Similar keeps their tracks and Clear Results keeps them (before:
+    their tracks were removed and Clear Results deleted them); the real one, renamed, still holds the
+    results, even with a copy given its old name."""
+    settings = fresh(small_library, small_cache)
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    arm = import_clip(amc_path("35_01"))
+    settings.query_source = "ACTION"
+    settings.top_k = 2
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    res = settings.results_object
+    view_layer = bpy.context.view_layer
+    bpy.ops.object.select_all(action="DESELECT")
+    res.select_set(True)
+    view_layer.objects.active = res
+    assert bpy.ops.object.duplicate() == {"FINISHED"}
+    shift_d = view_layer.objects.active
+    copy = res.copy()
+    bpy.context.scene.collection.objects.link(copy)
+    assert shift_d not in (res, copy)
+
+    def tracks(obj):
+        return [(t.name, [(s.name, s.action.name if s.action else None) for s in t.strips])
+                for t in obj.animation_data.nla_tracks]
+
+    # the user's own tracks on the copies
+    for obj in (shift_d, copy):
+        obj.animation_data.nla_tracks.new().name = "mine"
+    kept = {obj.name: tracks(obj) for obj in (shift_d, copy)}
+    assert all(len(t) == 3 for t in kept.values())
+    res.name = "my results"
+    copy.name = "Motion Index Results"
+    kept["Motion Index Results"] = kept.pop(next(n for n in kept if n != shift_d.name))
+    bpy.ops.object.select_all(action="DESELECT")
+    view_layer.objects.active = arm
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    assert settings.results_object == res and len(res.animation_data.nla_tracks) == 2
+    assert {obj.name: tracks(obj) for obj in (shift_d, copy)} == kept
+    # Preview plays the real results armature's track, not the copy's of the same name
+    assert bpy.ops.motion_index.preview(index=0) == {"FINISHED"}
+    assert res.animation_data.nla_tracks[settings.results[0].track_name].is_solo
+    assert not any(t.is_solo for t in copy.animation_data.nla_tracks)
+    assert bpy.ops.motion_index.stop_preview() == {"FINISHED"}
+    assert bpy.ops.motion_index.clear_results() == {"FINISHED"}
+    assert "my results" not in bpy.data.objects
+    assert {obj.name: tracks(obj) for obj in (shift_d, copy)} == kept
+
+
+def root_at(action, frame):
+    from motion_index.operators import anim_compat as ac
+    fcs = ac.fcurves(action)
+    return [ac.find_fcurve(fcs, 'pose.bones["root"].location', k).evaluate(frame) for k in range(3)]
+
+
+def _strip_seconds(strip, fps):
+    return (strip.frame_end - strip.frame_start) / fps
+
+
+@pytest.mark.parametrize("new_fps", [60, 24])
+def test_a_frame_rate_changed_after_the_search(registered, small_library, small_cache, amc_path, new_fps):
+    """The scene's frame rate changed after Find Similar (30 to 60 or 24 frames/s): Preview and Splice
+    play the matched frames in the time they take in the clip (before: the result strips stayed keyed
+    at 30, so at 60 the spliced motion ran twice as fast)."""
+    settings = fresh(small_library, small_cache)
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    arm = import_clip(amc_path("35_01"))
+    scene = bpy.context.scene
+    scene.render.fps, scene.render.fps_base = 30, 1.0
+    settings.query_source = "ACTION"
+    settings.top_k = 2
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    res = settings.results_object
+    placed = [res.animation_data.nla_tracks[r.track_name].strips[0] for r in settings.results]
+    at_30 = [(root_at(s.action, s.action_frame_start), root_at(s.action, s.action_frame_end)) for s in placed]
+    scene.render.fps = new_fps
+    for i, item in enumerate(settings.results):
+        seconds = (item.end - item.start) / 120.0   # CMU clips are 120 frames/s
+        assert seconds > 0.2
+        assert bpy.ops.motion_index.preview(index=i) == {"FINISHED"}
+        res = settings.results_object
+        strip = res.animation_data.nla_tracks[settings.results[i].track_name].strips[0]
+        assert _strip_seconds(strip, new_fps) == pytest.approx(seconds, abs=1.0 / new_fps)
+        assert strip.action["frame_rate"] == new_fps
+        # the same matched motion: the root where it was at the first and last matched frames
+        ends = root_at(strip.action, strip.action_frame_start), root_at(strip.action, strip.action_frame_end)
+        for got, want in zip(ends, at_30[i]):
+            assert got == pytest.approx(want, abs=0.02)
+        assert (scene.frame_preview_end - scene.frame_preview_start) / new_fps == pytest.approx(seconds, abs=2.0 / new_fps)
+        assert bpy.ops.motion_index.stop_preview() == {"FINISHED"}
+        settings.splice_target = arm
+        scene.frame_current = 1 + 1000 * i
+        assert bpy.ops.motion_index.splice(index=i) == {"FINISHED"}
+        spliced = arm.animation_data.nla_tracks[-1].strips[0]
+        assert _strip_seconds(spliced, new_fps) == pytest.approx(seconds, abs=1.0 / new_fps)
+        assert spliced.scale == 1.0 and spliced.action["frame_rate"] == new_fps

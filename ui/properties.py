@@ -99,6 +99,12 @@ class MotionIndexResult(PropertyGroup):
     armature_name: StringProperty(name="Armature", description="The results armature holding its track")
 
 
+class MotionIndexResultsArmature(PropertyGroup):
+    """A BVH results armature the add-on made (a copy the user makes of one is not listed)."""
+
+    object: PointerProperty(name="Armature", type=bpy.types.Object)
+
+
 def _param_changed(self, context):
     """A technique parameter changed: the index state is that of the new parameters."""
     settings = settings_of(context)
@@ -197,6 +203,9 @@ class MotionIndexSettings(PropertyGroup):
     results: CollectionProperty(type=MotionIndexResult)
     results_index: IntProperty(name="Result", default=-1, update=_result_selected)
     results_object: PointerProperty(name="Results armature", type=bpy.types.Object)
+    # the results armatures of BVH skeletons: with results_object, the only armatures whose tracks a
+    # search clears and Clear Results deletes (a copy the user makes keeps their mark, not this)
+    bvh_results_objects: CollectionProperty(type=MotionIndexResultsArmature, options={"HIDDEN"})
     results_query: StringProperty(name="Query", description="What the listed results were found for")
     results_technique: StringProperty()
     results_higher_is_better: BoolProperty(default=False)
@@ -240,7 +249,7 @@ class MotionIndexSettings(PropertyGroup):
 
 
 def classes():
-    return [MotionIndexResult] + list(PARAM_GROUPS.values()) + [MotionIndexSettings]
+    return [MotionIndexResult, MotionIndexResultsArmature] + list(PARAM_GROUPS.values()) + [MotionIndexSettings]
 
 
 def register():

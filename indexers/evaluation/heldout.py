@@ -15,8 +15,8 @@ from ...io_amc.errors import MotionIndexError
 from ..base import Query
 from ..registry import technique
 from ..library.index import clip_frames, clip_motion_data, read_library_clip
-from .folds import (Labelled, Rule, Single, apply_choice, cross_validate, fixed, fusion_grid, method_and_rule,
-                    rule_only, scaled_rule, score_fusion_grid, summarise_folds)
+from .folds import (Labelled, Rule, Single, apply_choice, cross_validate, exact_ap, fixed, fusion_grid,
+                    method_and_rule, rule_only, scaled_rule, score_fusion_grid, summarise_folds)
 from .folds import Fusion as FusionRanking
 from .folds import ScoreFusion as ScoreRanking
 from .score_table import cached_table, check_tables_folder, query_set, rank_table, table_path
@@ -243,6 +243,31 @@ def heldout_rows(data, methods, folds, fusion=True, grid_weights=(0.0, 1.0), fas
         grid = fusion_grid(plain, grid_weights, ks=(10.0,), feedback=feedback)
         rows.append(_row("fusion of ranks, members chosen on folds", data, folds, method_and_rule(grid)))
     return rows
+
+
+def class_ap(view, methods):
+    """Where the mean AP is lost: {class: (units, subjects that have the class, {method: mean AP of
+    its units})} over every query of ``view`` (a :class:`Labelled`, all subjects: no choice is
+    involved), tie-aware, the query's own clip left out, as ``evaluate``."""
+    units = view.units()
+    keep, rel, rows = view.masks()
+    aps = {m: exact_ap(view.good(m)[rows], keep, rel) for m in methods}
+    out = {}
+    for u, (_, cls) in enumerate(units):
+        entry = out.setdefault(cls, [0, len({view.subject_of[c] for c in view.clips if cls in view.classes_of.get(c, ())}),
+                                     {m: [] for m in methods}])
+        entry[0] += 1
+        for m in methods:
+            entry[2][m].append(aps[m][u])
+    return {c: (n, s, {m: float(np.mean(v)) for m, v in ap.items()}) for c, (n, s, ap) in out.items()}
+
+
+def format_class_ap(per_class, methods):
+    """Text lines of :func:`class_ap`, most units first."""
+    out = [f"{'class':14s} {'units':>5s} {'subj':>4s} " + " ".join(f"{m:>9s}" for m in methods)]
+    for c, (n, s, ap) in sorted(per_class.items(), key=lambda kv: (-kv[1][0], kv[0])):
+        out.append(f"{c:14s} {n:5d} {s:4d} " + " ".join(f"{ap[m]:9.3f}" for m in methods))
+    return out
 
 
 def format_rows(rows, sets):

@@ -42,6 +42,9 @@ def write_amc(src, out, megabytes):
 def main():
     root = pathlib.Path(__file__).resolve().parents[1]
     data = pathlib.Path(os.environ.get("MOTION_INDEX_DATA", root.parent / "shared" / "cmu")) / "asfamc" / "07"
+    if any(a in ("-h", "--help") for a in sys.argv[1:]):
+        print(__doc__)
+        return 0
     sizes = [int(a) for a in sys.argv[1:]] or [32, 120]
     print(f"{'MB':>6} {'frames':>9} {'read s':>8} {'peak RSS MB':>12} {'RSS / file':>10}")
     with tempfile.TemporaryDirectory() as tmp:

@@ -229,6 +229,9 @@ def heldout_rows(data, methods, folds, fusion=True, grid_weights=(0.0, 1.0), fas
     if fusion and all(m in methods for m in SCORE_MEMBERS):
         rows.append(_row("fusion of standard scores, weights chosen on folds", data, folds,
                          method_and_rule(score_fusion_grid(SCORE_MEMBERS, feedback=feedback))))
+        if 1 in feedback:   # the same grid without feedback (twelfth stop: is feedback worth keeping?)
+            rows.append(_row("fusion of standard scores without feedback, weights chosen on folds", data, folds,
+                             method_and_rule(score_fusion_grid(SCORE_MEMBERS, feedback=(0,)))))
     if fusion and "dtw_3d" in methods and 1 in feedback:
         # dtw_3d's own feedback (fusion members=dtw_3d): with or without it chosen on folds
         alone = ScoreRanking(("dtw_3d",), (1.0,), feedback=1)

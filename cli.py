@@ -154,6 +154,11 @@ def cmd_evaluate(args):
     labels = read_labels(args.labels)
     queries = read_queries(args.queries)
     index = _index(args)
+    known = index.clips()
+    if not any(c in known for c in labels):   # every figure would be n/a, with exit 0
+        shown = ", ".join(sorted(labels)[:3]) + (" ..." if len(labels) > 3 else "")
+        raise LabelsError(args.labels, None, f"none of its {len(labels)} labelled clips ({shown}) is in the library "
+                                             f"{index.library}: nothing could be scored")
     built = {}
     for q in queries:   # before any indexing: each query's clip and frames, named by its line
         try:
@@ -161,6 +166,12 @@ def cmd_evaluate(args):
         except MotionIndexError as e:
             raise LabelsError(args.queries, q.line, f"query {q.name}: {e.reason}") from None
     sets = _check_folds(args, index, labels) if args.folds is not None else None
+    if sets is not None:
+        for q in queries:   # the held-out folds place a query by its clip's subject
+            if q.clip not in labels:
+                print(f"motion_index: warning: {args.queries}:{q.line}: query {q.name}: clip {q.clip} has no row in "
+                      f"{args.labels}, so no subject to hold it out with: --folds leaves it out of the tsv query set",
+                      file=sys.stderr)
     held = _tables(args, index, techs, labels, queries, sets) if args.folds is not None and tables else None
     t0 = time.perf_counter()
     report = _update(index, techs, args)
@@ -248,8 +259,8 @@ def _heldout(args, index, techs, labels, queries, sets, clips, tables=None):
 def cmd_bench_pairs(args):
     from .indexers.evaluation.measures import BENCH_CLIPS, time_pairs
     techs = _techniques(args.technique, args.param)
+    clips = list(BENCH_CLIPS) if args.clips is None else _clip_list(args.clips)
     index = _index(args)
-    clips = args.clips.split(",") if args.clips else list(BENCH_CLIPS)
     missing = [c for c in clips if c not in index.clips()]
     if missing:
         raise CliError(f"bench clip(s) not in the library {index.library}: {', '.join(missing)}")
@@ -263,6 +274,21 @@ def cmd_bench_pairs(args):
     if args.json:
         print(json.dumps(rows, indent=1))
     return 0
+
+
+def _clip_list(text):
+    """The clip ids of ``--clips`` (comma separated, spaces around them dropped). An empty value
+    ran the ten default clips without a word; an empty name (``35_01,,07_01``) was an error ending
+    in nothing; a clip named twice would be timed twice."""
+    clips = [c.strip() for c in text.split(",")]
+    if not any(clips):
+        raise CliError("--clips is empty: give comma-separated clip ids, or leave --clips out for the ten bench clips")
+    if not all(clips):
+        raise CliError(f"--clips {text!r} has an empty clip name (two commas together, or one at an end)")
+    twice = sorted({c for c in clips if clips.count(c) > 1})
+    if twice:
+        raise CliError(f"--clips names {', '.join(twice)} twice")
+    return clips
 
 
 def _parser():

@@ -73,7 +73,9 @@ def _ancestors(bvh, j):
 def map_skeleton(bvh):
     """:class:`Mapping` of a BVH skeleton onto the canonical joints; AcclaimError when joints the
     techniques need cannot be found (the message lists what was and was not matched)."""
-    classes = [cn.classify(j.name) for j in bvh.joints]
+    names = [j.name for j in bvh.joints]
+    prefix = cn.shared_prefix(names)   # Character1_Hips, Character1_LeftUpLeg ...: classified without it
+    classes = [cn.classify(n[len(prefix):] if n.startswith(prefix) else n) for n in names]
     depth = _depths(bvh)
     found = {}
     for j, (cls, side) in enumerate(classes):

@@ -7,12 +7,15 @@ rotation turns (``lThigh``, ``UpperLeg_L``, ``mixamorig:LeftUpLeg`` -> ``lfemur`
 
 ``TABLE`` maps a *class* of joint to the canonical joints it fills, in order along the chain, and
 to the names that belong to it. Names are compared normalised (:func:`normalise`): lower case,
-without a namespace (``mixamorig:``), a ``Bip01`` prefix, separators, and with the side (``l``,
-``left``, ``_L``, ``.L``, `` L ``...) taken off (:func:`split_side`). A class with two slots fills
-them in chain order (``LowerBack, Spine`` -> ``lowerback, upperback``; ``Neck, Neck1`` ->
-``lowerneck, upperneck``; ``LeftHand`` -> ``lwrist``, a following ``LeftFingerBase`` -> ``lhand``);
-joints beyond the slots and joints of no class (fingers, eyes, twist bones, props) are ignored.
-The chest is the joint where the two arms branch, whatever its name (``Spine2`` in Mixamo).
+without a namespace (``mixamorig:``, ``Armature|``), a ``Bip01``/``Bip001`` prefix, separators and
+the leading zeros of a separate number (``spine_01`` is ``spine1``), and with the side (``l``,
+``left``, ``_L``, ``.L``, `` L ``...) taken off (:func:`split_side`). A prefix most joints' names
+start with (``Character1_``, ``Skeleton_``; :func:`shared_prefix`) is taken off first, in
+:func:`io_amc.bvh_canonical.map_skeleton`. A class with two slots fills them in chain order
+(``LowerBack, Spine`` -> ``lowerback, upperback``; ``Neck, Neck1`` -> ``lowerneck, upperneck``;
+``LeftHand`` -> ``lwrist``, a following ``LeftFingerBase`` -> ``lhand``); joints beyond the slots
+and joints of no class (fingers, eyes, twist bones, props) are ignored. The chest is the joint
+where the two arms branch, whatever its name (``Spine2`` in Mixamo).
 
 ``REST`` is a CMU rest pose (subject 07 of the CMU database, left/right averaged): per joint its
 CMU parent, direction (Y-up, facing +Z, left is +X), length in CMU units and ASF axis angles
@@ -23,8 +26,9 @@ the length ratios used to place joints a skeleton lacks.
 """
 
 import re
+from collections import Counter
 
-VERSION = 7
+VERSION = 8
 
 # class: (canonical joints filled in chain order ("{s}" is the side, l or r), names)
 TABLE = {
@@ -32,7 +36,7 @@ TABLE = {
     "pelvis": (["root"], ["root", "hip", "hips", "pelvis", "bip01", "bip01pelvis"]),
     "torso": (["lowerback", "upperback"], ["lowerback", "upperback", "abdomen", "abdomen2", "spine", "spine0",
                                            "spine1", "spine2", "spine3", "spine4", "waist", "torso", "belly",
-                                           "lowerspine", "middlespine", "midspine"]),
+                                           "lowerspine", "middlespine", "midspine", "ab"]),  # OptiTrack's Ab
     "chest": (["thorax"], ["thorax", "chest", "chest1", "chest2", "upperchest", "upperspine"]),
     "neck": (["lowerneck", "upperneck"], ["lowerneck", "upperneck", "neck", "neck1", "neck2", "neck01",
                                           "neck02"]),
@@ -45,8 +49,8 @@ TABLE = {
     "toe": (["{s}toes"], ["toes", "toe", "toebase", "toe0", "toes0", "ball", "foottoes"]),
     # a collar followed by a shoulder (LeftCollar, LeftShoulder, LeftElbow ...): the shoulder is the arm
     "collar": (["{s}clavicle", "{s}humerus"], ["clavicle", "collar", "shoulder"]),
-    "upperarm": (["{s}humerus"], ["humerus", "shldr", "upperarm", "uparm", "arm"]),
-    "forearm": (["{s}radius"], ["radius", "forearm", "lowerarm", "lowarm", "elbow"]),
+    "upperarm": (["{s}humerus"], ["humerus", "shldr", "upperarm", "uparm", "arm", "uarm"]),  # OptiTrack: LUArm
+    "forearm": (["{s}radius"], ["radius", "forearm", "lowerarm", "lowarm", "elbow", "farm"]),  # ... LFArm
     "hand": (["{s}wrist", "{s}hand"], ["wrist", "hand", "fingerbase", "handbase"]),
     "fingers": (["{s}fingers"], ["fingers", "handindex1", "handmiddle1", "finger1"]),
     "thumb": (["{s}thumb"], ["thumb", "thumb1", "handthumb1", "finger0"]),  # 3ds Max Biped: Finger0 is the thumb
@@ -96,17 +100,37 @@ _UNSIDED = {"pelvis", "torso", "chest", "neck", "head"}
 _SIDE_WORDS = {"l": "l", "left": "l", "r": "r", "right": "r"}
 
 
+_SEPARATORS = " _.-:|"
+
+
+def shared_prefix(names):
+    """The longest prefix, ending at a separator, that more than half of the names start with
+    (``Character1_`` of MotionBuilder's HumanIK names, ``Skeleton_`` of OptiTrack's, beside a root
+    or end joints without it), unless it is a side (``L_``, ``Left ``); "" when there is none."""
+    names = list(names)
+    counts = Counter()
+    for n in names:
+        counts.update({n[:i + 1] for i, c in enumerate(n[:-1]) if c in _SEPARATORS})
+    good = [p for p, k in counts.items() if 2 * k > len(names) and normalise(p) not in _SIDE_WORDS]
+    return max(good, key=len, default="")
+
+
+def _bare(name):
+    """The name without a namespace (``mixamorig:``, ``Armature|``), a ``Bip01``/``Bip001`` prefix
+    and the leading zeros of a separate number (``spine_01`` -> ``spine_1``)."""
+    name = re.split(r"[:|]", name)[-1].strip()
+    name = re.sub(r"^bip\d+[\s_]+", "", name, flags=re.I)
+    return re.sub(r"(?<=[\s_.\-])0+(?=\d)", "", name)
+
+
 def normalise(name):
     """Lower case, no namespace (``mixamorig:``), no ``Bip01`` prefix, no separators."""
-    name = name.rsplit(":", 1)[-1].strip()
-    name = re.sub(r"^bip0?\d[\s_]+", "", name, flags=re.I)
-    return re.sub(r"[\s_.\-]+", "", name.lower())
+    return re.sub(r"[\s_.\-]+", "", _bare(name).lower())
 
 
 def split_side(name):
     """(side 'l'/'r' or None, normalised name without the side) of a source joint name."""
-    raw = name.rsplit(":", 1)[-1].strip()
-    raw = re.sub(r"^bip0?\d[\s_]+", "", raw, flags=re.I)
+    raw = _bare(name)
     m = re.fullmatch(r"(?i)(left|right|l|r)[\s_.\-]+(.+)", raw) or re.fullmatch(r"(?i)(.+?)[\s_.\-]+(left|right|l|r)", raw)
     if m:
         a, b = m.groups()

@@ -621,3 +621,80 @@ def test_a_file_written_z_up_reads_as_its_y_up_original(cmu, tmp_path, name):
     assert np.abs(got.positions - original.positions).max() < 1e-6
     for a, b in ((got.world, original.world), (got.local, original.local)):
         assert np.abs(np.abs(np.sum(a * b, axis=-1)) - 1).max() < 1e-9
+
+
+# --- names of other tools: prefixes, OptiTrack, zero-padded numbers -----------------------------
+
+def _renamed(src, dst, rename):
+    """``src`` with every ROOT/JOINT name passed through ``rename`` (motion and offsets untouched)."""
+    import re
+    text = src.read_text(encoding="latin-1")
+    text = re.sub(r"^(\s*(?:ROOT|JOINT)[ \t]+)([^\r\n]+?)([ \t]*\r?)$", lambda m: m.group(1) + rename(m.group(2)) + m.group(3),
+                  text, flags=re.M)
+    dst.write_text(text, encoding="latin-1")
+    return dst
+
+
+@pytest.mark.parametrize("prefix", ["Character1_", "Bip001 ", "Armature|", "Skeleton_", "CC_Base_"])
+@pytest.mark.parametrize("name", ["bvh/07_01.bvh", "bvh/16_15_imusim-mb75.bvh",
+                                  "bvh-other/bandai2/dataset-2_walk_active_018.bvh"])
+def test_a_prefix_on_every_joint_name_maps_as_the_plain_names(cmu, tmp_path, prefix, name):
+    """MotionBuilder's HumanIK names (Character1_Hips), 3ds Max's default biped (Bip001 Pelvis),
+    a Blender/Maya path (Armature|Hips), OptiTrack's asset name (Skeleton_Hip): the same joints as
+    the file's own names, so the same positions (these files were refused as unknown skeletons).
+    The root keeps its plain name in one variant (a reference root above the character)."""
+    src = cmu / name
+    plain = read_bvh(src)
+    original = canonical_motion(plain)
+    for keep_root in (False, True):
+        path = _renamed(src, tmp_path / "prefixed.bvh",
+                        lambda n: n if keep_root and n == plain.joints[0].name else prefix + n)
+        b = read_bvh(path)
+        got = canonical_motion(b)
+        names = {j.name for j in b.joints}
+        assert {c: (prefix + n if prefix + n in names else n) for c, n in
+                ((c, plain.joints[j].name) for c, j in original.mapping.joints.items())} == \
+            {c: b.joints[j].name for c, j in got.mapping.joints.items()}
+        assert np.abs(got.positions - original.positions).max() < 1e-12
+
+
+def test_a_side_prefix_shared_by_most_joints_is_not_taken_off():
+    """L_/R_ names: the side is no prefix to take off, even when one side has most of the joints."""
+    pairs = (_chain("Hips") + _chain("L_Thigh", "L_Shin", "L_Foot", "L_Toe", parent="Hips")
+             + _chain("R_Thigh", "R_Shin", parent="Hips") + _chain("Chest", parent="Hips")
+             + _chain("L_Collar", "L_UpperArm", "L_ForeArm", "L_Hand", parent="Chest"))
+    got = {c: j for c, j in map_skeleton(_names_only(pairs)).joints.items()}
+    assert cn.shared_prefix([n for n, _ in pairs]) == ""
+    assert {"lfemur", "ltibia", "lfoot", "ltoes", "rfemur", "rtibia", "lhumerus", "lradius"} <= set(got)
+
+
+@needs_data
+@pytest.mark.parametrize("names", [
+    # OptiTrack Motive: Ab, LUArm, LFArm (the elbow was put on the line from shoulder to hand)
+    {"hip": "Hip", "abdomen": "Ab", "chest": "Chest", "neck": "Neck", "head": "Head", "lCollar": "LShoulder",
+     "lShldr": "LUArm", "lForeArm": "LFArm", "lHand": "LHand", "lThigh": "LThigh", "lShin": "LShin",
+     "lFoot": "LFoot", "lThumb1": "LThumb1", "rCollar": "RShoulder", "rShldr": "RUArm", "rForeArm": "RFArm",
+     "rHand": "RHand", "rThigh": "RThigh", "rShin": "RShin", "rFoot": "RFoot", "rThumb1": "RThumb1"},
+    # Unreal's mannequin and Rigify: zero-padded numbers (spine_01, thumb_01_l, thumb.01.L)
+    {"hip": "pelvis", "abdomen": "spine_01", "chest": "spine_03", "neck": "neck_01", "head": "head",
+     "lCollar": "clavicle_l", "lShldr": "upperarm_l", "lForeArm": "lowerarm_l", "lHand": "hand_l",
+     "lThigh": "thigh_l", "lShin": "calf_l", "lFoot": "foot_l", "lThumb1": "thumb_01_l", "rCollar": "clavicle_r",
+     "rShldr": "upperarm_r", "rForeArm": "lowerarm_r", "rHand": "hand_r", "rThigh": "thigh_r", "rShin": "calf_r",
+     "rFoot": "foot_r", "rThumb1": "thumb.01.R"},
+])
+def test_optitrack_and_zero_padded_names_map_every_joint_of_the_original(tmp_path, names):
+    """07_01.bvh with its Daz joints renamed: the same canonical joints from the same source
+    joints (written out by hand: the Daz names' own mapping), so the same positions."""
+    src = os.path.join(DATA, "bvh", "07_01.bvh")
+    import pathlib
+    path = _renamed(pathlib.Path(src), tmp_path / "renamed.bvh", lambda n: names.get(n, n))
+    want = {"root": "hip", "lowerback": "abdomen", "thorax": "chest", "lowerneck": "neck", "head": "head"}
+    for s in "lr":
+        want.update({f"{s}clavicle": f"{s}Collar", f"{s}humerus": f"{s}Shldr", f"{s}radius": f"{s}ForeArm",
+                     f"{s}wrist": f"{s}Hand", f"{s}femur": f"{s}Thigh", f"{s}tibia": f"{s}Shin",
+                     f"{s}foot": f"{s}Foot", f"{s}thumb": f"{s}Thumb1"})
+    got = canonical_motion(read_bvh(path))
+    joints = read_bvh(path).joints
+    assert {c: joints[j].name for c, j in got.mapping.joints.items()} == {c: names.get(n, n) for c, n in want.items()}
+    original = canonical_motion(read_bvh(src))
+    assert np.abs(got.positions - original.positions).max() < 1e-12

@@ -72,6 +72,27 @@ def test_armature_read_back_equals_the_file(cmu, registered):
         assert np.abs(got.positions - canon.positions[:40]).max() < 1e-3, name
 
 
+
+@pytest.mark.parametrize("prefix", ["Character1_", "Bip001 "])
+def test_an_armature_of_prefixed_joint_names_reads_back_as_the_plain_file(cmu, registered, tmp_path, prefix):
+    """An armature Blender's importer made from 07_03.bvh with every joint prefixed (MotionBuilder's
+    HumanIK Character1_, 3ds Max's Bip001): Find Similar reads it as the plain file, within 1 mm
+    (it said the skeleton was unknown)."""
+    import re
+    from motion_index.io_amc.bvh import read_bvh
+    from motion_index.io_amc.bvh_canonical import canonical_motion
+    from motion_index.operators import bvh_blender
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    src = cmu / "bvh" / "07_03.bvh"
+    text = re.sub(r"^(\s*(?:ROOT|JOINT)[ \t]+)(\S+)", lambda m: m.group(1) + prefix + m.group(2),
+                  src.read_text(encoding="latin-1"), flags=re.M)
+    path = tmp_path / "prefixed.bvh"
+    path.write_text(text, encoding="latin-1")
+    obj = import_bvh_by_hand(path, scale=0.01)
+    got = bvh_blender.canonical_from_armature(obj, obj.animation_data.action, 1, 40)
+    canon = canonical_motion(read_bvh(src), drop_tpose=False)
+    assert np.abs(got.positions - canon.positions[:40]).max() < 1e-3
+
 def test_bvh_library_in_blender(library, registered, tmp_path):
     from motion_index.operators import bvh_blender
     settings = fresh_scene(library, tmp_path)

@@ -545,3 +545,74 @@ def test_evaluate_tables_replace_a_damaged_table_and_leave_a_file_they_did_not_w
         r = run(*args, "--out", tmp_path / "out", toy=True)
         _error(r, str(table), "not a score table this program wrote", "left as it is")
         assert "Traceback" not in r.stderr and table.read_bytes() == content
+
+
+def test_evaluate_folds_leave_out_a_query_of_an_unlabelled_clip(cmu, tmp_path, linked_library):
+    """A query of a clip without a labels row has no subject to be held out with: it is left out of
+    the held-out tsv set with a warning naming its line (before: ``KeyError: '02_02'``, exit 70,
+    after the whole main evaluation); the main evaluation still scores it."""
+    lib = linked_library(tmp_path / "lib", ("02_01", "02_02", "07_01", "07_02", "09_06"))
+    head, *rows = (cmu / "labels.tsv").read_text().splitlines()
+    labels = tmp_path / "labels.tsv"
+    labels.write_text("\n".join([head] + [r for r in rows if not r.startswith("02_02\t")]) + "\n")
+    queries = _tsv(tmp_path / "queries.tsv", QUERY_HEADER, [("w", "02_01", 1, 200, "walk"),
+                                                             ("x", "02_02", 1, 200, "walk")])
+    r = run("evaluate", "--library", lib, "--technique", "features", "--labels", labels, "--queries", queries,
+            "--out", tmp_path / "out", "--cache", tmp_path / "cache", "--folds", "0", "--query-sets", "tsv,clips",
+            "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    assert f"warning: {queries}:3: query x: clip 02_02 has no row in {labels}" in r.stderr
+    assert "held out: 3 subjects in 3 folds" in r.stdout
+    data = json.loads((tmp_path / "out" / "report.json").read_text())
+    assert [q["query"] for q in data["techniques"]["features"]["queries"]] == ["w", "x"]
+    row = next(x for x in data["heldout"]["rows"] if x["label"] == "features")
+    assert row["heldout"]["tsv"]["units"] == 1   # w only
+
+
+def test_evaluate_refuses_labels_of_no_library_clip_before_it_indexes(cmu, tmp_path, linked_library):
+    """labels.tsv rows of other clips only (another library, ids written otherwise): every figure was
+    n/a, with exit 0."""
+    lib = linked_library(tmp_path / "lib", ("02_01", "07_01"))
+    labels = _tsv(tmp_path / "labels.tsv", ("clip", "classes"), [("2_1", "walk"), ("7_1", "walk")])
+    queries = _tsv(tmp_path / "queries.tsv", QUERY_HEADER, [("w", "02_01", 1, 100, "walk")])
+    cache = tmp_path / "cache"
+    r = run("evaluate", "--library", lib, "--technique", "features", "--labels", labels, "--queries", queries,
+            "--out", tmp_path / "out", "--cache", cache)
+    _error(r, f"{labels}: none of its 2 labelled clips (2_1, 7_1) is in the library {lib}")
+    assert not cache.exists() and not (tmp_path / "out").exists()
+
+
+def test_evaluate_refuses_an_out_that_cannot_be_made_before_it_indexes(cmu, tmp_path, linked_library):
+    """An --out inside a file was found only when the report was written, after the whole run."""
+    lib = linked_library(tmp_path / "lib", ("02_01", "07_01"))
+    queries = _tsv(tmp_path / "queries.tsv", QUERY_HEADER, [("w", "02_01", 1, 100, "walk")])
+    notes = tmp_path / "notes.txt"
+    notes.write_text("mine\n")
+    cache = tmp_path / "cache"
+    r = run("evaluate", "--library", lib, "--technique", "features", "--labels", cmu / "labels.tsv",
+            "--queries", queries, "--out", notes / "report", "--cache", cache)
+    _error(r, f"{notes / 'report'}: cannot be made: {notes} is not a folder")
+    assert not cache.exists() and notes.read_text() == "mine\n"
+
+
+@pytest.mark.parametrize("clips, words", [
+    ("", "--clips is empty"),   # ran the ten default clips without a word
+    (" , ", "--clips is empty"),
+    ("35_01,,07_01", "has an empty clip name"),   # was "not in the library" followed by nothing
+    ("35_01,", "has an empty clip name"),
+    ("35_01,07_01,35_01", "--clips names 35_01 twice"),
+])
+def test_bench_pairs_refuses_empty_or_repeated_clip_names(cmu, tmp_path, clips, words):
+    cache = tmp_path / "cache"
+    r = run("bench-pairs", "--library", cmu / "asfamc", "--technique", "features", "--clips", clips,
+            "--cache", cache)
+    _error(r, words)
+    assert not cache.exists()
+
+
+def test_bench_pairs_clip_names_may_have_spaces_around_them(cmu, tmp_path, linked_library):
+    lib = linked_library(tmp_path / "lib", ("02_01", "07_01"))
+    r = run("bench-pairs", "--library", lib, "--technique", "features", "--clips", "02_01, 07_01",
+            "--cache", tmp_path / "cache")
+    assert r.returncode == 0, r.stderr   # " 07_01" was "not in the library"
+    assert "2 clips (02_01, 07_01), 4 ordered pairs" in r.stdout

@@ -167,6 +167,22 @@ def test_an_earlier_report_is_replaced(tmp_path):
     assert json.loads(pathlib.Path(js).read_text())["generator"] == "motion_index evaluate"
 
 
+
+def test_a_report_interrupted_while_its_page_is_made_leaves_the_earlier_report(tmp_path, monkeypatch):
+    """Ctrl-C (or a failure) while report.html was rendered came after report.json had been
+    replaced: a new report.json beside the earlier run's page."""
+    from motion_index.indexers.evaluation import report
+    js, page = write_report(EMPTY, tmp_path)
+    before = (pathlib.Path(js).read_bytes(), pathlib.Path(page).read_bytes())
+
+    def interrupted(result):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(report, "render_html", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        write_report(dict(EMPTY, library="other"), tmp_path)
+    assert (pathlib.Path(js).read_bytes(), pathlib.Path(page).read_bytes()) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.html", "report.json"]   # no temporary file
+
 # ---- the --tables folder, checked before any indexing ---------------------------------------------
 
 def _load_bench(name):
@@ -258,3 +274,56 @@ def test_a_tables_folder_that_cannot_hold_the_tables_is_refused_before_any_index
         assert code == 2 and builds == 0, (tables, code, builds, err)
         _one_line(err, str(tables), words)
     assert notes.read_text() == "a user's file\n"
+
+
+def test_tie_aware_ap_ties_equal_infinite_scores():
+    """Equal infinite scores are one tied group, as equal finite ones: np.diff split them
+    (inf - inf is nan), so clips a technique did not rank (-inf in the score tables) counted in
+    the order they were listed. Expected values by enumerating the orders of the tied items."""
+    def expected(scores, rel):
+        scores, rel = list(scores), np.asarray(rel, bool)
+        groups = [[i for i, s in enumerate(scores) if s == v] for v in sorted(set(scores), key=scores.index)]
+        aps = [average_precision(rel[list(itertools.chain(*orders))])
+               for orders in itertools.product(*(itertools.permutations(g) for g in groups))]
+        return np.mean(aps)
+    assert tie_aware_average_precision([-np.inf, -np.inf], [1, 0]) == pytest.approx(0.75)   # (1 + 1/2) / 2
+    for scores, rel in [([0.0, 1.0, np.inf, np.inf], [0, 1, 1, 0]), ([1.0, np.inf, np.inf, np.inf], [0, 1, 0, 1]),
+                        ([-np.inf, -np.inf, -np.inf, 2.0], [0, 0, 1, 1])]:
+        assert tie_aware_average_precision(scores, rel) == pytest.approx(expected(scores, rel), abs=1e-12)
+    # the held-out AP: a query ranks one clip; the relevant clip is among three it did not rank
+    from motion_index.indexers.evaluation.folds import exact_ap
+    good = np.array([[1.0, -np.inf, -np.inf, -np.inf]])
+    rel = np.array([[False, True, False, False]])
+    # the relevant clip at rank 2, 3 or 4 alike: (1/2 + 1/3 + 1/4) / 3 (it was 1/2, listed first)
+    assert exact_ap(good, np.ones_like(rel), rel)[0] == pytest.approx((1 / 2 + 1 / 3 + 1 / 4) / 3)
+
+
+LABELS_HEADER = "clip\tsubject\tframes\tfps\tcmu_description\tclasses\n"
+
+
+@pytest.mark.parametrize("reader, text, words", [
+    # a tab inside the description: its second half was read as the classes ("slowly")
+    (read_labels, LABELS_HEADER + "07_01\t07\t316\t120\twalk\tslowly\twalk\n",
+     (":2: 7 tab-separated cells, but the header has 6 columns",)),
+    # the description left out: the classes were read as the description, the clip had no class
+    (read_labels, LABELS_HEADER + "07_02\t07\t316\t120\twalk\n", (":2: 5 tab-separated cells", "no classes cell")),
+    (read_queries, "query\tclip\tstart_frame\tend_frame\tclass\nw\t07_01\t1\t10\twalk\tjump\n",
+     (":2: 6 tab-separated cells, but the header has 5 columns",)),
+    # clips' classes are split at commas, so no clip could ever be relevant to this query
+    (read_queries, "query\tclip\tstart_frame\tend_frame\tclass\nw\t07_01\t1\t10\twalk,run\n",
+     (":2: class 'walk,run' holds a comma",)),
+])
+def test_rows_whose_cells_do_not_fit_the_header_are_refused(tmp_path, reader, text, words):
+    path = tmp_path / "table.tsv"
+    path.write_text(text)
+    with pytest.raises(LabelsError) as e:
+        reader(path)
+    for w in words:
+        assert w in str(e.value) and str(path) in str(e.value)
+
+
+def test_empty_trailing_cells_and_empty_classes_are_still_read(tmp_path):
+    path = tmp_path / "labels.tsv"
+    path.write_text(LABELS_HEADER + "07_01\t07\t316\t120\twalk\twalk\t\t\n07_02\t07\t316\t120\tstand still\t\n")
+    labels = read_labels(path)
+    assert labels["07_01"].classes == ("walk",) and labels["07_02"].classes == ()

@@ -51,7 +51,7 @@ class Tables:
         known = index.clips()
         use = known if clips is None else set(clips) & set(known)
         self.clip_ids = sorted(c for c in labels if c in use)
-        self.tsv = [q for q in (tsv or []) if q.clip in known]
+        self.tsv = list(tsv or [])
         self.cache_dir = cache_dir
         self.progress = progress
         self._clips = {}
@@ -67,13 +67,21 @@ class Tables:
                 continue
             self.frames[c] = (count, fps)
         self.clip_ids = [c for c in self.clip_ids if c in self.frames]
+        self._keep_tsv()
         self.seed = seed
+
+    def _keep_tsv(self):
+        # a query of a clip without a labels row (or one left out) has no subject to hold it out
+        # with: it was a KeyError once the folds were made
+        kept = set(self.clip_ids)
+        self.tsv = [q for q in self.tsv if q.clip in kept]
 
     def keep(self, clips):
         """Only ``clips`` from now on (those a build indexed, known once it has run)."""
         clips = set(clips)
         self.clip_ids = [c for c in self.clip_ids if c in clips]
         self.frames = {c: self.frames[c] for c in self.clip_ids}
+        self._keep_tsv()
         self._entries, self._spreads = {}, {}
         return self
 

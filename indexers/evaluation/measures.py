@@ -67,7 +67,10 @@ def tie_aware_average_precision(scores, relevant):
     if total == 0:
         return None
     s = np.asarray(scores, dtype=np.float64)
-    cut = np.nonzero(np.diff(s) != 0)[0] + 1
+    # equal neighbours are one group: also equal infinities (np.diff gives inf - inf = nan, which
+    # split them, so clips a technique did not rank counted in the order they were listed) and NaNs
+    same = (s[1:] == s[:-1]) | (np.isnan(s[1:]) & np.isnan(s[:-1]))
+    cut = np.nonzero(~same)[0] + 1
     ap, n_before, r_before = 0.0, 0, 0
     for group in np.split(np.arange(len(s)), cut):
         n, k = len(group), int(r[group].sum())

@@ -5,6 +5,7 @@ import html
 import json
 import math
 import os
+import tempfile
 
 from ..atomic import atomic_write
 from ...io_amc.errors import MotionIndexError
@@ -196,7 +197,25 @@ def check_report_folder(out_dir):
     for path in paths:
         if os.path.lexists(path) and (not os.path.isfile(path) or os.path.islink(path) or not _written_by_us(path)):
             raise ReportError("not an evaluation report, so it is not replaced; choose another --out folder", path)
+    _check_writable(out_dir)
     return paths
+
+
+def _check_writable(out_dir):
+    """Refuse an ``out_dir`` the report could not be written in (or made in), by a real write of a
+    probe file (``os.access`` guesses, and root passes it): found only after the whole run before."""
+    folder = os.path.abspath(out_dir)   # or, when it is not there yet, the folder it will be made in
+    while not os.path.lexists(folder) and os.path.dirname(folder) != folder:
+        folder = os.path.dirname(folder)
+    if not os.path.isdir(folder):
+        raise ReportError(f"cannot be made: {folder} is not a folder", out_dir)
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".tmp-probe-", dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        where = "in this folder" if folder == os.path.abspath(out_dir) else f"in {folder}, where it would be made"
+        raise ReportError(f"the report cannot be written {where}: {e.strerror or e}", out_dir) from None
 
 
 def write_report(result, out_dir):
@@ -204,6 +223,10 @@ def write_report(result, out_dir):
     name that is not an earlier report is left alone: the report is refused before anything is
     written, naming the file."""
     js, page = check_report_folder(out_dir)
-    _atomic_write(js, json.dumps(json_safe({"generator": GENERATOR} | dict(result)), indent=1, allow_nan=False))
-    _atomic_write(page, render_html(result))
+    # both texts before either file: a page that failed to render (or Ctrl-C then) left a new
+    # report.json beside the earlier run's report.html
+    text = json.dumps(json_safe({"generator": GENERATOR} | dict(result)), indent=1, allow_nan=False)
+    markup = render_html(result)
+    _atomic_write(js, text)
+    _atomic_write(page, markup)
     return js, page

@@ -58,10 +58,20 @@ def _rows(path, required):
     missing = [c for c in required if c not in header]
     if missing:
         raise LabelsError(path, 1, f"missing column(s) {', '.join(missing)}; header is {', '.join(header)}")
+    last = max(header.index(c) for c in required)
     for number, line in enumerate(lines[1:], start=2):
         if not line.strip() or line.lstrip().startswith("#"):
             continue
         cells = line.split("\t")
+        # a tab inside a cell, or a cell left out, moved the cells after it: a description's tab
+        # made its second half the classes, without a word (a row of too few cells had none)
+        if any(c.strip() for c in cells[len(header):]):
+            raise LabelsError(path, number, f"{len(cells)} tab-separated cells, but the header has {len(header)} "
+                                            "columns (a tab inside a cell?)")
+        if len(cells) <= last:
+            absent = [c for c in required if header.index(c) >= len(cells)]
+            raise LabelsError(path, number, f"{len(cells)} tab-separated cells, but the header has {len(header)} "
+                                            f"columns: no {', '.join(absent)} cell (an empty one is written as a tab)")
         if len(cells) < len(header):
             cells += [""] * (len(header) - len(cells))
         yield number, dict(zip(header, (c.strip() for c in cells)))
@@ -113,6 +123,8 @@ def read_queries(path):
             raise LabelsError(path, number, "empty clip id")
         if not row["class"]:
             raise LabelsError(path, number, "empty class: a query needs the class its relevant clips have")
+        if "," in row["class"]:   # a clip's classes are split at commas: no clip could have this one
+            raise LabelsError(path, number, f"class {row['class'][:40]!r} holds a comma: a query has one class")
         name = row["query"] or row["clip"]
         if name in lines:   # results and the report are keyed by name: one would be searched as the other
             raise LabelsError(path, number, f"query {name!r} is named on line {lines[name]} too: give each query "

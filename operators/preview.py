@@ -6,73 +6,16 @@ Stop Preview puts exactly that back. Optionally the results armature is moved an
 result's root starts where the query's root starts, facing the same way.
 """
 
-import json
 import math
 
 import bpy
 import numpy as np
 
 from . import root_motion
+from .preview_state import can_play, save_state, stop_preview
+from .results_nla import at_scene_rate
 from .results_shared import ResultOperator
 from .state import report_error, settings_of
-
-
-PREVIEWED = "motion_index_previewed"  # custom property of the armature a preview moved
-
-
-def _can_play(context):
-    return not bpy.app.background and getattr(context, "screen", None) is not None
-
-
-def save_state(context, settings, obj):
-    scene = context.scene
-    adt = obj.animation_data
-    state = {
-        "use_preview_range": bool(scene.use_preview_range),
-        "frame_preview_start": int(scene.frame_preview_start),
-        "frame_preview_end": int(scene.frame_preview_end),
-        "frame_current": int(scene.frame_current),
-        "object": obj.name,
-        "matrix": [list(row) for row in obj.matrix_world],
-        "tracks": {t.name: [bool(t.mute), bool(t.is_solo)] for t in adt.nla_tracks} if adt else {},
-    }
-    settings.preview_state = json.dumps(state)
-    obj[PREVIEWED] = True   # finds it again if the user renames it during the preview
-    return state
-
-
-def restore_state(context, settings):
-    """Put back what :func:`save_state` recorded; returns False when nothing was recorded."""
-    if not settings.preview_state:
-        return False
-    state = json.loads(settings.preview_state)
-    scene = context.scene
-    obj = bpy.data.objects.get(state.get("object", ""))
-    if obj is None or not obj.get(PREVIEWED):
-        obj = next((o for o in bpy.data.objects if o.get(PREVIEWED)), obj)
-    if obj is not None:
-        if PREVIEWED in obj:
-            del obj[PREVIEWED]
-        adt = obj.animation_data
-        if adt is not None:
-            tracks = state.get("tracks", {})
-            for t in adt.nla_tracks:  # solo first off everywhere, then each track's own flags
-                if t.is_solo:
-                    t.is_solo = False
-            for t in adt.nla_tracks:
-                if t.name in tracks:
-                    mute, solo = tracks[t.name]
-                    t.mute = mute
-                    if solo:
-                        t.is_solo = True
-        from mathutils import Matrix
-        obj.matrix_world = Matrix(state["matrix"])
-    scene.frame_preview_start = state["frame_preview_start"]
-    scene.frame_preview_end = state["frame_preview_end"]
-    scene.use_preview_range = state["use_preview_range"]
-    scene.frame_set(state["frame_current"])
-    settings.preview_state = ""
-    return True
 
 
 def _query_pose(settings):
@@ -104,7 +47,6 @@ def align_to_query(settings, obj, strip):
 def start_preview(context, settings, index, play=True):
     """Solo result ``index``'s track, set the preview range to its strip and (with a window) play
     (a result placed at another frame rate than the scene's now is placed at this one first)."""
-    from .results_nla import at_scene_rate  # results_nla imports this module
     obj, track, strip = at_scene_rate(context, settings, index)
     if not settings.preview_state:
         save_state(context, settings, obj)
@@ -123,7 +65,7 @@ def start_preview(context, settings, index, play=True):
         align_to_query(settings, obj, strip)
     scene.frame_set(start)
     playing = False
-    if play and _can_play(context):
+    if play and can_play(context):
         try:
             if not context.screen.is_animation_playing:
                 bpy.ops.screen.animation_play()
@@ -131,13 +73,6 @@ def start_preview(context, settings, index, play=True):
         except RuntimeError as e:  # e.g. called where the screen cannot play
             print(f"Motion Index: cannot play: {e}")
     return obj, track, strip, playing
-
-
-def stop_preview(context, settings):
-    """Stop playback and restore the scene (no-op when not previewing)."""
-    if _can_play(context) and context.screen.is_animation_playing:
-        bpy.ops.screen.animation_cancel(restore_frame=False)
-    return restore_state(context, settings)
 
 
 class MOTIONINDEX_OT_preview(ResultOperator, bpy.types.Operator):

@@ -18,13 +18,13 @@ import bpy
 from ..io_amc.symlinks import own_asf
 from . import anim_compat as ac
 from . import bvh_blender
-from . import preview
-from .results_shared import ResultOperator, action_frame, first_key, leave_tweak_mode, result_track
+from . import preview_state
+from .results_shared import (RESULTS_MARK, ResultOperator, action_frame, first_key, is_alive,
+                             is_results_armature, leave_tweak_mode, result_track)
 from .state import USER_ERRORS, SceneError, report_error, settings_of
 
 RESULTS_NAME = "Motion Index Results"
 RESULT_MARK = "motion_index_result"  # custom property on actions imported for results
-RESULTS_MARK = "motion_index_results"  # custom property on the results armature (a copy keeps it too)
 SOURCE_STAMP = "motion_index_source_stamp"  # custom property on result actions: their file's size and time
 BVH_RESULTS_NAME = "Motion Index Results BVH"
 
@@ -39,17 +39,6 @@ def _real(path):
 
 # ---------------------------------------------------------------- importing results
 
-def _alive(obj):
-    """False for an object removed from the file (its Python reference is stale)."""
-    if obj is None:
-        return False
-    try:
-        obj.name
-    except ReferenceError:
-        return False
-    return True
-
-
 def _keep_selection(context):
     """The active object (with its mode: the import below needs Object mode), and the selection."""
     view_layer = context.view_layer
@@ -63,11 +52,11 @@ def _keep_selection(context):
 def _restore_selection(context, active, selected):
     view_layer = context.view_layer
     active, mode = active
-    selected = {o.as_pointer() for o in selected if _alive(o)}
+    selected = {o.as_pointer() for o in selected if is_alive(o)}
     for o in view_layer.objects:
         if o is not None:
             o.select_set(o.as_pointer() in selected)
-    if not _alive(active):
+    if not is_alive(active):
         active = None
     try:
         view_layer.objects.active = active
@@ -106,17 +95,6 @@ def cached_action(path, fps):
                 and stamp and action.get(SOURCE_STAMP) == stamp):
             return action
     return None
-
-
-def is_results_armature(settings, obj):
-    """True for a results armature the add-on made: marked, and the settings' ``results_object`` or
-    one of its ``bvh_results_objects``. A copy the user makes of one (Shift+D, ``obj.copy()``) keeps
-    the mark and the tracks, but no setting points to it: it is the user's, never cleared or deleted."""
-    if obj is None or not _alive(obj) or obj.type != "ARMATURE" or not obj.get(RESULTS_MARK):
-        return False
-    if obj == settings.results_object:
-        return True
-    return any(r.object == obj for r in settings.bvh_results_objects)
 
 
 def _forget_gone(settings):
@@ -299,7 +277,7 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
     (their warning says why)."""
     for other in results_armatures(context, settings):
         leave_tweak_mode(other)   # a result strip the user tweaks (Tab): the action is read-only then
-    preview.stop_preview(context, settings)
+    preview_state.stop_preview(context, settings)
     warnings, placed, obj = [], [], None
     # every result is imported before the list and the tracks change: until then the scene has only
     # gained objects and actions, which a failure removes again (the scene is left as it was)
@@ -318,7 +296,7 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
                 warnings.append(f"{m.clip}: not placed on the NLA: {e}")
     except BaseException:
         bvh_blender.remove_new(objects, actions)
-        settings.results_object = results_object if _alive(results_object) else None
+        settings.results_object = results_object if is_alive(results_object) else None
         raise
     settings.lock_updates = True
     try:
@@ -357,7 +335,7 @@ def populate(context, settings, matches, query_frame, whole=False, labels=None):
 
 def forget_results(context, settings, delete_armature=True):
     """Empty the list and remove the results tracks (and the results armature, when ours)."""
-    preview.stop_preview(context, settings)
+    preview_state.stop_preview(context, settings)
     settings.lock_updates = True
     try:
         settings.results.clear()

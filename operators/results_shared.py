@@ -6,6 +6,8 @@ import bpy
 from . import anim_compat as ac
 from .state import SceneError, settings_of
 
+RESULTS_MARK = "motion_index_results"  # custom property on the results armature (a copy keeps it too)
+
 
 def first_key(action):
     """The action's first keyed frame (the frame of the clip's first source frame)."""
@@ -54,11 +56,32 @@ def result_track(settings, index):
     return obj, track, track.strips[0]
 
 
+def is_alive(obj):
+    """False for an object removed from the file (its Python reference is stale)."""
+    if obj is None:
+        return False
+    try:
+        obj.name
+    except ReferenceError:
+        return False
+    return True
+
+
+def is_results_armature(settings, obj):
+    """True for a results armature the add-on made: marked, and the settings' ``results_object`` or
+    one of its ``bvh_results_objects``. A copy the user makes of one (Shift+D, ``obj.copy()``) keeps
+    the mark and the tracks, but no setting points to it: it is the user's, never cleared or deleted."""
+    if obj is None or not is_alive(obj) or obj.type != "ARMATURE" or not obj.get(RESULTS_MARK):
+        return False
+    if obj == settings.results_object:
+        return True
+    return any(r.object == obj for r in settings.bvh_results_objects)
+
+
 def results_armature_of(settings, item):
     """The results armature holding a result row's track: the object of the row's name, else (the
     user renamed it) the results armature that has the row's track; never a copy the user made of
     one (it has the mark and the tracks, but it is the user's); None when there is none."""
-    from .results_nla import is_results_armature
     obj = bpy.data.objects.get(item.armature_name) if item.armature_name else settings.results_object
     if not item.track_name or is_results_armature(settings, obj):
         return obj

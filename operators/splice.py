@@ -16,7 +16,7 @@ from ..indexers.body_parts import PARTS
 from . import anim_compat as ac
 from . import bvh_blender
 from . import root_motion
-from . import preview
+from . import preview_state
 from .results_nla import RESULT_MARK, at_scene_rate, place_strip
 from .importer import MAX_FRAME
 from .results_shared import ResultOperator, refuse_tweak_mode, result_track
@@ -236,7 +236,7 @@ class MOTIONINDEX_OT_splice(ResultOperator, bpy.types.Operator):
         index = self.chosen(settings)
         if index is None:
             return {"CANCELLED"}
-        preview.stop_preview(context, settings)
+        preview_state.stop_preview(context, settings)
         try:
             _, _, sentence = splice(context, settings, index)
         except Exception as e:

@@ -97,6 +97,49 @@ def test_score_ranking_leaves_out_own_and_unlabelled_clips():
     assert total["seconds"] == 3.0
 
 
+def test_a_clip_the_technique_did_not_rank_counts_as_a_miss():
+    """A labelled library clip missing from the ranking (the technique skipped it) is ranked
+    after every ranked clip, tied with the other missing ones, and not matched: brute force over
+    the orders of the tied tail. Before, it was left out, so AP 1.0 here."""
+    M = lambda clip, score, match: SimpleNamespace(clip=clip, score=score, match=match)
+    ranking = [M("q", 0.0, True), M("a", 0.1, True), M("x", 0.2, False)]
+    classes = {"q": ("walk",), "a": ("walk",), "b": ("walk",), "x": ("run",), "y": ("run",)}
+    s = score_ranking(ranking, classes, "walk", own_clip="q", universe=["q", "a", "x", "b", "y", "unlabelled"])
+    assert (s["ranked"], s["unranked"], s["relevant"]) == (2, 2, 2)
+    assert (s["tp"], s["fp"], s["fn"], s["tn"]) == (1, 0, 1, 2)   # b is a miss, y a true negative
+    tails = [[True, False], [False, True]]   # b, y in either order after a, x
+    want = np.mean([average_precision([True, False] + t) for t in tails])
+    assert s["ap"] == pytest.approx(want) and s["ap"] < 1.0
+    assert s["random_ap"] == pytest.approx(random_average_precision(4, 2))
+    assert score_ranking(ranking, classes, "walk", own_clip="q")["ap"] == 1.0   # no universe: as before
+
+
+def test_evaluate_counts_a_clip_the_technique_skipped_as_a_miss(cmu, tmp_path, linked_library):
+    """Through run_evaluation: a technique that cannot compute one relevant clip's features ranks
+    the others as before, and that clip counts after them (it was left out of the scoring)."""
+    lib = linked_library(tmp_path / "lib", ["35_01", "35_02", "35_03", "16_15", "09_12", "05_04"])
+    labels = read_labels(cmu / "labels.tsv")
+    queries = [q for q in read_queries(cmu / "queries.tsv") if q.name == "walk"]
+    index = LibraryIndex(lib, cache=tmp_path / "cache")
+    rows = {}
+    for fail in ("", "35_02"):
+        tech = toy.FailsOn(fail=fail)
+        index.update([tech], workers=1)
+        rows[fail] = run_evaluation(index, [tech], queries, labels)["techniques"]["toy_fails"]["queries"][0]
+    full, skipped = rows[""], rows["35_02"]
+    assert (full["unranked"], skipped["unranked"]) == (0, 1)
+    assert skipped["ranked"] + skipped["unranked"] == full["ranked"] == 5
+    assert skipped["relevant"] == full["relevant"]
+    # the full ranking without 35_02, then 35_02 (the toy's scores do not depend on the other clips)
+    q = queries[0]
+    ranked = [m for m in index.search(f"{q.clip}:{q.start}-{q.end}", toy.FailsOn(), top=None)
+              if m.clip not in (q.clip, "35_02")]
+    want = average_precision([q.cls in labels[m.clip].classes for m in ranked] + [q.cls in labels["35_02"].classes])
+    assert skipped["ap"] == pytest.approx(want)
+    was = next(m for m in full["top"] if m["clip"] == "35_02")["match"]   # a hit before, a miss now
+    assert (skipped["tp"], skipped["fn"]) == (full["tp"] - was, full["fn"] + was)
+
+
 def test_labels_and_queries_files(cmu, tmp_path):
     labels = read_labels(cmu / "labels.tsv")
     assert len(labels) == 95 and labels["01_03"].classes == ("climb",)

@@ -96,17 +96,25 @@ def random_average_precision(n, relevant):
     return (h + (relevant - 1) / (n - 1) * (n - h)) / n
 
 
-def score_ranking(matches, classes_of, cls, own_clip=""):
+def score_ranking(matches, classes_of, cls, own_clip="", universe=()):
     """Measures of one query's ranking. ``matches`` best first (objects with .clip and .match),
-    ``classes_of`` {clip: classes}; clips without labels are left out, as is ``own_clip``."""
+    ``classes_of`` {clip: classes}; clips without labels are left out, as is ``own_clip``.
+    ``universe``: the library's clips; a labelled one the ranking lacks (a technique skipped it:
+    a skeleton without its joints, a file it could not read) counts as ranked after every ranked
+    clip, all such clips tied, and not matched, as the held-out tables count it. Before, it was
+    left out, so a relevant clip a technique could not rank cost it nothing."""
     ranked = [m for m in matches if m.clip != own_clip and m.clip in classes_of]
-    relevant = [cls in classes_of[m.clip] for m in ranked]
-    decisions = [bool(m.match) for m in ranked]
+    listed = {m.clip for m in ranked}
+    missing = sorted(c for c in set(universe) - listed if c != own_clip and c in classes_of)
+    relevant = [cls in classes_of[m.clip] for m in ranked] + [cls in classes_of[c] for c in missing]
+    decisions = [bool(m.match) for m in ranked] + [False] * len(missing)
     out = decision_measures(decisions, relevant)
     scores = [getattr(m, "score", k) for k, m in enumerate(ranked)]  # no score: every rank distinct
+    scores += [np.nan] * len(missing)   # one tie group after the ranked clips (NaN equals no score)
     out["ap"] = tie_aware_average_precision(scores, relevant)
-    out["random_ap"] = random_average_precision(len(ranked), sum(relevant))
+    out["random_ap"] = random_average_precision(len(relevant), sum(relevant))
     out["ranked"] = len(ranked)
+    out["unranked"] = len(missing)
     out["relevant"] = int(sum(relevant))
     out["matched"] = int(sum(decisions))
     return out
@@ -157,6 +165,7 @@ def run_evaluation(index, techniques, queries, labels, progress=None, built=None
     result["queries"] = [{"name": q.name, "clip": q.clip, "start": q.start, "end": q.end, "class": q.cls}
                          for q in queries]
     query_objs = built or {q.name: index.query(f"{q.clip}:{q.start}-{q.end}") for q in queries}
+    library = list(index.clips())   # every clip file found: one a technique skipped is a miss
     for tech in techniques:
         t0 = time.perf_counter()
         entries = index.entries(tech)
@@ -167,7 +176,7 @@ def run_evaluation(index, techniques, queries, labels, progress=None, built=None
             t1 = time.perf_counter()
             matches = index.search(query_objs[q.name], tech, top=None, entries=entries)
             seconds = time.perf_counter() - t1
-            row = score_ranking(matches, classes_of, q.cls, own_clip=q.clip)
+            row = score_ranking(matches, classes_of, q.cls, own_clip=q.clip, universe=library)
             row.update(query=q.name, seconds=seconds,
                        top=[m.to_dict() for m in matches if m.clip != q.clip][:10])
             rows.append(row)

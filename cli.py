@@ -17,7 +17,7 @@ from .io_amc.errors import FileWarning
 from .indexers.registry import DEFAULT_TECHNIQUE, TECHNIQUES
 from .indexers import names
 from .indexers.library.labels import LabelsError, read_labels, read_queries
-from .indexers.library.index import LibraryIndex
+from .indexers.library.index import LibraryIndex, default_cache_dir
 
 EXIT_USAGE = 2
 EXIT_INTERNAL = 70   # EX_SOFTWARE: an internal error
@@ -302,7 +302,8 @@ def _parser():
                              + (f" (default: {technique_default})" if technique_default else ""))
         sp.add_argument("--param", action="append", metavar="NAME=VALUE",
                         help="technique parameter (JSON value), repeatable")
-        sp.add_argument("--cache", help="cache folder (default: $MOTION_INDEX_CACHE or ~/.cache/motion_index/...)")
+        sp.add_argument("--cache", help="cache folder (default: $MOTION_INDEX_CACHE or ~/.cache/motion_index/...; "
+                                        "in Blender, the extension's, which the panel uses)")
         sp.add_argument("--workers", type=int, default=None, help="worker processes (default: all cores; 1: serial)")
         sp.add_argument("--progress", action="store_true", help="show indexing progress on stderr")
 
@@ -349,17 +350,20 @@ def _parser():
     return p
 
 
-def main(argv=None):
-    """Run one command; its exit code. Output that cannot be written fails the command, so a
-    script never takes lost output for success: a closed stdout is refused before any work (2),
-    a closed pipe (``| head -1``) ends it quietly with EXIT_PIPE, any other write error (a full
-    disk) is one line (2)."""
+def main(argv=None, cache_base=None):
+    """Run one command; its exit code. ``cache_base``: the folder that holds one cache folder per
+    library when --cache is not given (the Blender command passes the extension's, which the panel
+    uses; None: $MOTION_INDEX_CACHE or ~/.cache/motion_index).
+
+    Output that cannot be written fails the command, so a script never takes lost output for
+    success: a closed stdout is refused before any work (2), a closed pipe (``| head -1``) ends it
+    quietly with EXIT_PIPE, any other write error (a full disk) is one line (2)."""
     if sys.stderr is None:   # started with fd 2 closed: messages are lost, never written to stdout instead
         sys.stderr = open(os.devnull, "w")
     if sys.stdout is None:   # started with fd 1 closed (``>&-``): print() would drop everything
         return _fail("standard output is closed; send it to a file or to /dev/null")
     try:
-        code = _main(argv)
+        code = _main(argv, cache_base)
     except BrokenPipeError:
         return _output_lost(EXIT_PIPE)
     except _HelpNotWritten as e:
@@ -387,7 +391,7 @@ def _output_lost(code, message=None):
     return code if message is None else _fail(message, code)
 
 
-def _main(argv=None):
+def _main(argv=None, cache_base=None):
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv and argv[0] == "demo":
         try:
@@ -399,6 +403,8 @@ def _main(argv=None):
             return _fail("the demo command needs demo.py, which is not in this installation")
         return demo.main(argv[1:], parser_class=Parser) or 0
     args = _parser().parse_args(argv)
+    if cache_base and getattr(args, "library", None) and getattr(args, "cache", "") is None:
+        args.cache = os.path.join(cache_base, os.path.basename(default_cache_dir(args.library)))
     if getattr(args, "top", None) is not None and args.top < 0:
         return _fail(f"--top must be 0 (all matches) or more, not {args.top}")
     if getattr(args, "top", None) == 0:

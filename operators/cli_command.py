@@ -12,8 +12,9 @@ _handle = None
 def run(argv):
     """The command's entry point: hands the arguments to ``cli.main`` and returns its exit code."""
     from .. import cli
+    from .build_index import cache_base
     try:
-        code = cli.main(list(argv))
+        code = cli.main(list(argv), cache_base=cache_base())  # the panel's cache, not ~/.cache
     except SystemExit as e:  # argparse exits on --help and on bad arguments
         code = e.code if isinstance(e.code, int) else (0 if e.code is None else 1)
     return int(code or 0)

@@ -47,6 +47,7 @@ ARRAYS = "arrays"
 BUSY_SECONDS = 30.0  # how long to wait for another process's write before saying the cache is locked
 _KEY_DIR = re.compile(r"[0-9a-f]{16}")
 _OWN_FILE = re.compile(r"[A-Za-z0-9_.-]+\.[0-9a-f]{16}\.npz|\.tmp-[A-Za-z0-9_]+\.npz")
+_MARKER_TMP = re.compile(r"\.tmp-[A-Za-z0-9_]+\.json")   # a marker being written (atomic_write's naming)
 FRAME_MAP = "frame_map"
 _FEATURE_PREFIX = "f__"
 
@@ -257,7 +258,9 @@ class FeatureStore:
         marker = os.path.join(self.root, MARKER)
         with self._guard("creating the cache folder"):
             os.makedirs(self.root, exist_ok=True)
-            names = set(os.listdir(self.root))
+            # a marker another process is writing this moment (two builds starting on a new folder)
+            # does not make the folder someone else's
+            names = {n for n in os.listdir(self.root) if not _MARKER_TMP.fullmatch(n)}
         for name in sorted(names & {CATALOGUE, CATALOGUE + "-journal"}):
             kind = not_regular(os.path.join(self.root, name))
             if kind:  # sqlite would block on a FIFO for good
@@ -309,8 +312,11 @@ class FeatureStore:
         with self.conn:
             self.conn.executescript(_SCHEMA)
             have = self.conn.execute("SELECT value FROM meta WHERE key='format'").fetchone()
-            if have is None:
-                self.conn.execute("INSERT INTO meta VALUES ('format', ?)", (str(FORMAT_VERSION),))
+            if have is None:   # a new catalogue (a read-only one is never written to)
+                # OR IGNORE: another process opening the new catalogue at the same moment may have
+                # written it since (a plain INSERT failed on its row, and the catalogue was thrown
+                # away as damaged)
+                self.conn.execute("INSERT OR IGNORE INTO meta VALUES ('format', ?)", (str(FORMAT_VERSION),))
 
     def _check(self):
         try:
@@ -478,9 +484,14 @@ class FeatureStore:
             self._unlink(old[0])
         return rel
 
-    def forget_features(self, clip, key):
+    def forget_features(self, clip, key, content=None):
+        """Drop a clip's row for ``key``; with ``content``, only while the row is of that content
+        (another build may have stored the clip's new content since it was read)."""
         with self._guard("writing the catalogue"), self.conn:
-            self.conn.execute("DELETE FROM features WHERE clip=? AND key=?", (clip, key))
+            if content is None:
+                self.conn.execute("DELETE FROM features WHERE clip=? AND key=?", (clip, key))
+            else:
+                self.conn.execute("DELETE FROM features WHERE clip=? AND key=? AND content=?", (clip, key, content))
 
     def load_features(self, row):
         """(frame_map, {name: array}) of a feature row; raises CorruptEntry when untrustworthy."""
@@ -527,21 +538,23 @@ class FeatureStore:
                 self.conn.executemany("DELETE FROM features WHERE key=?", [(k,) for k in old])
         return len(old)
 
-    def collect_garbage(self, min_age=3600.0):
+    def collect_garbage(self, min_age=3600.0, before=None):
         """Delete array files of this store's naming that no catalogue row points to (and stale
-        temporary files). Anything else under the folder is left alone."""
+        temporary files). Anything else under the folder is left alone. ``before`` (a time.time()
+        value: the build's start): only files last written before it go, so a file another build
+        on the same folder has just written, and not yet recorded, stays."""
         known = {r[0] for r in self.conn.execute("SELECT file FROM features")}
         now, removed = time.time(), 0
         for rel in self._own_files():
             full = os.path.join(self.root, rel)
-            if os.path.basename(rel).startswith(".tmp-"):
-                try:
-                    stale = now - os.path.getmtime(full) > min_age
-                except OSError:
-                    continue
-                if not stale:
-                    continue
-            elif rel in known:
+            temporary = os.path.basename(rel).startswith(".tmp-")
+            if not temporary and rel in known:
+                continue
+            try:
+                written = os.path.getmtime(full)
+            except OSError:
+                continue
+            if (now - written <= min_age) if temporary else (before is not None and written >= before):
                 continue
             if self._unlink(rel):
                 removed += 1

@@ -592,7 +592,7 @@ class LibraryIndex:
         processes even for one worker or one clip, so a cancel never waits for a clip.
         ``warm=True`` then computes and stores the techniques' search values (:meth:`warm`; its
         progress is reported with the clip ``"search values"``); a cancel there keeps the index."""
-        t0 = time.perf_counter()
+        t0, started = time.perf_counter(), time.time()
         asked = techniques = list(techniques)   # as asked; stored techniques below (fusion's members)
         report = BuildReport([t.name for t in techniques])
         techniques = _stored(techniques, self.fps)
@@ -686,7 +686,7 @@ class LibraryIndex:
                 store.drop_superseded(key_json)   # features an earlier version stored: files go below
             except CacheError:
                 pass                              # a read-only cache keeps them
-            store.collect_garbage()
+            store.collect_garbage(before=started)   # not what another build wrote meanwhile
             if warm and report.clips:
                 self._warm_after_build(asked, report, progress, cancel)
         report.seconds = time.perf_counter() - t0
@@ -760,7 +760,7 @@ class LibraryIndex:
         for attempt in range(2):
             rows = store.clips()
             have = store.feature_rows(key)
-            entries, bad = [], []
+            entries, bad = [], []   # bad: (clip, content of the row found corrupt)
             for clip in sorted(rows):
                 row, got = rows[clip], have.get(clip)
                 if got is None or got.content != row.content:
@@ -768,7 +768,7 @@ class LibraryIndex:
                 try:
                     frame_map, feats = store.load_features(got)
                 except CorruptEntry:
-                    bad.append(clip)
+                    bad.append((clip, got.content))
                     continue
                 label = self.labels.get(clip) or self.labels.get(clip.rsplit("/", 1)[-1])
                 entries.append(Entry(clip, row.path, feats, frame_map, row.frames,
@@ -776,8 +776,8 @@ class LibraryIndex:
                                      row.content))
             if not bad or attempt:
                 return entries
-            for clip in bad:
-                store.forget_features(clip, key)
+            for clip, content in bad:   # another build may have stored the clip again since
+                store.forget_features(clip, key, content)
             self.update([technique], workers=workers, progress=progress, cancel=cancel)
         return entries
 

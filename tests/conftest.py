@@ -86,6 +86,17 @@ def _linked_library(cmu, lib, clips):
     return lib
 
 
+@pytest.fixture(scope="session")
+def blender_ext():
+    """Blender's own extension tool (validate, build) from the bpy wheel; skipped without bpy."""
+    spec = importlib.util.find_spec("bpy")
+    if spec is None:
+        pytest.skip("bpy not installed")
+    tools = sorted(pathlib.Path(spec.origin).parent.glob("*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))
+    assert tools, "Blender's extension tool not found in the bpy wheel"
+    return tools[-1]
+
+
 def _load_test_module(name, filename):
     """tests/<filename> as module ``name`` (tests import these helpers by that name: the suite runs
     with --import-mode=importlib, where tests/ is not on sys.path)."""

@@ -2,7 +2,6 @@
 into a fresh user extensions repository (``bl_ext.user_default.motion_index``) in a subprocess whose
 Blender user folders are temporary (nothing of the machine's own Blender is touched)."""
 
-import importlib.util
 import os
 import pathlib
 import shutil
@@ -19,18 +18,9 @@ PACKAGE_TOP = {"__init__.py", "__main__.py", "cli.py", "demo.py", "README.md", "
                "docs", "indexers", "io_amc", "operators", "ui"}
 
 
-def _blender_ext():
-    spec = importlib.util.find_spec("bpy")
-    if spec is None:
-        pytest.skip("bpy not installed")
-    tools = sorted(pathlib.Path(spec.origin).parent.glob("*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))
-    assert tools, "Blender's extension tool not found in the bpy wheel"
-    return tools[-1]
-
-
-def _build(source, out):
+def _build(tool, source, out):
     out.mkdir(parents=True, exist_ok=True)
-    result = subprocess.run([sys.executable, str(_blender_ext()), "build", "--source-dir", str(source),
+    result = subprocess.run([sys.executable, str(tool), "build", "--source-dir", str(source),
                              "--output-dir", str(out)], capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
     (zip_path,) = out.glob("*.zip")
@@ -38,7 +28,7 @@ def _build(source, out):
 
 
 @pytest.fixture(scope="module")
-def built_zip(tmp_path_factory):
+def built_zip(tmp_path_factory, blender_ext):
     """The zip built from a copy of this folder with what a development checkout gathers planted
     in it: a worktree's .git file, hypothesis' and pytest's folders, byte code."""
     source = tmp_path_factory.mktemp("src") / "motion_index"
@@ -49,16 +39,16 @@ def built_zip(tmp_path_factory):
                     "ui/__pycache__/panels.cpython-311.pyc", "tests/__pycache__/x.pyc", ".ruff_cache/x"):
         (source / planted).parent.mkdir(parents=True, exist_ok=True)
         (source / planted).write_bytes(b"x")
-    return _build(source, tmp_path_factory.mktemp("dist"))
+    return _build(blender_ext, source, tmp_path_factory.mktemp("dist"))
 
 
-def test_zip_holds_the_package_only(built_zip):
+def test_zip_holds_the_package_only(built_zip, blender_ext):
     names = zipfile.ZipFile(built_zip).namelist()
     tops = {n.split("/")[0] for n in names}
     assert tops <= PACKAGE_TOP, f"not part of the extension: {sorted(tops - PACKAGE_TOP)}"
     assert {"__init__.py", "blender_manifest.toml", "operators", "ui", "io_amc", "indexers"} <= tops
     assert not [n for n in names if "__pycache__" in n or n.endswith(".pyc")]
-    result = subprocess.run([sys.executable, str(_blender_ext()), "validate", str(built_zip)],
+    result = subprocess.run([sys.executable, str(blender_ext), "validate", str(built_zip)],
                             capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
 

@@ -5,9 +5,6 @@ import ast
 import pathlib
 import subprocess
 import sys
-import importlib.util
-
-import pytest
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 
@@ -49,13 +46,8 @@ def test_no_pickle_anywhere():
         assert "allow_pickle=True" not in text, path
 
 
-def test_manifest_passes_blenders_validator():
-    spec = importlib.util.find_spec("bpy")
-    if spec is None:
-        pytest.skip("bpy not installed")
-    tools = sorted(pathlib.Path(spec.origin).parent.glob("*/scripts/addons_core/bl_pkg/cli/blender_ext.py"))
-    assert tools, "Blender's extension tool not found in the bpy wheel"
-    result = subprocess.run([sys.executable, str(tools[-1]), "validate", str(ROOT)], capture_output=True, text=True)
+def test_manifest_passes_blenders_validator(blender_ext):
+    result = subprocess.run([sys.executable, str(blender_ext), "validate", str(ROOT)], capture_output=True, text=True)
     assert result.returncode == 0, result.stdout + result.stderr
 
 

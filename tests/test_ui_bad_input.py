@@ -41,6 +41,18 @@ def fresh(library, cache):
     return settings
 
 
+def searched_from_35_01(library, cache, amc_path):
+    """(settings, the query armature, the results armature) after Build Index and a top-2 Find
+    Similar from an imported 35_01's action."""
+    settings = fresh(library, cache)
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    arm = import_clip(amc_path("35_01"))
+    settings.query_source = "ACTION"
+    settings.top_k = 2
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    return settings, arm, settings.results_object
+
+
 def snapshot():
     """Names in every data collection, each object's NLA, the results list."""
     data = {}
@@ -263,13 +275,7 @@ def test_a_renamed_results_armature_keeps_its_results(registered, small_library,
     """The user renames the results armature: Preview, Stop Preview and Splice still find its
     tracks (they said 'The results armature is gone: search again'). A search from one of its
     strips does not make it the splice target (a splice onto it is refused)."""
-    settings = fresh(small_library, small_cache)
-    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
-    arm = import_clip(amc_path("35_01"))
-    settings.query_source = "ACTION"
-    settings.top_k = 2
-    assert bpy.ops.motion_index.search() == {"FINISHED"}
-    res = settings.results_object
+    settings, arm, res = searched_from_35_01(small_library, small_cache, amc_path)
     res.name = "my results"
     assert bpy.ops.motion_index.preview(index=1) == {"FINISHED"}
     track = res.animation_data.nla_tracks[settings.results[1].track_name]
@@ -337,13 +343,7 @@ def test_a_copy_of_the_results_armature_is_the_users(registered, small_library, 
     and tracks but are the user's. Find Similar keeps their tracks and Clear Results keeps them (before:
     their tracks were removed and Clear Results deleted them); the real one, renamed, still holds the
     results, even with a copy given its old name."""
-    settings = fresh(small_library, small_cache)
-    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
-    arm = import_clip(amc_path("35_01"))
-    settings.query_source = "ACTION"
-    settings.top_k = 2
-    assert bpy.ops.motion_index.search() == {"FINISHED"}
-    res = settings.results_object
+    settings, arm, res = searched_from_35_01(small_library, small_cache, amc_path)
     view_layer = bpy.context.view_layer
     bpy.ops.object.select_all(action="DESELECT")
     res.select_set(True)

@@ -13,6 +13,7 @@ from mathutils import Matrix
 
 from ..io_amc import AcclaimError, Rest
 from ..io_amc.errors import ParameterError
+from .selection import keep_selection, restore_selection
 from .state import SceneError
 from ..io_amc.bone_convention import ROOT, BlenderRest, bone_path, convention_k, parse, prepare_clip  # noqa: F401
 from ..io_amc.clip import CMU_FPS, Clip
@@ -33,15 +34,12 @@ class Created:
         self.objects, self.armatures, self.actions, self.tracks = [], [], [], []
         self.restore = []  # (object, previous action, previous slot)
         self.scenes = []   # (scene, its frame rate and range before the import changed them)
-        self.selection = None  # (view layer, active object, its mode, selected objects) before the import
+        self.selection = None  # (view layer, selection.keep_selection of it) before the import
 
     def keep_selection(self, context):
         """Remember the active object, its mode and the selection (once) before the import changes them."""
-        view_layer = context.view_layer
-        if self.selection is None and view_layer is not None:
-            active = view_layer.objects.active
-            self.selection = (view_layer, active, active.mode if active is not None else None,
-                              [o for o in view_layer.objects if o is not None and o.select_get()])
+        if self.selection is None and context.view_layer is not None:
+            self.selection = (context.view_layer, keep_selection(context.view_layer))
 
     def keep_scene(self, scene):
         """Remember ``scene``'s frame rate and range (once) before the import changes them."""
@@ -75,18 +73,8 @@ class Created:
                 except (ReferenceError, RuntimeError):
                     pass
         if self.selection is not None:
-            self._restore_selection(*self.selection)
+            restore_selection(*self.selection)
 
-    @staticmethod
-    def _restore_selection(view_layer, active, mode, selected):
-        try:
-            for o in selected:
-                o.select_set(True)
-            view_layer.objects.active = active
-            if active is not None and mode not in (None, 'OBJECT') and active.mode != mode:
-                bpy.ops.object.mode_set(mode=mode)   # back to the Pose or Edit mode the user was in
-        except (ReferenceError, RuntimeError, ValueError):
-            pass
 
 
 def _object_mode(context):

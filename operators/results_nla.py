@@ -19,8 +19,9 @@ from ..io_amc.symlinks import own_asf
 from . import anim_compat as ac
 from . import bvh_blender
 from . import preview_state
-from .results_shared import (RESULTS_MARK, ResultOperator, action_frame, first_key, is_alive,
-                             is_results_armature, leave_tweak_mode, result_track)
+from .results_shared import (RESULTS_MARK, ResultOperator, action_frame, first_key, is_results_armature,
+                             leave_tweak_mode, result_track)
+from .selection import is_alive, keep_selection, restore_selection
 from .state import USER_ERRORS, SceneError, report_error, settings_of
 
 RESULTS_NAME = "Motion Index Results"
@@ -38,33 +39,6 @@ def _real(path):
 
 
 # ---------------------------------------------------------------- importing results
-
-def _keep_selection(context):
-    """The active object (with its mode: the import below needs Object mode), and the selection."""
-    view_layer = context.view_layer
-    active = view_layer.objects.active
-    # an object removed a moment ago (an import's temporary armature) is None here until the
-    # view layer is synced again
-    selected = [o for o in view_layer.objects if o is not None and o.select_get()]
-    return (active, active.mode if active is not None else None), selected
-
-
-def _restore_selection(context, active, selected):
-    view_layer = context.view_layer
-    active, mode = active
-    selected = {o.as_pointer() for o in selected if is_alive(o)}
-    for o in view_layer.objects:
-        if o is not None:
-            o.select_set(o.as_pointer() in selected)
-    if not is_alive(active):
-        active = None
-    try:
-        view_layer.objects.active = active
-        if active is not None and mode not in (None, "OBJECT") and active.mode != mode:
-            bpy.ops.object.mode_set(mode=mode)   # back to the Pose or Edit mode the user was in
-    except (ReferenceError, RuntimeError):
-        pass
-
 
 def scene_fps(scene):
     return scene.render.fps / scene.render.fps_base
@@ -113,11 +87,11 @@ def results_armature(context, settings, path):
     if (obj is not None and obj.name in context.scene.objects and obj.type == "ARMATURE"
             and not bvh_blender.armature_signature(obj)):
         return obj, None
-    active, selected = _keep_selection(context)
+    kept = keep_selection(context.view_layer)
     try:
         obj, _ = import_clips(context, own_asf(path), [], name=RESULTS_NAME)
     finally:
-        _restore_selection(context, active, selected)
+        restore_selection(context.view_layer, kept)
     obj[RESULTS_MARK] = True
     settings.results_object = obj
     return obj, None
@@ -130,11 +104,11 @@ def bvh_results_armature(context, settings, path):
     for obj in context.scene.objects:
         if is_results_armature(settings, obj) and bvh_blender.armature_signature(obj) == sig:
             return obj
-    active, selected = _keep_selection(context)
+    kept = keep_selection(context.view_layer)
     try:
         obj, action, _ = bvh_blender.import_bvh(context, path)
     finally:
-        _restore_selection(context, active, selected)
+        restore_selection(context.view_layer, kept)
     obj.name = BVH_RESULTS_NAME
     obj[RESULTS_MARK] = True
     _forget_gone(settings)
@@ -155,16 +129,16 @@ def import_result_action(context, obj, path):
     if is_bvh(path):
         if bvh_blender.armature_signature(obj) != bvh_blender.signature(bvh_blender.read_bvh(path)):
             raise SceneError(f"{obj.name!r} is not of the skeleton of {path}")
-        active, selected = _keep_selection(context)
+        kept = keep_selection(context.view_layer)
         try:
             action, _ = bvh_blender.action_of_file(context, path)
         except USER_ERRORS as e:
             raise SceneError(str(e)) from None
         finally:
-            _restore_selection(context, active, selected)
+            restore_selection(context.view_layer, kept)
         mark_result(action, path)
         return action
-    active, selected = _keep_selection(context)
+    kept = keep_selection(context.view_layer)
     adt = obj.animation_data
     before = adt.action if adt else None
     try:
@@ -172,7 +146,7 @@ def import_result_action(context, obj, path):
     except USER_ERRORS as e:
         raise SceneError(str(e)) from None
     finally:
-        _restore_selection(context, active, selected)
+        restore_selection(context.view_layer, kept)
     action = actions[0]
     mark_result(action, path)
     obj.animation_data.action = before

@@ -4,6 +4,7 @@ file, the NLA track of a result row, and the base of every operator on one resul
 import bpy
 
 from . import anim_compat as ac
+from .selection import is_alive
 from .state import SceneError, settings_of
 
 RESULTS_MARK = "motion_index_results"  # custom property on the results armature (a copy keeps it too)
@@ -54,17 +55,6 @@ def result_track(settings, index):
     if track.strips[0].action is None:
         raise SceneError(f"Result {item.clip} has lost its action (deleted?): search again")
     return obj, track, track.strips[0]
-
-
-def is_alive(obj):
-    """False for an object removed from the file (its Python reference is stale)."""
-    if obj is None:
-        return False
-    try:
-        obj.name
-    except ReferenceError:
-        return False
-    return True
 
 
 def is_results_armature(settings, obj):

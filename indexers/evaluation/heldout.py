@@ -264,13 +264,11 @@ def class_ap(view, methods):
     keep, rel, rows = view.masks()
     aps = {m: exact_ap(view.good(m)[rows], keep, rel) for m in methods}
     out = {}
-    for u, (_, cls) in enumerate(units):
-        entry = out.setdefault(cls, [0, len({view.subject_of[c] for c in view.clips if cls in view.classes_of.get(c, ())}),
-                                     {m: [] for m in methods}])
-        entry[0] += 1
-        for m in methods:
-            entry[2][m].append(aps[m][u])
-    return {c: (n, s, {m: float(np.mean(v)) for m, v in ap.items()}) for c, (n, s, ap) in out.items()}
+    for cls in sorted({c for _, c in units}):
+        at = [u for u, (_, c) in enumerate(units) if c == cls]
+        subjects = {view.subject_of[c] for c in view.clips if cls in view.classes_of.get(c, ())}
+        out[cls] = (len(at), len(subjects), {m: float(np.mean([aps[m][u] for u in at])) for m in methods})
+    return out
 
 
 def format_class_ap(per_class, methods):

@@ -39,3 +39,21 @@ def atomic_write(path, write, binary=True, suffix="", mode=None):
         except OSError:
             pass
         raise
+
+
+def check_writable(path, what, error, suffix=""):
+    """Refuse, with ``error(message, path)``, a folder ``path`` that ``what`` cannot be written in
+    (or, when it is not there yet, made in), by a real write of a probe file: ``os.access``
+    guesses, and root passes it."""
+    folder = os.path.abspath(path)   # or, when it is not there yet, the folder it will be made in
+    while not os.path.lexists(folder) and os.path.dirname(folder) != folder:
+        folder = os.path.dirname(folder)
+    if not os.path.isdir(folder):
+        raise error(f"cannot be made: {folder} is not a folder", path)
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".tmp-probe-", suffix=suffix, dir=folder)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as e:
+        where = "in this folder" if folder == os.path.abspath(path) else f"in {folder}, where it would be made"
+        raise error(f"{what} cannot be written {where}: {e.strerror or e}", path) from None

@@ -5,9 +5,8 @@ import html
 import json
 import math
 import os
-import tempfile
 
-from ..atomic import atomic_write
+from ..atomic import atomic_write, check_writable
 from ...io_amc.errors import MotionIndexError
 
 _FILE_MODE = 0o644  # mkstemp makes private files; a report is meant to be shared
@@ -197,25 +196,8 @@ def check_report_folder(out_dir):
     for path in paths:
         if os.path.lexists(path) and (not os.path.isfile(path) or os.path.islink(path) or not _written_by_us(path)):
             raise ReportError("not an evaluation report, so it is not replaced; choose another --out folder", path)
-    _check_writable(out_dir)
+    check_writable(out_dir, "the report", ReportError)   # found only after the whole run before
     return paths
-
-
-def _check_writable(out_dir):
-    """Refuse an ``out_dir`` the report could not be written in (or made in), by a real write of a
-    probe file (``os.access`` guesses, and root passes it): found only after the whole run before."""
-    folder = os.path.abspath(out_dir)   # or, when it is not there yet, the folder it will be made in
-    while not os.path.lexists(folder) and os.path.dirname(folder) != folder:
-        folder = os.path.dirname(folder)
-    if not os.path.isdir(folder):
-        raise ReportError(f"cannot be made: {folder} is not a folder", out_dir)
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".tmp-probe-", dir=folder)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as e:
-        where = "in this folder" if folder == os.path.abspath(out_dir) else f"in {folder}, where it would be made"
-        raise ReportError(f"the report cannot be written {where}: {e.strerror or e}", out_dir) from None
 
 
 def write_report(result, out_dir):

@@ -21,13 +21,13 @@ import json
 import os
 import stat
 import struct
-import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass
 
 import numpy as np
 
+from ..atomic import check_writable
 from ..base import Query
 from ..code_version import ROOT as CODE_ROOT, source_files
 from ...io_amc.errors import MotionIndexError, ParameterError
@@ -270,18 +270,7 @@ def check_tables_folder(cache_dir, planned=()):
     writes is not read here (it is read or replaced when its table is wanted)."""
     if os.path.lexists(cache_dir) and not os.path.isdir(cache_dir):
         raise ScoreTableError("is not a folder; --tables names the folder for the score tables", cache_dir)
-    folder = os.path.abspath(cache_dir)   # or, when it is not there yet, the folder it will be made in
-    while not os.path.lexists(folder) and os.path.dirname(folder) != folder:
-        folder = os.path.dirname(folder)
-    if not os.path.isdir(folder):
-        raise ScoreTableError(f"cannot be made: {folder} is not a folder", cache_dir)
-    try:   # a real write: permissions, a read-only file system (os.access guesses, and root passes it)
-        fd, probe = tempfile.mkstemp(prefix=".tmp-probe-", suffix=".npz", dir=folder)
-        os.close(fd)
-        os.unlink(probe)
-    except OSError as e:
-        where = "in this folder" if folder == os.path.abspath(cache_dir) else f"in {folder}, where it would be made"
-        raise ScoreTableError(f"the score tables cannot be written {where}: {e.strerror or e}", cache_dir) from None
+    check_writable(cache_dir, "the score tables", ScoreTableError, suffix=".npz")
     for path, clips, segments in planned:
         if os.path.lexists(path) and _not_ours(path) is not None:
             _kept(path, clips, segments)   # raises for a file it would refuse

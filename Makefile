@@ -21,11 +21,13 @@ $(STAMP):
 demo: venv
 	$(PY) -m motion_index demo --out demo.blend
 
+# MALLOC_PERTURB_ makes glibc fill freed memory, so Python touching Blender data that was freed
+# crashes every time instead of once in a while.
 test: venv
-	$(PY) -m pytest -q
+	MALLOC_PERTURB_=165 $(PY) -m pytest -q
 
 test-fast: venv
-	$(PY) -m pytest -q -m "not slow"
+	MALLOC_PERTURB_=165 $(PY) -m pytest -q -m "not slow"
 
 # Blender's own extension validator and builder, from the bpy wheel.
 validate: venv

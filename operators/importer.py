@@ -13,7 +13,7 @@ from mathutils import Matrix
 
 from ..io_amc import AcclaimError, Rest
 from ..io_amc.errors import ParameterError
-from .selection import keep_selection, restore_selection
+from .selection import keep_selection, layer_objects, restore_selection
 from .state import SceneError
 from ..io_amc.bone_convention import ROOT, BlenderRest, bone_path, convention_k, parse, prepare_clip  # noqa: F401
 from ..io_amc.clip import CMU_FPS, Clip
@@ -96,7 +96,7 @@ def build_armature(context, name, brest, rotation_mode='QUATERNION', use_limits=
     collection = context.collection or context.scene.collection
     collection.objects.link(obj)
     _object_mode(context)
-    for other in context.view_layer.objects:
+    for other in layer_objects(context.view_layer):
         other.select_set(False)
     context.view_layer.objects.active = obj
     obj.select_set(True)

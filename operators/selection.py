@@ -15,12 +15,21 @@ def is_alive(obj):
     return True
 
 
+def layer_objects(view_layer):
+    """The objects of ``view_layer`` as a list, taken after the layer is brought up to date.
+
+    After an object is removed, the layer's list still holds an entry for it (seen as None) until
+    something syncs the layer, and ``select_set`` does: inside a loop over the layer, that frees
+    the entries the loop is walking and Blender crashes. Reading the active object syncs it first.
+    """
+    view_layer.objects.active
+    return [o for o in view_layer.objects if o is not None]
+
+
 def keep_selection(view_layer):
     """(active object, its mode, selected objects) of ``view_layer``."""
     active = view_layer.objects.active
-    # an object removed a moment ago (an import's temporary armature) is None here until the
-    # view layer is synced again
-    selected = [o for o in view_layer.objects if o is not None and o.select_get()]
+    selected = [o for o in layer_objects(view_layer) if o.select_get()]
     return active, (active.mode if active is not None else None), selected
 
 
@@ -29,9 +38,8 @@ def restore_selection(view_layer, kept):
     active object active again and put it back in the Pose or Edit mode it was in."""
     active, mode, selected = kept
     selected = {o.as_pointer() for o in selected if is_alive(o)}
-    for o in view_layer.objects:
-        if o is not None:
-            o.select_set(o.as_pointer() in selected)
+    for o in layer_objects(view_layer):
+        o.select_set(o.as_pointer() in selected)
     if not is_alive(active):
         active = None
     try:

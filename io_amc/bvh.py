@@ -5,7 +5,10 @@ CR, LF or CRLF line ends and tabs. The MOTION block becomes one (frames, channel
 one numpy conversion; per-line value counts are checked vectorised over the block's bytes. Bad
 input raises :class:`AcclaimError` (the file error of :mod:`io_amc.errors`) with file and line:
 non-numbers, NaN/inf, a frame with the wrong number of values, a truncated last frame (naming the
-last complete one), a Frames count the file does not hold, huge or non-regular files.
+last complete one), huge or non-regular files. A ``Frames:`` count other than the number of data
+lines is not an error: every data line is read, as Blender's importer reads them, with a
+:class:`~io_amc.errors.MotionWarning` naming the file, the count stated and the count found (kept
+in ``Bvh.warnings``).
 
 Semantics follow Blender's BVH importer: a joint's position channels, when present, replace its
 OFFSET (a missing position component keeps the OFFSET's); rotations are Euler angles in degrees
@@ -15,11 +18,12 @@ R = Rz Rx Ry); a joint's world head is parent head + parent rotation x local tra
 
 import os
 import stat
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import AcclaimError
+from .errors import AcclaimError, MotionWarning
 from .frame_rate import MAX_FPS, MIN_FPS
 from .rotations import euler_matrix
 
@@ -53,13 +57,15 @@ class BvhJoint:
 class Bvh:
     """A parsed BVH file: ``joints`` in file order (parents first), ``motion`` (frames, channels)
     as in the file, ``frame_time`` seconds. ``complete`` is False when a truncated last frame was
-    dropped (``keep_complete=True``)."""
+    dropped (``keep_complete=True``). ``warnings``: "path:line: reason" of what was read past (a
+    Frames count other than the frames in the file)."""
 
     path: str
     joints: list
     frame_time: float
     motion: np.ndarray
     complete: bool = True
+    warnings: list = field(default_factory=list)
 
     @property
     def names(self):
@@ -121,10 +127,16 @@ def parse_bvh(data, path="<text>", keep_complete=False):
     data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
     lines = data.split(b"\n")
     joints, line_no = _parse_hierarchy(lines, path)
-    frames, frame_time, line_no = _parse_header(lines, line_no, path)
+    frames, frame_time, line_no, frames_line = _parse_header(lines, line_no, path)
     motion, complete = _parse_motion(lines, line_no, frames, sum(len(j.channels) for j in joints), path,
                                      keep_complete)
-    return Bvh(path, joints, frame_time, motion, complete)
+    notes = []
+    found = len(motion) + (0 if complete else 1)   # a truncated last frame dropped still was a frame
+    if found != frames:  # Blender's importer reads every data line; the count only sizes the scene
+        notes.append(f"{path}:{frames_line}: Frames says {frames}, the file holds {found} frames: the "
+                     f"{len(motion)} frames the file holds are read, as Blender's importer reads them")
+        warnings.warn(MotionWarning(notes[-1]), stacklevel=3)
+    return Bvh(path, joints, frame_time, motion, complete, notes)
 
 
 def _words(line):
@@ -253,8 +265,9 @@ def _parse_hierarchy(lines, path):
 
 
 def _parse_header(lines, i, path):
-    """(frames, frame time, index of the first motion line) after the MOTION line ``i``."""
-    vals = {}
+    """(frames, frame time, index of the first motion line, 1-based line of ``Frames:``) after the
+    MOTION line ``i``."""
+    vals, where = {}, {}
     i += 1
     for key in ("frames", "frame time"):
         while i < len(lines) and not lines[i].strip():
@@ -269,6 +282,7 @@ def _parse_header(lines, i, path):
             vals[key] = float(value) if key == "frame time" else int(value)
         except ValueError:
             raise AcclaimError(path, i + 1, f"bad {key} value {value.strip()!r}") from None
+        where[key] = i + 1
         i += 1
     if vals["frames"] < 0:
         raise AcclaimError(path, i - 1, "negative frame count")
@@ -277,7 +291,7 @@ def _parse_header(lines, i, path):
     if not 1.0 / MAX_FPS <= vals["frame time"] <= 1.0 / MIN_FPS:
         raise AcclaimError(path, i, f"Frame Time {vals['frame time']:g} s is {1.0 / vals['frame time']:.3g} frames/s, "
                            f"outside {MIN_FPS:g}-{MAX_FPS:g}")
-    return vals["frames"], vals["frame time"], i
+    return vals["frames"], vals["frame time"], i, where["frames"]
 
 
 def _line_token_counts(block):
@@ -317,14 +331,6 @@ def _parse_motion(lines, first, frames, channels, path, keep_complete):
         rows, line_no, counts = rows[:k], line_no[:k], counts[:k]
         body_end = int(line_no[-1]) - first if len(line_no) else 0
         block = b"\n".join(lines[first:first + body_end])
-    if complete and len(rows) < frames:
-        where = f"the last complete frame is {len(rows)}" + (f" (line {int(line_no[-1])})" if len(rows) else "")
-        if not keep_complete:
-            raise AcclaimError(path, int(line_no[-1]) if len(rows) else first,
-                               f"truncated file: Frames says {frames}, the file holds {len(rows)}; {where}")
-        complete = False
-    if len(rows) > frames:
-        raise AcclaimError(path, int(line_no[frames]), f"more frames than the header's Frames: {frames}")
     if len(rows) == 0:
         if frames == 0:
             return np.zeros((0, channels)), True
@@ -397,10 +403,13 @@ def forward_kinematics(bvh):
     return world, heads
 
 
-def end_points(bvh, world, heads):
-    """Per joint the world position of its End Site (NaN where it has none), (F, J, 3)."""
+def end_points(bvh, world, heads, estimated=None):
+    """Per joint the world position of its End Site (NaN where it has none), (F, J, 3);
+    ``estimated`` {joint index: end offset (3,)} stands in for the End Site of joints without one."""
     out = np.full(heads.shape, np.nan)
+    estimated = estimated or {}
     for j, joint in enumerate(bvh.joints):
-        if joint.end_site is not None:
-            out[:, j] = heads[:, j] + np.einsum("fab,b->fa", world[:, j], joint.end_site)
+        end = joint.end_site if joint.end_site is not None else estimated.get(j)
+        if end is not None:
+            out[:, j] = heads[:, j] + np.einsum("fab,b->fa", world[:, j], end)
     return out

@@ -39,6 +39,7 @@ CHAINS = [("root", ["lowerback", "upperback", "thorax", "lowerneck", "upperneck"
         ("thorax", [f"{s}clavicle", f"{s}humerus", f"{s}radius", f"{s}wrist", f"{s}hand", f"{s}fingers"]),
         (f"{s}wrist", [f"{s}thumb"]))]
 _INDEX = {n: i for i, n in enumerate(cn.JOINTS)}
+_CHAIN_END = {n: chain[-1] for _, chain in CHAINS for n in chain}   # joint: the last joint of its chain
 
 
 @dataclass
@@ -75,19 +76,25 @@ def map_skeleton(bvh):
     techniques need cannot be found (the message lists what was and was not matched)."""
     names = [j.name for j in bvh.joints]
     prefix = cn.shared_prefix(names)   # Character1_Hips, Character1_LeftUpLeg ...: classified without it
-    classes = [cn.classify(n[len(prefix):] if n.startswith(prefix) else n) for n in names]
+    classes = _classes(names, prefix)
     depth = _depths(bvh)
     found = {}
     for j, (cls, side) in enumerate(classes):
         if cls is not None:
             found.setdefault((cls, side), []).append(j)
     joints = {}
-    for (cls, side), js in sorted(found.items(), key=lambda kv: kv[0][0] == "upperarm"):
+    # classes of two slots first: a slot a class of its own fills (collar's humerus: upperarm,
+    # foot's toes: toe) is that class's
+    for (cls, side), js in sorted(found.items(), key=lambda kv: len(cn.TABLE[kv[0][0]][0]) == 1):
         if cls in ("torso", "chest", "neck"):
             continue  # the spine is placed by structure below
         slots = cn.TABLE[cls][0]
         for slot, j in zip(slots, sorted(js, key=lambda k: (depth[k], k))):
             joints[slot.format(s=side)] = j
+    for s in "lr":   # Kinect's ShoulderLeft -> ElbowLeft: a lone "shoulder" on the elbow is the upper arm
+        c, r = joints.get(f"{s}clavicle"), joints.get(f"{s}radius")
+        if c is not None and r is not None and f"{s}humerus" not in joints and bvh.joints[r].parent == c:
+            joints[f"{s}humerus"] = joints.pop(f"{s}clavicle")
     pelvis = found.get(("pelvis", None), [])
     if len(pelvis) > 1:  # a floor-level "Root" above "Hips", or "Bip01" above "Bip01 Pelvis": the
         # pelvis is the deepest of them that the thighs hang from
@@ -141,15 +148,74 @@ def map_skeleton(bvh):
                    [j.name for k, j in enumerate(bvh.joints) if k not in used])
 
 
+def _classes(names, prefix=""):
+    """(class, side) of each joint name (:func:`canonical.classify`), the shared ``prefix`` taken
+    off. A name with a Blender duplicate suffix (``LeftArm.001``) is classified without it unless
+    another joint has that class and side already; it is then classified as it is written (as
+    before: ``LeftLeg.001`` beside ``LeftLeg`` stays out of the way)."""
+    bare = [n[len(prefix):] if prefix and n.startswith(prefix) else n for n in names]
+    plain = [cn.without_duplicate_suffix(n) for n in bare]
+    classes = [cn.classify(n) if p is None else None for n, p in zip(bare, plain)]
+    taken = {c for c in classes if c is not None and c[0] is not None}
+    for k, p in enumerate(plain):
+        if p is not None:
+            c = cn.classify(p)
+            classes[k] = c if c[0] is not None and c not in taken else cn.classify(bare[k])
+            taken.add(classes[k])
+    return classes
+
+
 def _tip(bvh, j, heads, ends):
     """Where joint j's own segment ends: its End Site, else the mean of its children's heads,
-    else its pivot (a zero-length bone)."""
+    else its estimated end (:func:`leaf_ends`), else its pivot (a zero-length bone)."""
     joint = bvh.joints[j]
     if joint.end_site is not None:
         return ends[:, j]
     if joint.children:
         return heads[:, joint.children].mean(axis=1)
+    if np.all(np.isfinite(ends[:, j])):
+        return ends[:, j]
     return heads[:, j]
+
+
+def leaf_ends(bvh, mapping):
+    """{BVH joint: end offset (3,), file units and axes} for the mapped leaf joints without an End
+    Site (Kinect's, some exporters'), which would otherwise be bones of zero length.
+
+    Blender's importer gives such a leaf a stub of 0.1 file units along +Y; here the leaf reaches
+    the tip of its chain (as an End Site does: a hand's reaches the finger tips) with the length and
+    direction that has in the CMU rest pose relative to the bone into the leaf: the CMU ratio of
+    that length to the distance from the nearest mapped ancestor's head to the leaf's head, and its
+    CMU direction turned as the table's pelvis frame turns onto the skeleton's rest
+    (:func:`root_alignment`), then by the smallest turn taking that ancestor-to-leaf line onto the
+    skeleton's (a foot without toes points forward, not on down the shin)."""
+    owner = {}
+    for c, j in mapping.joints.items():
+        owner[j] = c   # JOINTS order: the outermost canonical joint a BVH joint carries
+    leaves = [j for j, joint in enumerate(bvh.joints)
+              if joint.end_site is None and not joint.children and j in owner and owner[j] != "root"]
+    if not leaves:
+        return {}
+    rest_heads, rest_ends = _rest_bvh(bvh)
+    rpos, _, _, _ = canonical_points(bvh, mapping, rest_heads, rest_ends)
+    pelvis_frame = rpos[0, [_INDEX[n] for n in ("lhipjoint", "rhipjoint", "thorax")]]
+    R0 = root_alignment(rpos[0]) if np.all(np.isfinite(pelvis_frame), axis=1).sum() >= 2 else np.eye(3)
+    q_tail, q_head = cmu_rest_points()
+    out = {}
+    for j in leaves:
+        a = bvh.joints[j].parent
+        while a >= 0 and a not in owner:
+            a = bvh.joints[a].parent
+        if a < 0:
+            continue
+        x, y = _INDEX[owner[j]], _INDEX[owner[a]]
+        span_cmu, span_file = q_head[x] - q_head[y], rest_heads[0, j] - rest_heads[0, a]
+        if np.linalg.norm(span_cmu) < 1e-9 or np.linalg.norm(span_file) < 1e-9:
+            continue
+        bone = q_tail[_INDEX[_CHAIN_END[owner[j]]]] - q_head[x]   # to the chain's tip, as an End Site
+        length = np.linalg.norm(span_file) * np.linalg.norm(bone) / np.linalg.norm(span_cmu)
+        out[j] = length * (_swing(R0 @ span_cmu, span_file) @ R0 @ (bone / np.linalg.norm(bone)))
+    return out
 
 
 def _rest_lengths():
@@ -470,7 +536,7 @@ class CanonicalMotion:
     complete: bool = True
     joint_names: list = field(default_factory=lambda: list(cn.JOINTS))
     absent: tuple = ()
-    warnings: tuple = ()   # what the reader doubts (a size no unit makes a person's, a Z-up skeleton)
+    warnings: tuple = ()   # what the reader doubts (a Frames count, a size no unit makes a person's, Z up)
     up: str = "+Y"         # the file's up axis (:func:`up_turn`); positions are upright whatever it is
 
     @property
@@ -479,13 +545,13 @@ class CanonicalMotion:
         return tuple(-1 if cn.REST[n][0] is None else cn.JOINTS.index(cn.REST[n][0]) for n in self.joint_names)
 
 
-def _rest_bvh(bvh):
-    """Rest heads and end points (1, J, 3): offsets only, no motion."""
+def _rest_bvh(bvh, leaves=None):
+    """Rest heads and end points (1, J, 3): offsets only, no motion (``leaves``: :func:`leaf_ends`)."""
     heads = np.zeros((1, len(bvh.joints), 3))
     for j, joint in enumerate(bvh.joints):
         heads[0, j] = joint.offset + (heads[0, joint.parent] if joint.parent >= 0 else 0)
     world = np.broadcast_to(np.eye(3), (1, len(bvh.joints), 3, 3))
-    return heads, end_points(bvh, world, heads)
+    return heads, end_points(bvh, world, heads, leaves)
 
 
 def canonical_motion(bvh, name=None, unit=None, drop_tpose=None):
@@ -538,15 +604,16 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
     (F, J, 3) in file units and axes (a parsed file's FK, or an armature sampled in Blender).
     A figure that stands along X or Z rather than Y (a Z-up file, :func:`up_turn`) is turned
     upright first, with a warning saying so."""
-    ends = end_points(bvh, world_b, heads)
+    leaves = leaf_ends(bvh, mapping)   # leaf joints without an End Site get one
+    ends = end_points(bvh, world_b, heads, leaves)
     pos, start, carrier, absent = canonical_points(bvh, mapping, heads, ends)
     axis, turn = up_turn(body_axis(pos))
     if turn is not None:
         world_b, heads = turn[None, None] @ world_b, heads @ turn.T
-        ends = end_points(bvh, world_b, heads)
+        ends = end_points(bvh, world_b, heads, leaves)
         pos, start, carrier, absent = canonical_points(bvh, mapping, heads, ends)
     world_r = world_b   # posed rotations from the rest the alignment A is measured on
-    rest_heads, rest_ends = _rest_bvh(bvh)
+    rest_heads, rest_ends = _rest_bvh(bvh, leaves)
     rpos, rstart, _, _ = canonical_points(bvh, mapping, rest_heads, rest_ends)
     if turn is not None and up_turn(body_axis(rpos))[0] == axis:
         # a file written Z-up lies in its rest pose too: align the turned rest (as its Y-up twin's)
@@ -560,7 +627,7 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
     A = rest_alignment(rpos[0], {k: v[0] for k, v in rstart.items()})
     if absent:
         fill_absent(pos, start, absent, world_r[:, mapping.joints["root"]] @ A[0], ratio)
-    notes = []
+    notes = []   # the reader's warnings were given when it read the file; these are this module's
     if unit is None:
         unit, scale, size = detect_unit(pos, getattr(bvh, "path", None))
         if not BODY_M / 2 <= size * scale <= 2 * BODY_M:
@@ -612,5 +679,6 @@ def canonical_from_pose(bvh, mapping, world_b, heads, name=None, unit=None, drop
         warnings.warn(SkeletonWarning(text), stacklevel=2)
     return CanonicalMotion(name, bvh.path, bvh.fps, scale * (pos @ G.T), world, local, frame_map,
                            rest_offsets, frames, unit, scale, bool(drop and frames > 1), mapping, bvh.complete,
-                           absent=tuple(n for _, chain in absent for n in chain), warnings=tuple(notes),
+                           absent=tuple(n for _, chain in absent for n in chain),
+                           warnings=tuple(getattr(bvh, "warnings", ())) + tuple(notes),
                            up=axis or "+Y")

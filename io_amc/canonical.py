@@ -14,8 +14,12 @@ start with (``Character1_``, ``Skeleton_``; :func:`shared_prefix`) is taken off 
 :func:`io_amc.bvh_canonical.map_skeleton`. A class with two slots fills them in chain order
 (``LowerBack, Spine`` -> ``lowerback, upperback``; ``Neck, Neck1`` -> ``lowerneck, upperneck``;
 ``LeftHand`` -> ``lwrist``, a following ``LeftFingerBase`` -> ``lhand``); joints beyond the slots
-and joints of no class (fingers, eyes, twist bones, props) are ignored. The chest is the joint
-where the two arms branch, whatever its name (``Spine2`` in Mixamo).
+and joints of no class (fingers, eyes, twist bones, props) are ignored; a slot a class of its own
+fills (``LeftToeBase`` -> ``ltoes``) is that class's. The chest is the joint where the two arms
+branch, whatever its name (``Spine2`` in Mixamo). A shoulder whose child is the elbow (Kinect's
+``ShoulderLeft -> ElbowLeft``) is the upper arm, not a collar. A Blender duplicate suffix
+(``LeftArm.001``, :func:`without_duplicate_suffix`) is ignored unless another joint already has
+that name's class and side.
 
 ``REST`` is a CMU rest pose (subject 07 of the CMU database, left/right averaged): per joint its
 CMU parent, direction (Y-up, facing +Z, left is +X), length in CMU units and ASF axis angles
@@ -28,16 +32,17 @@ the length ratios used to place joints a skeleton lacks.
 import re
 from collections import Counter
 
-VERSION = 8
+VERSION = 9
 
 # class: (canonical joints filled in chain order ("{s}" is the side, l or r), names)
 TABLE = {
     # unsided
-    "pelvis": (["root"], ["root", "hip", "hips", "pelvis", "bip01", "bip01pelvis"]),
+    "pelvis": (["root"], ["root", "hip", "hips", "pelvis", "bip01", "bip01pelvis", "spinebase"]),  # Kinect v2
     "torso": (["lowerback", "upperback"], ["lowerback", "upperback", "abdomen", "abdomen2", "spine", "spine0",
                                            "spine1", "spine2", "spine3", "spine4", "waist", "torso", "belly",
-                                           "lowerspine", "middlespine", "midspine", "ab"]),  # OptiTrack's Ab
-    "chest": (["thorax"], ["thorax", "chest", "chest1", "chest2", "upperchest", "upperspine"]),
+                                           "lowerspine", "middlespine", "midspine", "ab",  # OptiTrack's Ab
+                                           "spinemid"]),  # Kinect v2
+    "chest": (["thorax"], ["thorax", "chest", "chest1", "chest2", "upperchest", "upperspine", "spineshoulder"]),
     "neck": (["lowerneck", "upperneck"], ["lowerneck", "upperneck", "neck", "neck1", "neck2", "neck01",
                                           "neck02"]),
     "head": (["head"], ["head"]),
@@ -45,15 +50,19 @@ TABLE = {
     "hipjoint": (["{s}hipjoint"], ["hipjoint"]),
     "thigh": (["{s}femur"], ["femur", "thigh", "upleg", "upperleg", "hip", "leg1"]),
     "shin": (["{s}tibia"], ["tibia", "shin", "leg", "lowerleg", "lowleg", "knee", "calf", "leg2"]),
-    "foot": (["{s}foot"], ["foot", "ankle"]),
+    # Kinect's AnkleLeft, FootLeft: the ankle is the foot, the foot point starts the toes
+    "foot": (["{s}foot", "{s}toes"], ["foot", "ankle"]),
     "toe": (["{s}toes"], ["toes", "toe", "toebase", "toe0", "toes0", "ball", "foottoes"]),
     # a collar followed by a shoulder (LeftCollar, LeftShoulder, LeftElbow ...): the shoulder is the arm
     "collar": (["{s}clavicle", "{s}humerus"], ["clavicle", "collar", "shoulder"]),
     "upperarm": (["{s}humerus"], ["humerus", "shldr", "upperarm", "uparm", "arm", "uarm"]),  # OptiTrack: LUArm
     "forearm": (["{s}radius"], ["radius", "forearm", "lowerarm", "lowarm", "elbow", "farm"]),  # ... LFArm
     "hand": (["{s}wrist", "{s}hand"], ["wrist", "hand", "fingerbase", "handbase"]),
-    "fingers": (["{s}fingers"], ["fingers", "handindex1", "handmiddle1", "finger1"]),
-    "thumb": (["{s}thumb"], ["thumb", "thumb1", "handthumb1", "finger0"]),  # 3ds Max Biped: Finger0 is the thumb
+    "fingers": (["{s}fingers"], ["fingers", "handindex1", "handmiddle1", "finger1",
+                                 "handtip",                             # Kinect v2's HandTipLeft
+                                 "fingerindex1", "fingermiddle1"]),     # Rokoko's LeftFingerIndex1
+    "thumb": (["{s}thumb"], ["thumb", "thumb1", "handthumb1", "finger0",  # 3ds Max Biped: Finger0 is the thumb
+                             "fingerthumb1"]),                          # Rokoko's LeftFingerThumb1
 }
 
 # CMU rest pose: joint: (parent, direction, length (CMU units), axis (degrees XYZ)); right = mirror of left
@@ -151,6 +160,15 @@ _BY_NAME = {}
 for _cls, (_slots, _names) in TABLE.items():
     for _n in _names:
         _BY_NAME.setdefault((_cls in _UNSIDED, _n), _cls)
+
+
+_DUPLICATE = re.compile(r"\.\d{3}$")
+
+
+def without_duplicate_suffix(name):
+    """The name without a Blender duplicate suffix (``LeftArm.001`` -> ``LeftArm``), or None when
+    it has none."""
+    return _DUPLICATE.sub("", name) if _DUPLICATE.search(name) and len(name) > 4 else None
 
 
 def classify(name):

@@ -37,3 +37,7 @@ class FileWarning(UserWarning):
 
 class SkeletonWarning(FileWarning):
     """A skeleton read, but likely wrongly: a size no unit makes a person's, a figure lying down."""
+
+
+class MotionWarning(FileWarning):
+    """A motion read, but not as its file says: a BVH ``Frames:`` count other than its data lines."""

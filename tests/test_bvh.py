@@ -68,9 +68,9 @@ def test_reader_line_ends_tabs_and_values():
     (["0 1 2 90 0 0 0 0 1e12", "1 1 1 0 0 0 0 0 0"], 19, "out of range"),
     (["0 1 2 90 0 0 0 0", "1 1 1 0 0 0 0 0 0"], 19, "has 8 values"),
     (["0 1 2 90 0 0 0 0 0", "1 1 1 0 0"], 20, "last complete frame is 1"),
-    (["0 1 2 90 0 0 0 0 0"], 19, "Frames says 2, the file holds 1"),
     (["0 1 2 90 0 0 0 0 0", "1 1 x 0 0 0 0 0 0"], 20, "not a number"),
-    (["0 1 2 90 0 0 0 0 0", "1 1 1 0 0 0 0 0 0", "1 1 1 0 0 0 0 0 0"], 21, "more frames"),
+    (["0 1 2 90 0 0 0 0 0", "1 1 1 0 0 0 0 0 0", "1 1 1 0 0 0 0 0 0 0"], 21, "has 10 values"),
+    (["0 1 2 90 0 0 0 0 0", "1 1 1 0 0 0", "1 1 1 0 0 0 0 0 0"], 20, "has 6 values"),
 ])
 def test_reader_bad_motion_names_file_and_line(rows, line, words):
     with pytest.raises(AcclaimError, match=words) as e:

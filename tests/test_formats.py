@@ -84,6 +84,33 @@ def test_frame_rate_from_documentation(cmu, doc, fps):
     assert clip_fps(skel, "35_01.amc")[0] == fps
 
 
+@pytest.mark.parametrize("doc, fps", [
+    # a rate in Hz where the words say it is the capture rate
+    ("captured at 60 Hz", 60.0), ("sampled at 60Hz", 60.0), ("60 Hz capture", 60.0), ("frame rate: 60 Hz", 60.0),
+    ("frame rate of 100 Hz", 100.0), ("sampling rate 240 Hz", 240.0), ("recorded at 30Hz with 12 cameras", 30.0),
+    ("120 Hz motion capture, Vicon", 120.0), ("Sampling frequency: 50 Hz", 50.0),
+    # filter cut-offs and a bare Hz are not the rate: the CMU rate stays
+    ("filtered at 6 Hz", 120.0), ("low-pass 10Hz", 120.0), ("Butterworth 6 Hz filter", 120.0),
+    ("cut-off frequency 6 Hz", 120.0), ("mains 50 Hz", 120.0), ("lowpass filter, 8 Hz cutoff", 120.0),
+    # one line with both: the rate
+    ("low-pass filtered at 6 Hz, captured at 60 Hz", 60.0),
+])
+def test_frame_rate_in_hz_only_where_it_is_the_capture_rate(cmu, doc, fps):
+    asf, _ = var.cmu_text(cmu, "35_01")
+    skel = parse_asf(asf.replace(":documentation", ":documentation\n " + doc, 1), "x.asf")
+    assert clip_fps(skel, "35_01.amc")[0] == fps
+
+
+def test_a_documentation_block_with_a_cut_off_and_a_rate_gives_the_rate(cmu):
+    """The cut-off comes first and is no rate; the line that states the rate is named."""
+    asf, _ = var.cmu_text(cmu, "35_01")
+    doc = "\n Data low-pass filtered (Butterworth, 6 Hz cut-off)\n markers: 41\n Vicon, sampled at 60Hz\n"
+    skel = parse_asf(asf.replace(":documentation", ":documentation" + doc, 1), "x.asf")
+    fps, where = clip_fps(skel, "35_01.amc")
+    line = next(n for n, text in skel.documentation_lines if "sampled" in text)
+    assert fps == 60.0 and where.startswith(f"x.asf line {line} ") and "sampled at 60Hz" in where
+
+
 @pytest.mark.parametrize("name, fps", [("HDM_bd_01-01_01_120.amc", 120.0), ("HDM_bd_01-01_01_60.amc", 60.0),
                                        ("walk_take_30.amc", 30.0), ("35_30.amc", None), ("35_60.amc", None),
                                        ("x_y_07.amc", None), ("64_golf_01_last_frame_partial.amc", None)])

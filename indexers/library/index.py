@@ -26,7 +26,7 @@ from ...io_amc import canonical as bvh_table
 from ...io_amc.bvh import MAX_BYTES as MAX_BVH_BYTES, read_bvh
 from ...io_amc.bvh_canonical import CanonicalMotion, canonical_motion
 from ...io_amc.clip import load_clip
-from ...io_amc.errors import AcclaimError, MotionIndexError, ParameterError, SkeletonWarning
+from ...io_amc.errors import AcclaimError, FileWarning, MotionIndexError, ParameterError
 from ...io_amc.symlinks import own_asf
 from ...io_amc.textfile import not_regular
 from ...io_amc.units import auto_scale, size_warning
@@ -40,7 +40,7 @@ from ..motion_data import INDEX_FPS, MotionData, canonical_data, motion_data
 
 # the BVH reader and canonical mapping version: part of every BVH clip's content hash, so a change
 # to either recomputes BVH clips only
-BVH_READER_VERSION = 1
+BVH_READER_VERSION = 2
 
 
 def is_bvh(path):
@@ -304,7 +304,7 @@ def _compute_clip(clip_id, amc, asf, jobs, fps):
     try:
         if is_bvh(amc):
             with warnings.catch_warnings():   # given back in the result: the build report lists them
-                warnings.simplefilter("ignore", SkeletonWarning)
+                warnings.simplefilter("ignore", FileWarning)
                 clip, data = load_bvh_data(amc, fps)
             notes = clip.warnings
             frames = clip.file_frames

@@ -204,10 +204,11 @@ def test_an_earlier_report_is_replaced(tmp_path):
     again = dict(EMPTY, library="other")
     write_report(again, tmp_path)
     assert json.loads(pathlib.Path(js).read_text())["library"] == "other"
-    # a report from before the generator key was written (the report's own keys) is replaced too
-    pathlib.Path(js).write_text(json.dumps(EMPTY))
+    # a report as written before the format key (the generator alone) is replaced too; a JSON with
+    # only the report's keys is not (tests/test_report_format.py)
+    pathlib.Path(js).write_text(json.dumps({"generator": "motion_index evaluate"} | EMPTY))
     write_report(EMPTY, tmp_path)
-    assert json.loads(pathlib.Path(js).read_text())["generator"] == "motion_index evaluate"
+    assert json.loads(pathlib.Path(js).read_text())["format"] == 1
 
 
 

@@ -4,8 +4,12 @@ the thesis's ratios with precision, recall and F1 per technique.
     .venv/bin/python tools/report_table.py report/report.json
 """
 
-import json
+import pathlib
 import sys
+
+sys.path.insert(0, str(pathlib.Path(__file__).resolve().parents[2]))
+
+from motion_index.indexers.evaluation.report import ReportError, read_report  # noqa: E402
 
 
 def fmt(v):
@@ -14,11 +18,9 @@ def fmt(v):
 
 def main(path):
     try:
-        with open(path, encoding="utf-8") as f:
-            r = json.load(f)
-        r["queries"], r["techniques"]
-    except (OSError, ValueError, KeyError, TypeError) as e:
-        print(f"report_table: {path}: not an evaluation report.json ({type(e).__name__}: {e})", file=sys.stderr)
+        r = read_report(path)
+    except ReportError as e:
+        print(f"report_table: {e}", file=sys.stderr)
         return 2
     names = [q["name"] for q in r["queries"]]
     techs = r["techniques"]

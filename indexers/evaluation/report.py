@@ -162,29 +162,64 @@ def json_safe(obj):
 
 
 GENERATOR = "motion_index evaluate"
-_REPORT_KEYS = {"library", "clips", "queries", "techniques"}
+# the layout of report.json; a report of the generator without "format" (written before the key
+# was) has the layout of format 1. Raise it when a key changes meaning or goes.
+REPORT_FORMAT = 1
 _HTML_TITLE = "<title>Motion Index evaluation</title>"
 
 
 class ReportError(MotionIndexError):
-    """A report that cannot be written (a file of the same name that evaluate did not write)."""
+    """A report that cannot be written (a file of the same name that evaluate did not write) or
+    read (a file that is not a report of this format)."""
 
 
-def _written_by_us(path):
-    """Whether the existing file ``path`` is an earlier report of ``evaluate`` (which it may
-    replace): report.json with the report's keys, report.html with its title."""
+def _report_problem(data):
+    """Why the decoded JSON ``data`` is not a report of this format, or None when it is one."""
+    if not isinstance(data, dict) or data.get("generator") != GENERATOR:
+        return f"not an evaluation report (no \"generator\": \"{GENERATOR}\" in it)"
+    fmt = data.get("format", REPORT_FORMAT)
+    if isinstance(fmt, bool) or fmt != REPORT_FORMAT:
+        return (f"an evaluation report of format {repr(fmt)[:20]}, which this version does not read "
+                f"(it writes and reads format {REPORT_FORMAT})")
+    return None
+
+
+def read_report(path):
+    """The report.json at ``path`` as a dict; ReportError naming the file when it cannot be read
+    or is not a report of :data:`REPORT_FORMAT` (any JSON with the report's keys is not one)."""
+    if os.path.exists(path) and not os.path.isfile(path):   # a FIFO would block the read
+        raise ReportError("not a regular file, so not an evaluation report", path)
+    try:
+        with open(path, "rb") as f:
+            data = json.loads(f.read().decode("utf-8"))
+    except OSError as e:
+        raise ReportError(f"cannot read: {e.strerror or e}", path) from None
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        raise ReportError("not an evaluation report (not JSON text)", path) from None
+    problem = _report_problem(data)
+    if problem:
+        raise ReportError(problem, path)
+    return data
+
+
+def _not_ours(path):
+    """Why the existing file ``path`` is not an earlier report of ``evaluate`` (which it may
+    replace), or None when it is: report.json with the generator and this format, report.html
+    with its title."""
+    if not os.path.isfile(path) or os.path.islink(path):
+        return "not an evaluation report"
     try:
         with open(path, "rb") as f:
             head = f.read(1 << 16 if path.endswith(".html") else 64 << 20)
     except OSError:
-        return False
+        return "not an evaluation report"
     if path.endswith(".html"):
-        return _HTML_TITLE.encode() in head[:4096]
+        return None if _HTML_TITLE.encode() in head[:4096] else "not an evaluation report"
     try:
         data = json.loads(head.decode("utf-8"))
     except (UnicodeDecodeError, ValueError, RecursionError):   # a user's file, nested past the stack
-        return False
-    return isinstance(data, dict) and (data.get("generator") == GENERATOR or _REPORT_KEYS <= set(data))
+        return "not an evaluation report"
+    return _report_problem(data)
 
 
 def check_report_folder(out_dir):
@@ -194,8 +229,9 @@ def check_report_folder(out_dir):
         raise ReportError("is not a folder; --out names the folder for report.json and report.html", out_dir)
     paths = (os.path.join(out_dir, "report.json"), os.path.join(out_dir, "report.html"))
     for path in paths:
-        if os.path.lexists(path) and (not os.path.isfile(path) or os.path.islink(path) or not _written_by_us(path)):
-            raise ReportError("not an evaluation report, so it is not replaced; choose another --out folder", path)
+        why = _not_ours(path) if os.path.lexists(path) else None
+        if why:
+            raise ReportError(f"{why}, so it is not replaced; choose another --out folder", path)
     check_writable(out_dir, "the report", ReportError)   # found only after the whole run before
     return paths
 
@@ -207,7 +243,8 @@ def write_report(result, out_dir):
     js, page = check_report_folder(out_dir)
     # both texts before either file: a page that failed to render (or Ctrl-C then) left a new
     # report.json beside the earlier run's report.html
-    text = json.dumps(json_safe({"generator": GENERATOR} | dict(result)), indent=1, allow_nan=False)
+    text = json.dumps(json_safe({"generator": GENERATOR, "format": REPORT_FORMAT} | dict(result)), indent=1,
+                      allow_nan=False)
     markup = render_html(result)
     _atomic_write(js, text)
     _atomic_write(page, markup)

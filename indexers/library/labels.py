@@ -1,6 +1,8 @@
 """Clip labels (labels.tsv: CMU descriptions and action classes) and evaluation queries (queries.tsv)."""
 
+import math
 import os
+import re
 from dataclasses import dataclass, field
 
 from ...io_amc.errors import MotionIndexError
@@ -27,8 +29,18 @@ class Label:
 
     @property
     def actor(self):
-        """The subject column, else the CMU clip id's subject number ("35" of "35_01")."""
-        return self.subject or self.clip.split("_")[0]
+        """The subject column, else the CMU clip id's subject number ("35" of "35_01"), as
+        :func:`subject_id` spells it: every comparison of subjects goes through here."""
+        return subject_id(self.subject or self.clip.split("_")[0])
+
+
+def subject_id(text):
+    """One spelling per subject: an id of ASCII digits is a number, written as CMU writes it, with
+    at least two digits ("7", "07", "007" and the "07" of clip 07_01 are all subject "07"; "143"
+    stays): the folds, dealt from the sorted subjects, stay those of the CMU labels. Any other id
+    is kept as written."""
+    text = text.strip()
+    return f"{int(text):02d}" if text.isascii() and text.isdigit() else text
 
 
 @dataclass
@@ -88,16 +100,32 @@ def _whole(text, path, number, what):
     return int(text)
 
 
+_DECIMAL = re.compile(r"(?:[0-9]+\.?[0-9]*|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+
+
+def _rate(text, path, number):
+    """The fps cell: a finite, non-negative decimal number (0, like an empty cell, is unknown);
+    float() also takes "nan", "inf", "-120", "1_20" and full-width digits."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise LabelsError(path, number, f"fps must be a number, not {text[:20]!r}") from None
+    if not math.isfinite(value):
+        raise LabelsError(path, number, f"fps is {text[:20]!r}: a frame rate must be a finite number")
+    if value < 0:
+        raise LabelsError(path, number, f"fps is {text[:20]!r}: a frame rate cannot be negative")
+    if not _DECIMAL.fullmatch(text):
+        raise LabelsError(path, number, f"fps must be written in digits 0-9 (such as 120 or 29.97), not {text[:20]!r}")
+    return value
+
+
 def read_labels(path):
     """``{clip: Label}`` from a labels.tsv (clip, subject, frames, fps, cmu_description, classes);
     a clip listed twice is refused (which row would count?)."""
     labels, lines = {}, {}
     for number, row in _rows(path, ("clip", "classes")):
-        try:
-            frames = int(row.get("frames") or 0)
-            fps = float(row.get("fps") or 0)
-        except ValueError:
-            raise LabelsError(path, number, "frames and fps must be numbers") from None
+        frames = _whole(row["frames"], path, number, "frames") if row.get("frames") else 0
+        fps = _rate(row["fps"], path, number) if row.get("fps") else 0.0
         clip = row["clip"]
         if not clip:
             raise LabelsError(path, number, "empty clip id")

@@ -374,6 +374,36 @@ FEATURE_SETS = {"thesis19": THESIS19, "mueller39": MUELLER39}
 VELOCITY_WINDOW = {"thesis19": 0.0, "mueller39": 0.25}
 
 
+# the features of each set that measure a velocity: a single pose has none (``velocity`` gives 0), so a
+# one-frame query cannot tell whether they hold (tests/test_features_short_query.py checks the list)
+VELOCITY_FEATURES = {
+    "thesis19": (),
+    "mueller39": ("rhand_move_fwd", "lhand_move_fwd", "rhand_move_up", "lhand_move_up", "hands_approach",
+                  "rhand_away_root", "lhand_away_root", "rhand_fast", "lhand_fast", "feet_approach",
+                  "feet_separate", "rfoot_fast", "lfoot_fast", "root_fast"),
+}
+
+
+def velocity_mask(set_name):
+    """uint64 mask of the set's velocity features."""
+    names = [f.name for f in feature_set(set_name)]
+    return np.uint64(sum(1 << names.index(n) for n in VELOCITY_FEATURES[set_name]))
+
+
+def pose_unknown_mask(data, set_name, hysteresis=True):
+    """uint64 mask of the features one pose (the first frame of ``data``) cannot decide: the
+    velocity features, and with hysteresis those whose quantity lies between the off and on
+    thresholds (in a clip their value there is that of the frames before)."""
+    mask = int(velocity_mask(set_name))
+    if hysteresis:
+        q = quantities(data, set_name)[0]
+        for i, f in enumerate(feature_set(set_name)):
+            sign = 1.0 if f.op == ">" else -1.0
+            if f.off is not None and f.off != f.on and sign * f.off < sign * q[i] <= sign * f.on:
+                mask |= 1 << i
+    return np.uint64(mask)
+
+
 def edge_rows(set_name, fps):
     """Rows at each end of a motion whose velocity window is cut short."""
     w = VELOCITY_WINDOW[set_name]

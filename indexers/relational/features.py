@@ -14,6 +14,11 @@ turned into its own segment sequence and matched against the whole library at on
   ``top=k`` the pruned search (``FSegmentIndex.dtw_top``) returns exactly the plain computation's
   top k (``_search_plain``) in a small fraction of its time.
 
+A query of one frame (at the index rate) is one pose, one feature code: a segment of length 1,
+matched like any other. A pose has no velocity and no past, so the features it cannot decide
+(mueller39's velocity features, and with hysteresis those between their on and off thresholds;
+thesis19 has neither) are left out of its mask; with nothing left such a query is refused.
+
 ``technique("features", feature_set="thesis19", mode="exact", hysteresis=False)`` is the thesis's
 method; the defaults are the configuration that ranked best on the shared CMU labels.
 """
@@ -100,6 +105,20 @@ class RelationalFeatures(Technique):
             raise ParameterError(f"features: no {set_name} feature describes the body part {joints!r}")
         return np.uint64(m)
 
+    def _pose_mask(self, mask, data):
+        """The mask of a one-frame query: a single pose has no velocity (its velocity features read
+        as off, while the same frame in a clip may be moving) and no past for hysteresis to hold, so
+        the features it cannot decide are left out; refused when nothing else is left."""
+        p = self.params
+        unknown = relational.pose_unknown_mask(data, p["feature_set"], p["hysteresis"])
+        static = np.uint64(mask & ~unknown)
+        if static == 0:
+            raise ParameterError(f"features: a query of one frame has no velocity, and every {p['feature_set']} "
+                                 f"feature it would be matched on measures one (or lies between its on and off "
+                                 f"thresholds); give a query of at least 2 frames at {data.fps:g} frames/s "
+                                 f"({1 / data.fps:.3g} s or more)")
+        return static
+
     def build_state(self, entries, joints):
         """The concatenated F-segment index of ``entries`` with its clip-level inverted lists (the
         same for every body part: a part is a mask over the codes)."""
@@ -132,7 +151,10 @@ class RelationalFeatures(Technique):
             top = None
         data = query.data
         mask = self.mask(data, joints)
-        codes = self.codes(data) & mask
+        codes = self.codes(data)
+        if len(codes) == 1:
+            mask = self._pose_mask(mask, data)
+        codes = codes & mask
         trim = relational.edge_rows(self.params["feature_set"], data.fps)
         if len(codes) > 4 * trim:  # drop the rows with one-sided velocities (see edge_rows)
             codes = codes[trim:len(codes) - trim]

@@ -2,7 +2,7 @@
 
 import bpy
 
-from . import import_op
+from . import handlers, import_op
 from . import build_index, preview, results_nla, search, splice  # Motion Index panel operators (blender-ui)
 
 CLASSES = import_op.CLASSES
@@ -13,9 +13,11 @@ def register():
     for cls in CLASSES:
         bpy.utils.register_class(cls)
     import_op.register_menu()
+    handlers.register()
 
 
 def unregister():
+    handlers.unregister()
     import_op.unregister_menu()
     for cls in reversed(CLASSES):
         bpy.utils.unregister_class(cls)

@@ -25,6 +25,7 @@ from .state import SceneError, describe, report_error, settings_of, technique_pa
 
 _INDEXES = {}  # (library, cache dir) -> LibraryIndex opened on the main thread
 _JOB = None  # the running BuildJob, if any
+_LAST_END = {}  # (library, cache dir) -> (message, skipped) of the last build's end there
 
 
 # ---------------------------------------------------------------- where things are
@@ -242,12 +243,43 @@ def _redraw():
 
 
 def _finish(settings, scene, message, skipped=0):
+    try:
+        library = library_folder(settings)
+        _LAST_END[(library, cache_dir(settings, library))] = (message, skipped)
+    except SceneError:
+        pass
     settings.is_building = False
     settings.build_progress = 1.0
     settings.index_message = message
     settings.index_skipped = skipped
     forget_indexes()
     refresh_state(scene, settings)
+
+
+def after_undo(scene):
+    """After undo or redo: the index state shown is re-read from the cache, and the last build's
+    line put back. Build Index is no undo step: it writes only the index on disk, and the panel's
+    index state is a view of that; undoing to a step taken before a build would otherwise show
+    the state from before it (no index, the old message) while the index is there."""
+    for other in bpy.data.scenes:   # a build runs for one scene; an undo step may say otherwise
+        mi = getattr(other, "motion_index", None)
+        if mi is None:
+            continue
+        if _JOB is None and mi.is_building:
+            mi.is_building = False
+        elif _JOB is not None and other.name == _JOB.scene_name and not mi.is_building:
+            mi.is_building = True
+    settings = getattr(scene, "motion_index", None)
+    if settings is None or not settings.library_path.strip() or _JOB is not None:
+        return
+    refresh_state(scene, settings)
+    try:
+        library = library_folder(settings)
+    except SceneError:
+        return
+    end = _LAST_END.get((library, cache_dir(settings, library)))
+    if end is not None:
+        settings.index_message, settings.index_skipped = end
 
 
 def _poll_job():

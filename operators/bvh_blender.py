@@ -248,6 +248,39 @@ def canonical_bones(obj):
     return out
 
 
+def rest_scale(source, target):
+    """(ratio, reason) between the rest skeletons of two BVH armatures: ratio k when ``target`` has
+    ``source``'s bones (names, parents, rest orientations, rotation modes) with every bone head k
+    times as far from the origin (the same file imported at another Scale, e.g. by File > Import >
+    BVH at its default 1.0), else (None, the first difference in one sentence). The keys of one
+    play on the other with their locations times k."""
+    src, dst = source.data.bones, target.data.bones
+    if set(src.keys()) != set(dst.keys()):
+        return None, "other bone names"
+    heads_s, heads_t = [], []
+    for b in src:
+        o = dst[b.name]
+        if (b.parent.name if b.parent else None) != (o.parent.name if o.parent else None):
+            return None, f"bone {b.name!r} has another parent"
+        rs = np.array(b.matrix_local, dtype=np.float64)[:3, :3]
+        rt = np.array(o.matrix_local, dtype=np.float64)[:3, :3]
+        if np.abs(rs - rt).max() > 1e-3:
+            return None, f"bone {b.name!r} has another rest orientation (imported with other axes?)"
+        if source.pose.bones[b.name].rotation_mode != target.pose.bones[b.name].rotation_mode:
+            return None, (f"bone {b.name!r} has rotation mode {target.pose.bones[b.name].rotation_mode}, not "
+                          f"{source.pose.bones[b.name].rotation_mode} (import with Rotation: Native)")
+        heads_s.append(np.array(b.head_local, dtype=np.float64))
+        heads_t.append(np.array(o.head_local, dtype=np.float64))
+    hs, ht = np.array(heads_s), np.array(heads_t)
+    norm = float((hs * hs).sum())
+    if norm <= 0:
+        return None, "no bone lengths to compare"
+    k = float((hs * ht).sum()) / norm
+    if k <= 0 or np.abs(ht - k * hs).max() > 1e-3 * max(k * np.abs(hs).max(), 1e-9):
+        return None, "other bone offsets"
+    return k, ""
+
+
 def is_bvh_armature(obj):
     """True for an armature Blender's BVH importer made through us, or whose bones the table maps."""
     if obj is None or obj.type != "ARMATURE":

@@ -1,6 +1,8 @@
 """The scene state a preview changes, and putting it back: written to ``settings.preview_state``
 (JSON: preview range, current frame, every results track's mute/solo, the results armature's
-matrix) before the first change; :func:`stop_preview` restores exactly that. Apart from
+matrix) before the first change; :func:`stop_preview` restores exactly that. The armature the
+preview moved is ``settings.preview_object``, a pointer that follows a rename and that a copy of
+the armature (Shift+D, ``obj.copy()``) does not get, so Stop Preview never touches a copy. Apart from
 preview.py so that the results' NLA code (results_nla.py) can stop a preview without importing
 the preview operators, which place results through it."""
 
@@ -9,7 +11,9 @@ import json
 import bpy
 
 
-PREVIEWED = "motion_index_previewed"  # custom property of the armature a preview moved
+# custom property that versions before ``preview_object`` put on the armature a preview moved (a
+# copy kept it too); read only for a file saved during such a preview, and removed at its end
+PREVIEWED = "motion_index_previewed"
 
 
 def can_play(context):
@@ -28,10 +32,22 @@ def save_state(context, settings, obj):
         "object": obj.name,
         "matrix": [list(row) for row in obj.matrix_world],
         "tracks": {t.name: [bool(t.mute), bool(t.is_solo)] for t in adt.nla_tracks} if adt else {},
+        "pointer": True,   # the armature is settings.preview_object
     }
     settings.preview_state = json.dumps(state)
-    obj[PREVIEWED] = True   # finds it again if the user renames it during the preview
+    settings.preview_object = obj   # found again after a rename, and never a copy of it
     return state
+
+
+def previewed_object(settings, state):
+    """The armature the preview moved: ``settings.preview_object`` (None when it was deleted), or
+    for a preview saved by an older version the object of the recorded name, else the one marked."""
+    if state.get("pointer"):
+        return settings.preview_object
+    obj = bpy.data.objects.get(state.get("object", ""))
+    if obj is None or not obj.get(PREVIEWED):
+        obj = next((o for o in bpy.data.objects if o.get(PREVIEWED)), obj)
+    return obj
 
 
 def restore_state(context, settings):
@@ -40,12 +56,10 @@ def restore_state(context, settings):
         return False
     state = json.loads(settings.preview_state)
     scene = context.scene
-    obj = bpy.data.objects.get(state.get("object", ""))
-    if obj is None or not obj.get(PREVIEWED):
-        obj = next((o for o in bpy.data.objects if o.get(PREVIEWED)), obj)
+    obj = previewed_object(settings, state)
+    for marked in [o for o in bpy.data.objects if PREVIEWED in o]:   # older versions' marks, copies' too
+        del marked[PREVIEWED]
     if obj is not None:
-        if PREVIEWED in obj:
-            del obj[PREVIEWED]
         adt = obj.animation_data
         if adt is not None:
             tracks = state.get("tracks", {})
@@ -65,6 +79,7 @@ def restore_state(context, settings):
     scene.use_preview_range = state["use_preview_range"]
     scene.frame_set(state["frame_current"])
     settings.preview_state = ""
+    settings.preview_object = None
     return True
 
 

@@ -78,6 +78,21 @@ def _forget_gone(settings):
             settings.bvh_results_objects.remove(i)
 
 
+def adopt_old_results(scene):
+    """A file saved by a version from before the settings listed the BVH results armatures
+    (``bvh_results_objects``, which only lists the add-on's own, not the user's copies): its BVH
+    results armatures (marked, of a BVH skeleton, and named by a result row) are listed now, so
+    its results preview, splice and clear as they did. A marked copy no row names stays the user's."""
+    settings = getattr(scene, "motion_index", None)
+    if settings is None or len(settings.bvh_results_objects):
+        return
+    names = {r.armature_name for r in settings.results if r.armature_name}
+    for obj in list(scene.objects):
+        if (obj.name in names and obj.type == "ARMATURE" and obj.get(RESULTS_MARK)
+                and bvh_blender.armature_signature(obj) and obj != settings.results_object):
+            settings.bvh_results_objects.add().object = obj
+
+
 def results_armature(context, settings, path):
     """The results armature (created from this clip's skeleton on first use, without an action)."""
     from .importer import import_clips

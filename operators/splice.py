@@ -35,18 +35,27 @@ def target_armature(context, settings):
 
 
 def same_skeleton(source_obj, target, clip):
-    """SceneError unless ``target`` has the skeleton of the result's armature: a BVH result splices
-    only onto an armature of the same BVH skeleton (same joints and offsets: its keys are relative to
-    that skeleton's rest bones), an ASF/AMC result only onto an ASF-built armature."""
+    """The scale from ``source_obj``'s armature units to ``target``'s (1.0 but for an armature of the
+    same file imported at another Scale); SceneError unless ``target`` has the skeleton of the
+    result's armature: a BVH result splices only onto an armature of the same BVH skeleton (same
+    joints and offsets: its keys are relative to that skeleton's rest bones), made by us or by
+    Blender's BVH importer from a file of that skeleton; an ASF/AMC result only onto an ASF-built
+    armature."""
     src, dst = bvh_blender.armature_signature(source_obj), bvh_blender.armature_signature(target)
     if src and src == dst:
-        return
+        return 1.0
     if src and dst:
         raise SceneError(f"{clip} is a BVH clip of another skeleton than {target.name!r} (different joints or "
                          "offsets): splice needs the same skeleton; use Import Result to get it on its own armature")
-    if src:
-        raise SceneError(f"{clip} is a BVH clip and {target.name!r} is not an armature of its skeleton "
-                         f"(it was not imported from a BVH file with the same joints): splice needs the same skeleton")
+    if src and (target.get("asf_path") or "motion_index_skeleton" in target.data):
+        raise SceneError(f"{clip} is a BVH clip and {target.name!r} is an ASF armature: splice needs the same "
+                         "skeleton (an armature imported from a BVH file with the same joints)")
+    if src:   # e.g. made by File > Import > BVH: compared bone by bone
+        scale, reason = bvh_blender.rest_scale(source_obj, target)
+        if scale is None:
+            raise SceneError(f"{clip} is a BVH clip and {target.name!r} is not an armature of its skeleton ({reason}): "
+                             "splice needs the same skeleton; use Import Result to get it on its own armature")
+        return scale
     if dst:
         raise SceneError(f"{clip} is an ASF/AMC clip and {target.name!r} is a BVH armature: splice needs the same "
                          "skeleton (an armature imported from ASF)")
@@ -54,6 +63,20 @@ def same_skeleton(source_obj, target, clip):
         # bones have other rest axes, so the keys of an ASF bone would turn them wrongly
         raise SceneError(f"{clip} is an ASF/AMC clip and {target.name!r} was not imported from an ASF file: "
                          "splice needs an armature of the Acclaim importer (File > Import > Acclaim)")
+    return 1.0
+
+
+def scale_locations(action, k):
+    """Multiply every location key (values and handles) by ``k``: the keys of a skeleton for the
+    same skeleton ``k`` times as large."""
+    for fc in ac.fcurves(action):
+        if not fc.data_path.endswith(".location"):
+            continue
+        for point in fc.keyframe_points:
+            for attr in ("co", "handle_left", "handle_right"):
+                v = getattr(point, attr)
+                setattr(point, attr, (v[0], v[1] * k))
+        fc.update()
 
 
 def part_bones(part, obj=None):
@@ -167,7 +190,7 @@ def splice(context, settings, index, frame=None):
     source = source_strip.action
     bones = {root_motion.bone_of(fc.data_path) for fc in ac.fcurves(source)}
     bones.discard(None)
-    same_skeleton(source_obj, target, item.clip)
+    scale = same_skeleton(source_obj, target, item.clip)
     if not bones & set(target.data.bones.keys()):
         raise SceneError(f"{target.name!r} has none of the bones {source.name!r} animates")
     part = settings.splice_part
@@ -183,9 +206,13 @@ def splice(context, settings, index, frame=None):
         raise SceneError(f"a strip at frame {frame:.0f} would end at frame {frame + a1 - a0:.0f}, past Blender's last "
                          f"frame {MAX_FRAME}: splice at an earlier frame")
     notes = []
-    if part != "all" or settings.align_root:
-        tag = part if part != "all" else "aligned"
+    rescale = abs(scale - 1.0) > 1e-6
+    if part != "all" or settings.align_root or rescale:
+        tag = part if part != "all" else ("aligned" if settings.align_root else f"x{scale:g}")
         action = derived_action(source, None if part == "all" else part, f"{source.name} {tag}", source_obj)
+        if rescale:
+            scale_locations(action, scale)
+            notes.append(f"locations scaled by {scale:g} to {target.name!r}'s size")
     else:
         action = source
     adt = target.animation_data or target.animation_data_create()

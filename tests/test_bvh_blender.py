@@ -356,3 +356,84 @@ def test_a_strip_that_moves_no_bone_of_a_bvh_armature_is_refused(library, regist
         bpy.ops.motion_index.search()
     assert (sorted(o.name for o in bpy.data.objects), sorted(a.name for a in bpy.data.actions)) == (objects, actions)
     assert not len(settings.results)
+
+
+def searched_from_a_hand_import(library, tmp_path, scale=0.01):
+    """(settings, the armature File > Import > BVH made of 07_03.bvh) after Build Index and a top-5
+    Find Similar from its strip at the files' rate."""
+    settings = fresh_scene(library, tmp_path)
+    bpy.context.scene.render.fps = 120  # the files' rate: one action frame per file frame
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    user = import_bvh_by_hand(library / "bvh" / "07_03.bvh", scale=scale)
+    as_strip(user)
+    bpy.context.view_layer.objects.active = user
+    settings.query_source = "STRIP"
+    settings.top_k = 5
+    settings.include_self = True
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    return settings, user
+
+
+def test_bvh_results_of_a_file_saved_by_an_older_version(library, registered, tmp_path):
+    """A file saved by a version that did not list the BVH results armatures in the settings
+    (``bvh_results_objects``): after File > Open its results preview and Clear Results removes
+    their armature, and a marked copy of it stays the user's (before: 'The results armature is
+    gone: search again', and Clear Results left it)."""
+    settings, _ = searched_from_a_hand_import(library, tmp_path)
+    row = next(r for r in settings.results if r.clip == "09_06")
+    index, name = list(settings.results).index(row), row.armature_name
+    assert settings.bvh_results_objects[0].object.name == name
+    settings.bvh_results_objects.clear()   # as an older version saved it
+    copy = bpy.data.objects[name].copy()   # a copy: marked too
+    bpy.context.scene.collection.objects.link(copy)
+    path = str(tmp_path / "older.blend")
+    bpy.ops.wm.save_as_mainfile(filepath=path)
+    bpy.ops.wm.open_mainfile(filepath=path)
+    settings = bpy.context.scene.motion_index
+    copy_name = next(o.name for o in bpy.data.objects if o.name not in (name,) and o.get("bvh_signature")
+                     and o.get("motion_index_results"))
+    assert bpy.ops.motion_index.preview(index=index) == {"FINISHED"}
+    assert bpy.data.objects[name].animation_data.nla_tracks[settings.results[index].track_name].is_solo
+    assert not any(t.is_solo for t in bpy.data.objects[copy_name].animation_data.nla_tracks)
+    assert bpy.ops.motion_index.stop_preview() == {"FINISHED"}
+    assert bpy.ops.motion_index.clear_results() == {"FINISHED"}
+    assert name not in bpy.data.objects and copy_name in bpy.data.objects
+
+
+def _heads(obj, frame):
+    bpy.context.scene.frame_set(frame)
+    return {b.name: np.array(b.head) for b in obj.pose.bones}
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.01])
+def test_splice_onto_an_armature_blenders_importer_made(library, registered, tmp_path, scale):
+    """Splice a BVH result onto the armature File > Import > BVH made of a file of its skeleton, at
+    Blender's default Scale 1.0 and at the results' 0.01 (before: refused, 'not an armature of its
+    skeleton'): Blender's evaluation puts every bone head where the result's file says, at the
+    armature's scale. An import with another rotation mode is refused, saying why."""
+    from motion_index.io_amc.bvh import forward_kinematics, read_bvh
+    from motion_index.io_amc.skeleton import Y_UP_TO_Z_UP
+    settings, user = searched_from_a_hand_import(library, tmp_path, scale=scale)
+    index = [r.clip for r in settings.results].index("07_03")
+    settings.splice_target = user
+    settings.align_root = False
+    settings.blend_in = settings.blend_out = 0.0
+    scene = bpy.context.scene
+    scene.frame_set(50)
+    assert bpy.ops.motion_index.splice(index=index) == {"FINISHED"}
+    strip = user.animation_data.nla_tracks[-1].strips[0]
+    assert strip.frame_start == 50
+    bvh = read_bvh(library / "bvh" / "07_03.bvh")
+    _, heads = forward_kinematics(bvh)
+    for t in (5, 60):
+        got = _heads(user, 50 + t)
+        source = int(round(strip.action_frame_start)) + t  # file frame (1 action frame per file frame)
+        want = {j.name: scale * Y_UP_TO_Z_UP @ heads[source - 1, k] for k, j in enumerate(bvh.joints)}
+        assert set(got) == set(want)
+        assert max(np.abs(got[n] - want[n]).max() for n in got) < 1e-3 * scale   # a thousandth of a file unit
+    before = set(bpy.data.objects)
+    assert bpy.ops.import_anim.bvh(filepath=str(library / "bvh" / "07_03.bvh"), global_scale=scale,
+                                   rotate_mode="QUATERNION") == {"FINISHED"}
+    (settings.splice_target,) = [o for o in bpy.data.objects if o not in before]
+    with pytest.raises(RuntimeError, match="not an armature of its skeleton .*rotation mode QUATERNION"):
+        bpy.ops.motion_index.splice(index=index)

@@ -428,3 +428,49 @@ def test_a_frame_rate_changed_after_the_search(registered, small_library, small_
         spliced = arm.animation_data.nla_tracks[-1].strips[0]
         assert _strip_seconds(spliced, new_fps) == pytest.approx(seconds, abs=1.0 / new_fps)
         assert spliced.scale == 1.0 and spliced.action["frame_rate"] == new_fps
+
+
+def test_a_copy_of_the_previewed_armature_is_not_the_preview(registered, small_library, small_cache, amc_path):
+    """The user duplicates the results armature during a preview (Shift+D, and obj.copy()) and renames
+    the real one: Stop Preview puts the real one back and leaves the copies as they were copied
+    (before: the copies kept the preview's mark, and Stop Preview put back a copy and left the real
+    armature where the preview had moved it); no object keeps a preview mark."""
+    from motion_index.operators.preview_state import PREVIEWED
+    settings, arm, res = searched_from_35_01(small_library, small_cache, amc_path)
+    matrix = lambda obj: [list(r) for r in obj.matrix_world]
+    flags = lambda obj: [(t.name, t.mute, t.is_solo) for t in obj.animation_data.nla_tracks]
+    placed, tracks = matrix(res), flags(res)
+    assert bpy.ops.motion_index.preview(index=1) == {"FINISHED"}
+    moved = matrix(res)
+    assert moved != placed   # aligned to the query: the preview moved it
+    view_layer = bpy.context.view_layer
+    bpy.ops.object.select_all(action="DESELECT")
+    res.select_set(True)
+    view_layer.objects.active = res
+    assert bpy.ops.object.duplicate() == {"FINISHED"}
+    copies = [view_layer.objects.active, res.copy()]
+    bpy.context.scene.collection.objects.link(copies[1])
+    copied = [(matrix(c), flags(c)) for c in copies]
+    assert all(c != res for c in copies) and copied[0] == copied[1] == (moved, flags(res))
+    res.name = "zz renamed during the preview"
+    assert bpy.ops.motion_index.stop_preview() == {"FINISHED"}
+    assert (matrix(res), flags(res)) == (placed, tracks)
+    assert [(matrix(c), flags(c)) for c in copies] == copied
+    # again with a copy given the real one's old name
+    copies[1].name = "Motion Index Results"
+    assert bpy.ops.motion_index.preview(index=1) == {"FINISHED"}
+    assert bpy.ops.motion_index.stop_preview() == {"FINISHED"}
+    assert (matrix(res), flags(res)) == (placed, tracks)
+    assert [(matrix(c), flags(c)) for c in copies] == copied
+    assert not [o.name for o in bpy.data.objects if PREVIEWED in o]
+    # a preview saved by an older version: no pointer, the armature marked; stopped all the same
+    import json
+    assert bpy.ops.motion_index.preview(index=1) == {"FINISHED"}
+    state = json.loads(settings.preview_state)
+    del state["pointer"]
+    state["object"] = res.name
+    settings.preview_state, settings.preview_object = json.dumps(state), None
+    res[PREVIEWED] = copies[0][PREVIEWED] = True   # its copy kept the mark then
+    assert bpy.ops.motion_index.stop_preview() == {"FINISHED"}
+    assert (matrix(res), flags(res)) == (placed, tracks)
+    assert not [o.name for o in bpy.data.objects if PREVIEWED in o]

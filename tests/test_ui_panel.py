@@ -432,3 +432,26 @@ def test_every_operator_that_changes_the_scene_can_be_undone(registered):
         rna = getattr(getattr(bpy.ops, group), op).get_rna_type()
         cls = bpy.types.Operator.bl_rna_get_subclass_py(rna.identifier)
         assert "UNDO" in cls.bl_options, name
+
+
+def test_undo_after_a_build_shows_the_index_that_is_there(registered, small_library, tmp_path):
+    """Build Index writes the index on disk and is no undo step; an undo to a step taken before the
+    build (here: undoing a setting changed after it) shows the index that is on disk, and redo too
+    (before: 'No index yet' and no build line, the panel as before the build)."""
+    settings = fresh(small_library, tmp_path / "cache")
+    clips = len(list(small_library.rglob("*.amc")))
+    assert settings.index_clips == 0 and not settings.index_message
+    bpy.ops.ed.undo_push(message="before the build")
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    built = (settings.index_clips, settings.index_frames, settings.index_built, settings.index_message)
+    assert built[0] == clips and built[1] > 0 and built[3]
+    settings.top_k = 7  # what the user does next: its own undo step, taken after the build
+    bpy.ops.ed.undo_push(message="top_k")
+    assert bpy.ops.ed.undo() == {"FINISHED"}
+    settings = bpy.context.scene.motion_index
+    assert settings.top_k == 10   # undone
+    assert (settings.index_clips, settings.index_frames, settings.index_built, settings.index_message) == built
+    assert not settings.is_building
+    assert bpy.ops.ed.redo() == {"FINISHED"}
+    settings = bpy.context.scene.motion_index
+    assert settings.top_k == 7 and settings.index_clips == clips

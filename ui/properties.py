@@ -222,6 +222,8 @@ class MotionIndexSettings(PropertyGroup):
     lock_updates: BoolProperty(default=False, options={"HIDDEN", "SKIP_SAVE"})
     preview_state: StringProperty(default="", options={"HIDDEN"},
                                   description="What the preview changed (JSON), to put back on stop")
+    preview_object: PointerProperty(type=bpy.types.Object, options={"HIDDEN"},
+                                    description="The armature the running preview moved (a copy of it is the user's)")
 
     # splice
     splice_target: PointerProperty(name="Target", type=bpy.types.Object,

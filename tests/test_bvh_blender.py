@@ -95,19 +95,9 @@ def test_an_armature_of_prefixed_joint_names_reads_back_as_the_plain_file(cmu, r
 
 def test_bvh_library_in_blender(library, registered, tmp_path):
     from motion_index.operators import bvh_blender
-    settings = fresh_scene(library, tmp_path)
-    bpy.context.scene.render.fps = 120  # the files' rate: one action frame per file frame
-    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
-    assert settings.index_clips == 5
-
     # Find Similar from a strip of an armature Blender's BVH importer made
-    user = import_bvh_by_hand(library / "bvh" / "07_03.bvh")
-    as_strip(user)
-    bpy.context.view_layer.objects.active = user
-    settings.query_source = "STRIP"
-    settings.top_k = 5
-    settings.include_self = True
-    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    settings, user = searched_from_a_hand_import(library, tmp_path)
+    assert settings.index_clips == 5
     results = list(settings.results)
     clips = [r.clip for r in results]
     assert clips[0] == "07_03" and set(clips) == {"07_01", "07_02", "07_03", "02_01", "09_06"}

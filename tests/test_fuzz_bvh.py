@@ -18,7 +18,7 @@ from hypothesis import HealthCheck, given, settings, strategies as st  # noqa: E
 
 from motion_index.io_amc.bvh import parse_bvh  # noqa: E402
 from motion_index.io_amc.bvh_canonical import canonical_motion  # noqa: E402
-from motion_index.io_amc.errors import MotionIndexError  # noqa: E402
+from motion_index.io_amc.errors import FileWarning, MotionIndexError  # noqa: E402
 
 from motion_index_test_fuzz import edit_lines, time_limit, with_bom_or_cut  # noqa: E402  (tests/fuzz_edits.py)
 
@@ -66,7 +66,8 @@ def mutated(draw):
 @FUZZ
 @given(mutated())
 def test_bvh_reader_and_mapping_never_crash(data):
-    with warnings.catch_warnings():
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
         warnings.simplefilter("error", RuntimeWarning)  # an overflow inside numpy is a failure too
         try:
             with time_limit():
@@ -74,6 +75,9 @@ def test_bvh_reader_and_mapping_never_crash(data):
         except MotionIndexError as e:
             assert e.path == "fuzz.bvh" and e.reason
             return
+    # a reader's doubt (a Frames count other than the data lines) is ours and names the file
+    assert all(issubclass(w.category, FileWarning) and "fuzz.bvh" in str(w.message) for w in seen), \
+        [str(w.message) for w in seen]
     for arr in (canon.positions, canon.world, canon.local, canon.rest_offsets):
         assert np.all(np.isfinite(arr))
     assert len(canon.frame_map) == len(canon.positions) >= 1

@@ -318,7 +318,7 @@ class Fusion(Technique):
             for _, q in groups:
                 key = (id(q), depth)
                 if key not in memo:
-                    memo[key] = [m.search(q, v, top=depth, joints=j)
+                    memo[key] = [self._member_search(m, q, v, depth, j)
                                  for m, (v, j) in zip(self.members, self._member_views(views, q, joints))]
                 lists.append(memo[key])
             weights = [w for w, _ in groups]
@@ -327,6 +327,17 @@ class Fusion(Technique):
             if result is not None:
                 return result
             depth = min(n, 4 * depth)
+
+    def _member_search(self, member, query, view, depth, joints):
+        """One member's matches; a query the member refuses (too short for pca_svd's segment
+        models, say) is refused as fusion's, naming the member and what to do."""
+        try:
+            return member.search(query, view, top=depth, joints=joints)
+        except ParameterError as e:
+            others = [m.name for m in self.members if m is not member]
+            hint = f" (members={','.join(others)})" if others else ""
+            raise ParameterError(f"fusion: its member {e}; search with another technique, or fuse "
+                                 f"members that take this query{hint}") from None
 
     def _member_views(self, views, query, joints):
         """Per member: (the prepared view, the joints) it searches ``query`` with (the joints

@@ -10,6 +10,7 @@ from motion_index.indexers.entries import Entry
 from motion_index.indexers.fusion import competition_ranks
 from motion_index.indexers.library.index import LibraryIndex
 from motion_index.io_amc.clip import load_clip
+from motion_index.io_amc.errors import ParameterError
 
 
 class TableScores(Technique):
@@ -329,3 +330,18 @@ def test_a_lower_body_query_keeps_the_members_views_across_searches(cmu, tmp_pat
         expected = fused_by_hand(index, fusion, query)
         assert [x[1] for x in got[0]] == pytest.approx(sorted(expected.values(), reverse=True)[:3], abs=1e-12)
     index.close()
+
+
+def test_a_query_a_member_refuses_is_refused_as_fusions(cmu, tmp_path, linked_library):
+    """A query too short for pca_svd's segment models: fusion names itself and the member, and the
+    members it suggests do take the query."""
+    lib = linked_library(tmp_path / "lib", ["07_09", "07_10", "49_08"])
+    index = LibraryIndex(lib, cache=tmp_path / "cache")
+    fusion = technique("fusion", feedback=0)
+    index.update([fusion], workers=1)
+    q = index.query("07_09:1-8")   # 2 rows at 30 frames/s
+    with pytest.raises(ParameterError, match=r"^fusion: its member pca_svd: the query has .*"
+                                             r"\(members=dtw_3d,features\)$"):
+        index.search(q, fusion, top=2)
+    suggested = technique("fusion", feedback=0, members="dtw_3d,features")
+    assert len(index.search(q, suggested, top=2)) == 2

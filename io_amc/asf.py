@@ -116,6 +116,22 @@ def _is_float(text):
         return False
 
 
+def _limit_values(body, path, line):
+    """The numbers of a limits line (``(-160.0 20.0)``, ``(-inf, inf)``, several pairs or none)."""
+    values = []
+    for t in body.replace("(", " ").replace(")", " ").replace(",", " ").split():
+        tl = t.lower()
+        if tl in ("inf", "+inf", "infinity"):
+            values.append(np.inf)
+        elif tl in ("-inf", "-infinity"):
+            values.append(-np.inf)
+        elif _is_float(t) and math.isfinite(float(t)):
+            values.append(float(t))
+        else:
+            raise AcclaimError(path, line, f"limit {t!r} is not a number")
+    return values
+
+
 def _order(token, path, line):
     order = token.upper()
     if len(order) != 3 or sorted(order) != ["X", "Y", "Z"]:
@@ -271,26 +287,18 @@ def parse_asf(data, path="<text>"):
                 bone.dof = dof
             elif key == "limits" or key.startswith("("):
                 body = line[len("limits"):] if key == "limits" else line
-                body = body.replace("(", " ").replace(")", " ").replace(",", " ").split()
-                pair = []
-                for t in body:
-                    tl = t.lower()
-                    if tl in ("inf", "+inf", "infinity"):
-                        pair.append(np.inf)
-                    elif tl in ("-inf", "-infinity"):
-                        pair.append(-np.inf)
-                    elif _is_float(t) and math.isfinite(float(t)):
-                        pair.append(float(t))
-                    else:
-                        raise AcclaimError(path, number, f"limit {t!r} is not a number")
-                if len(pair) != 2:
+                values = _limit_values(body, path, number)
+                if len(values) % 2 or (not values and key != "limits"):
                     raise AcclaimError(path, number, "a limit needs two numbers: (min max)")
-                if last_dof_limits >= max(len(bone.dof), 1):
-                    raise AcclaimError(path, number, f"bone {bone.name!r} has more limits than dof")
-                dof_name = bone.dof[last_dof_limits] if bone.dof else "rx"
-                scale = angle_scale if dof_name.startswith("r") else 1.0
-                bone.limits.append((pair[0] * scale, pair[1] * scale))
-                last_dof_limits += 1
+                # one pair a line (CMU), several on one line, or a bare ``limits`` line
+                # followed by the pairs: each pair is the next dof's
+                for lo, hi in zip(values[::2], values[1::2]):
+                    if last_dof_limits >= max(len(bone.dof), 1):
+                        raise AcclaimError(path, number, f"bone {bone.name!r} has more limits than dof")
+                    dof_name = bone.dof[last_dof_limits] if bone.dof else "rx"
+                    scale = angle_scale if dof_name.startswith("r") else 1.0
+                    bone.limits.append((lo * scale, hi * scale))
+                    last_dof_limits += 1
             elif key == "bodymass":
                 bone.bodymass = float(_floats(tokens[1:], 1, path, number, "bodymass")[0])
             elif key == "cofmass":
@@ -360,9 +368,13 @@ def _depths(bones, path):
     return depth
 
 
+# angle units as some writers spell them out
+ANGLE_WORDS = {"degree": "deg", "degrees": "deg", "radian": "rad", "radians": "rad"}
+
+
 def _units(skel, tokens, path, line):
     """``mass``, ``length`` and ``angle`` entries (several may share a line): numbers, or unit
-    words (``mass kg``, ``length m``/``cm``/``mm``/``in``, ``angle deg``/``rad``)."""
+    words (``mass kg``, ``length m``/``cm``/``mm``/``in``, ``angle deg``/``rad``, also spelled out)."""
     if len(tokens) % 2:
         raise AcclaimError(path, line, f"units entry {tokens[-1]!r} has no value")
     for key, value in zip(tokens[::2], tokens[1::2]):
@@ -370,6 +382,7 @@ def _units(skel, tokens, path, line):
         if key == "length" and word not in LENGTH_UNITS:
             word = _SPELLED.get(word[:-1] if word.endswith("s") else word, word)
         if key == "angle":
+            word = ANGLE_WORDS.get(word, word)
             if word not in ("deg", "rad"):
                 raise AcclaimError(path, line, f"angle unit must be deg or rad, found {value!r}")
             skel.angle = word

@@ -8,7 +8,8 @@ non-numbers, NaN/inf, a frame with the wrong number of values, a truncated last 
 last complete one), huge or non-regular files. A ``Frames:`` count other than the number of data
 lines is not an error: every data line is read, as Blender's importer reads them, with a
 :class:`~io_amc.errors.MotionWarning` naming the file, the count stated and the count found (kept
-in ``Bvh.warnings``).
+in ``Bvh.warnings``). A joint name used twice is read as Blender's importer names it (``Hand``,
+``Hand.001``), with a :class:`~io_amc.errors.SkeletonWarning` naming the line.
 
 Semantics follow Blender's BVH importer: a joint's position channels, when present, replace its
 OFFSET (a missing position component keeps the OFFSET's); rotations are Euler angles in degrees
@@ -23,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import AcclaimError, MotionWarning
+from .errors import AcclaimError, MotionWarning, SkeletonWarning
 from .frame_rate import MAX_FPS, MIN_FPS
 from .rotations import euler_matrix
 
@@ -58,7 +59,7 @@ class Bvh:
     """A parsed BVH file: ``joints`` in file order (parents first), ``motion`` (frames, channels)
     as in the file, ``frame_time`` seconds. ``complete`` is False when a truncated last frame was
     dropped (``keep_complete=True``). ``warnings``: "path:line: reason" of what was read past (a
-    Frames count other than the frames in the file)."""
+    joint name used twice, a Frames count other than the frames in the file)."""
 
     path: str
     joints: list
@@ -126,11 +127,13 @@ def parse_bvh(data, path="<text>", keep_complete=False):
         raise AcclaimError(path, None, "binary data, not a BVH text file")
     data = data.replace(b"\r\n", b"\n").replace(b"\r", b"\n")
     lines = data.split(b"\n")
-    joints, line_no = _parse_hierarchy(lines, path)
+    notes = []
+    joints, line_no = _parse_hierarchy(lines, path, notes)
+    for note in notes:
+        warnings.warn(SkeletonWarning(note), stacklevel=3)
     frames, frame_time, line_no, frames_line = _parse_header(lines, line_no, path)
     motion, complete = _parse_motion(lines, line_no, frames, sum(len(j.channels) for j in joints), path,
                                      keep_complete)
-    notes = []
     found = len(motion) + (0 if complete else 1)   # a truncated last frame dropped still was a frame
     if found != frames:  # Blender's importer reads every data line; the count only sizes the scene
         notes.append(f"{path}:{frames_line}: Frames says {frames}, the file holds {found} frames: the "
@@ -160,8 +163,9 @@ def _floats(words, n, path, line, what):
     return v
 
 
-def _parse_hierarchy(lines, path):
-    """Joints from HIERARCHY up to MOTION; returns (joints, index of the MOTION line)."""
+def _parse_hierarchy(lines, path, notes):
+    """Joints from HIERARCHY up to MOTION; returns (joints, index of the MOTION line). What is read
+    past (a joint name used twice) goes to ``notes``."""
     i, n = 0, len(lines)
     while i < n and not _words(lines[i]):
         i += 1
@@ -193,8 +197,12 @@ def _parse_hierarchy(lines, path):
             if len(words) < 2:
                 raise AcclaimError(path, ln, f"{key} without a name")
             name = " ".join(words[1:])
-            if name in names:
-                raise AcclaimError(path, ln, f"joint name {name!r} used twice")
+            if name in names:   # as Blender's importer: the later joint gets a .001 suffix
+                first, k = name, 1
+                while (name := f"{first}.{k:03d}") in names:
+                    k += 1
+                notes.append(f"{path}:{ln}: joint name {first!r} is used twice: this one is read as {name!r}, "
+                             "as Blender's importer names it")
             if stack and stack[-1] == "end":
                 raise AcclaimError(path, ln, "JOINT inside an End Site")
             if len(joints) >= MAX_JOINTS:

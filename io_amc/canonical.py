@@ -32,7 +32,7 @@ the length ratios used to place joints a skeleton lacks.
 import re
 from collections import Counter
 
-VERSION = 9
+VERSION = 10
 
 # class: (canonical joints filled in chain order ("{s}" is the side, l or r), names)
 TABLE = {
@@ -41,8 +41,9 @@ TABLE = {
     "torso": (["lowerback", "upperback"], ["lowerback", "upperback", "abdomen", "abdomen2", "spine", "spine0",
                                            "spine1", "spine2", "spine3", "spine4", "waist", "torso", "belly",
                                            "lowerspine", "middlespine", "midspine", "ab",  # OptiTrack's Ab
-                                           "spinemid"]),  # Kinect v2
-    "chest": (["thorax"], ["thorax", "chest", "chest1", "chest2", "upperchest", "upperspine", "spineshoulder"]),
+                                           "spinemid",  # Kinect v2
+                                           "l5", "l3", "t12"]),  # Xsens MVN: Pelvis, L5, L3, T12, T8
+    "chest": (["thorax"], ["thorax", "chest", "chest1", "chest2", "upperchest", "upperspine", "spineshoulder", "t8"]),
     "neck": (["lowerneck", "upperneck"], ["lowerneck", "upperneck", "neck", "neck1", "neck2", "neck01",
                                           "neck02"]),
     "head": (["head"], ["head"]),

@@ -205,6 +205,28 @@ def test_a_bad_bvh_leaves_the_scene_as_it_was(cmu, registered, tmp_path):
     assert (set(bpy.data.objects), set(bpy.data.actions), set(bpy.data.armatures)) == before
 
 
+def test_a_joint_name_used_twice_has_blenders_bone_names_and_reads_back(cmu, registered, tmp_path):
+    """07_03.bvh with both ``lIndex2`` and ``rIndex2`` named ``Index2``: Blender's own importer
+    names the bones as the reader names the joints (``Index2``, ``Index2.001``), and the armature
+    reads back as the file, within 1 mm (the reader refused the file)."""
+    import re
+    import warnings
+    from motion_index.io_amc.bvh import read_bvh
+    from motion_index.io_amc.bvh_canonical import canonical_motion
+    from motion_index.operators import bvh_blender
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    path = tmp_path / "dup.bvh"
+    path.write_text(re.sub(r"(?m)^(\s*JOINT )[lr]Index2\s*$", r"\1Index2",
+                           (cmu / "bvh" / "07_03.bvh").read_text(encoding="latin-1")), encoding="latin-1")
+    obj = import_bvh_by_hand(path, scale=0.01)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        bvh = read_bvh(path)
+    assert [b.name for b in obj.data.bones] == bvh.names and "Index2.001" in bvh.names
+    got = bvh_blender.canonical_from_armature(obj, obj.animation_data.action, 1, 40)
+    assert np.abs(got.positions - canonical_motion(bvh, drop_tpose=False).positions[:40]).max() < 1e-3
+
+
 def test_a_z_up_file_stands_in_the_scene_as_the_index_reads_it(cmu, registered, tmp_path):
     """07_01.bvh under a root that lays it along +Z (a Z-up exporter's file): Blender's importer
     is given the file's up axis, so every bone stands where it stands in the original file's

@@ -1,5 +1,6 @@
 """BVH files as tools other than CMU's write them: a Frames count other than the data lines, leaf
-joints without an End Site, Kinect v2 / Rokoko / Blender ``.001`` joint names.
+joints without an End Site, Kinect v2 / Rokoko / Xsens / Blender ``.001`` joint names, a joint
+name used twice.
 
 References: Blender's own BVH importer (every data line read, bone heads after frame_set), the
 real files of ../shared/cmu/bvh with their End Site blocks (against the same files without them),
@@ -16,7 +17,7 @@ import pytest
 from motion_index.io_amc import canonical as cn
 from motion_index.io_amc.bvh import forward_kinematics, parse_bvh, read_bvh
 from motion_index.io_amc.bvh_canonical import canonical_motion, map_skeleton
-from motion_index.io_amc.errors import AcclaimError, MotionWarning
+from motion_index.io_amc.errors import AcclaimError, MotionWarning, SkeletonWarning
 from motion_index.io_amc.skeleton import Y_UP_TO_Z_UP
 
 DATA = os.environ.get("MOTION_INDEX_DATA") or os.path.join(os.path.dirname(__file__), "..", "..", "shared", "cmu")
@@ -250,6 +251,7 @@ def _bvh_text(rows, rename=None, frames=2):
     ("AnkleLeft", "foot", "l"), ("FootRight", "foot", "r"),
     ("LeftFingerThumb1", "thumb", "l"), ("RightFingerThumb1", "thumb", "r"),
     ("LeftFingerIndex1", "fingers", "l"), ("RightFingerMiddle1", "fingers", "r"),
+    ("L5", "torso", None), ("L3", "torso", None), ("T12", "torso", None), ("T8", "chest", None),
 ])
 def test_new_spellings_are_in_the_name_table(name, cls, side):
     assert cn.classify(name) == (cls, side)
@@ -310,3 +312,50 @@ def test_a_duplicate_beside_its_original_keeps_the_original_mapping():
     got = {c: b.joints[j].name for c, j in m.joints.items()}
     assert got["lhumerus"] == "LeftArm" and got["head"] == "Head"
     assert "LeftArm.001" in m.ignored and "Head.001" in m.ignored
+
+
+def _renamed(text, names):
+    """The file with its joints renamed ({old: new}; others kept)."""
+    return re.sub(r"(?m)^(\s*(?:ROOT|JOINT)\s+)(\S+)\s*$", lambda m: m.group(1) + names.get(m.group(2), m.group(2)), text)
+
+
+@needs_data
+def test_an_xsens_spine_gives_the_cmu_named_files_rotations():
+    """16_15_imusim-mb75.bvh with Xsens MVN's segment names (Pelvis, L5, L3, T8, Neck, Head,
+    LeftUpperLeg, LeftLowerLeg, LeftFoot, LeftToe, LeftShoulder, LeftUpperArm, LeftForeArm, LeftHand
+    ...): the original's canonical positions and rotations. L5 and L3 were unmatched: the lower back
+    was put on the line from the pelvis to T8 (0.8 cm off) and its turn went to the chest
+    (11.7 degrees off)."""
+    names = {"root": "Pelvis", "lowerback": "L5", "upperback": "L3", "thorax": "T8", "lowerneck": "Neck",
+             "head": "Head"}
+    for s, side in (("l", "Left"), ("r", "Right")):
+        names.update({f"{s}{a}": f"{side}{b}" for a, b in (
+            ("femur", "UpperLeg"), ("tibia", "LowerLeg"), ("foot", "Foot"), ("toes", "Toe"), ("clavicle", "Shoulder"),
+            ("humerus", "UpperArm"), ("radius", "ForeArm"), ("wrist", "Hand"))})
+    text = _real("16_15_imusim-mb75.bvh")
+    xsens = parse_bvh(_renamed(text, names).encode(), "xsens.bvh")
+    assert [j.name for j in xsens.joints][:4] == ["Pelvis", "L5", "L3", "T8"]
+    got, want = canonical_motion(xsens), canonical_motion(parse_bvh(text.encode(), "cmu.bvh"))
+    assert np.abs(got.positions - want.positions).max() < 1e-9
+    assert np.abs(np.abs(np.sum(got.local * want.local, axis=-1)) - 1).max() < 1e-9
+
+
+@needs_data
+def test_a_joint_name_used_twice_is_read_as_blenders_importer_names_it():
+    """07_03.bvh with both index fingers' middle joints named ``Index2`` (a file Blender's importer
+    reads since its issue #109399): the second is ``Index2.001``, as there, with a warning naming
+    its line, and the motion is the original's (it was refused: 'joint name used twice')."""
+    text = re.sub(r"(?m)^(\s*JOINT )[lr]Index2\s*$", r"\1Index2", _real("07_03.bvh"))
+    lines = [k + 1 for k, s in enumerate(text.splitlines()) if s.strip() == "JOINT Index2"]
+    assert len(lines) == 2
+    with pytest.warns(SkeletonWarning, match=f"dup.bvh:{lines[1]}: joint name 'Index2' is used twice") as w:
+        b = parse_bvh(text.encode(), "dup.bvh")
+    assert len(w) == 1 and len(b.warnings) == 1
+    assert [j.name for j in b.joints if "Index2" in j.name] == ["Index2", "Index2.001"]
+    three = re.sub(r"(?m)^(\s*JOINT )[lr]Index1\s*$", r"\1Index2", text)   # and a third: .002
+    with pytest.warns(SkeletonWarning):
+        assert [j.name for j in parse_bvh(three.encode(), "x.bvh").joints if "Index2" in j.name] == \
+            ["Index2", "Index2.001", "Index2.002", "Index2.003"]
+    original = canonical_motion(parse_bvh(_real("07_03.bvh").encode(), "07_03.bvh"))
+    got = canonical_motion(b)
+    assert np.array_equal(got.positions, original.positions) and np.array_equal(got.local, original.local)

@@ -342,3 +342,62 @@ def test_library_scan_lists_each_folder_once(cmu, tmp_path, monkeypatch):
     monkeypatch.setattr(clip_module, "_asfs_in", lambda folder: listed.append(folder) or real(folder))
     clips, _ = scan(tmp_path / "HDM05")
     assert len(clips) == 5 and listed == [str(tmp_path / "HDM05")]
+
+
+def _limits_in_text(asf_text):
+    """{bone: [(lo, hi) in radians]} read from CMU text here (one ``(lo hi)`` a line, degrees)."""
+    out, bone, inside = {}, None, False
+    for line in var.lines_of(asf_text):
+        t = line.replace("limits", " ").replace("(", " ").replace(")", " ").split()
+        if line.split()[:1] == ["name"]:
+            bone, inside = line.split()[1], False
+        elif line.split()[:1] == ["limits"]:
+            inside = True
+        elif line.split()[:1] == ["end"]:
+            inside = False
+        if inside and len(t) == 2:
+            out.setdefault(bone, []).append(tuple(np.radians([float(v) for v in t])))
+    return out
+
+
+def _limit_lines_joined(asf_text, bare=False):
+    """Every bone's limits on one line (``limits (a b) (c d) (e f)``, as some writers put them), or
+    with ``bare`` a ``limits`` line of its own followed by one pair a line."""
+    out = []
+    for line in var.lines_of(asf_text):
+        s = line.strip()
+        if s.startswith("(") and out and out[-1].lstrip().startswith("limits") and not bare:
+            out[-1] += " " + s
+        elif s.startswith("limits") and bare:
+            out += ["    limits", "      " + s[len("limits"):].strip()]
+        else:
+            out.append(line)
+    return "\n".join(out)
+
+
+@pytest.mark.parametrize("bare", [False, True])
+def test_limits_several_to_a_line_or_after_a_bare_limits_line(cmu, tmp_path, original, bare):
+    """``limits (-160 20) (-70 70) (-60 70)`` on one line, or ``limits`` alone with the pairs on
+    the lines after it: the same limits and motion as CMU's one pair a line (both were refused
+    with 'a limit needs two numbers')."""
+    asf, amc = var.cmu_text(cmu, "35_01")
+    text = _limit_lines_joined(asf, bare)
+    assert text != asf.replace("\r\n", "\n")
+    write(tmp_path, "35.asf", text)
+    clip = load_clip(write(tmp_path, "35_01.amc", amc))
+    want = _limits_in_text(asf)
+    assert len(want) == 28 and sum(map(len, want.values())) == 56
+    got = {b.name: b.limits for b in clip.skeleton.bones if b.limits}
+    assert got.keys() == want.keys()
+    for name, pairs in want.items():
+        assert np.allclose(got[name], pairs, rtol=0, atol=1e-12), name
+    assert var.max_difference(var.positions_by_name(clip), original[1]) < EXACT_M
+
+
+@pytest.mark.parametrize("line, reason", [("limits (-160.0 20.0) (-70.0)", "a limit needs two numbers"),
+                                          ("limits (1 2) (3 4) (5 6) (7 8)", "more limits than dof")])
+def test_limits_on_one_line_still_need_pairs_and_a_dof_each(line, reason):
+    text = f":bonedata\n begin\n name a\n dof rx ry rz\n {line}\n end\n"
+    with pytest.raises(AcclaimError, match=reason) as err:
+        parse_asf(text, "lim.asf")
+    assert err.value.line == 5

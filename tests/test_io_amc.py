@@ -52,6 +52,19 @@ def test_asf_units_dof_order_limits_and_spacing():
     assert b.limits[1] == (-np.inf, np.inf) and b.limits[0] == (-1.0, 1.0)
 
 
+@pytest.mark.parametrize("word, angle", [("degrees", "deg"), ("Degree", "deg"), ("radians", "rad"),
+                                         ("RADIAN", "rad"), ("deg", "deg"), ("rad", "rad")])
+def test_asf_angle_units_spelled_out(word, angle):
+    skel = parse_asf(f":units\n  angle {word}\n:root\n  order TX TY TZ RX RY RZ\n  axis XYZ\n"
+                     ":bonedata\n:hierarchy\n begin\n end\n", "u.asf")
+    assert skel.angle == angle
+
+
+def test_asf_angle_unit_not_an_angle_is_refused():
+    with pytest.raises(AcclaimError, match=r"^u\.asf:2: angle unit must be deg or rad, found 'grad'$"):
+        parse_asf(":units\n  angle grad\n", "u.asf")
+
+
 @pytest.mark.parametrize("text, fragment", [
     (":bonedata\n begin\n name a\n direction 0 x 0\n end\n", "line 4"),
     (":bonedata\n begin\n name a\n length nan\n end\n", "finite"),

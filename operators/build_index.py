@@ -475,7 +475,13 @@ def unregister_jobs():
     if _JOB is not None:
         _JOB.cancel.set()
         _JOB.thread.join(timeout=30)
+        scene, settings = _settings_of(_JOB.scene_name, _JOB.filepath)
         _JOB = None
+        if settings is not None:   # its end is never applied: the panel must not show it running
+            settings.is_building = False
+        wm = bpy.context.window_manager
+        if wm:
+            wm.progress_end()
     if bpy.app.timers.is_registered(_poll_job):
         bpy.app.timers.unregister(_poll_job)
     forget_indexes()

@@ -34,10 +34,14 @@ def group_files(paths):
     if gone:
         raise AcclaimError(gone[0], None, "no such file" if not os.path.exists(gone[0]) else "not a file")
     groups = {os.path.abspath(a): [] for a in asfs}
+    # a selected ASF is one skeleton with the ASF an AMC finds when both are one file (the AMC's
+    # link points next to the real ASF, the selected one is a link to it): else it came twice
+    selected = {os.path.normcase(os.path.realpath(a)): os.path.abspath(a) for a in asfs}
     listings = {}
     for amc in amcs:
         asf = asfs[0] if len(asfs) == 1 else own_asf(amc, listings)
-        groups.setdefault(os.path.abspath(asf), []).append(amc)
+        key = selected.get(os.path.normcase(os.path.realpath(asf)), os.path.abspath(asf))
+        groups.setdefault(key, []).append(amc)
     return groups
 
 

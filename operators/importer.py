@@ -13,7 +13,7 @@ from mathutils import Matrix
 
 from ..io_amc import AcclaimError, Rest
 from ..io_amc.errors import ParameterError
-from .selection import keep_selection, layer_objects, restore_selection
+from .selection import keep_selection, layer_objects, restore_selection, set_mode
 from .state import SceneError
 from ..io_amc.bone_convention import ROOT, BlenderRest, bone_path, convention_k, parse, prepare_clip  # noqa: F401
 from ..io_amc.clip import CMU_FPS, Clip
@@ -80,7 +80,38 @@ class Created:
 def _object_mode(context):
     obj = context.view_layer.objects.active if context.view_layer else None
     if obj is not None and obj.mode != 'OBJECT':
-        bpy.ops.object.mode_set(mode='OBJECT')
+        set_mode(obj, 'OBJECT')
+
+
+def _editable(collection):
+    """Whether objects can be added to ``collection`` (not linked from a library, not an override)."""
+    return collection.library is None and getattr(collection, "override_library", None) is None
+
+
+def target_collection(context):
+    """The collection a new object goes to: the active one, else (it is linked from a library, or a
+    library override, where objects cannot be added) its nearest parent that can take it, as
+    Blender's own Add menu does; the scene's collection at the top."""
+    scene_collection = context.scene.collection
+    active = context.collection or scene_collection
+    if active == scene_collection or _editable(active):
+        return active
+    layer = context.view_layer.layer_collection if context.view_layer else None
+
+    def path_to(lc, path):   # the layer collections from the top down to the active one
+        path = path + [lc.collection]
+        if lc.collection == active:
+            return path
+        for child in lc.children:
+            found = path_to(child, path)
+            if found:
+                return found
+        return None
+    path = path_to(layer, []) if layer is not None else None
+    for collection in reversed(path[:-1] if path else []):
+        if collection == scene_collection or _editable(collection):
+            return collection
+    return scene_collection
 
 
 def build_armature(context, name, brest, rotation_mode='QUATERNION', use_limits=False,
@@ -93,8 +124,7 @@ def build_armature(context, name, brest, rotation_mode='QUATERNION', use_limits=
     obj = bpy.data.objects.new(name, data)
     if created is not None:
         created.objects.append(obj)
-    collection = context.collection or context.scene.collection
-    collection.objects.link(obj)
+    target_collection(context).objects.link(obj)
     _object_mode(context)
     for other in layer_objects(context.view_layer):
         other.select_set(False)

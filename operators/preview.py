@@ -14,7 +14,7 @@ import numpy as np
 from . import root_motion
 from .preview_state import can_play, save_state, stop_preview
 from .results_nla import at_scene_rate
-from .results_shared import ResultOperator
+from .results_shared import ResultOperator, leave_tweak_mode
 from .state import report_error, settings_of
 
 
@@ -48,6 +48,7 @@ def start_preview(context, settings, index, play=True):
     """Solo result ``index``'s track, set the preview range to its strip and (with a window) play
     (a result placed at another frame rate than the scene's now is placed at this one first)."""
     obj, track, strip = at_scene_rate(context, settings, index)
+    leave_tweak_mode(obj)   # a result strip being tweaked (Tab): the active action is read-only then
     if not settings.preview_state:
         save_state(context, settings, obj)
     adt = obj.animation_data

@@ -26,6 +26,20 @@ def layer_objects(view_layer):
     return [o for o in view_layer.objects if o is not None]
 
 
+def set_mode(obj, mode):
+    """Put the active object ``obj`` in ``mode``. Blender refuses a mode change of an object
+    disabled in viewports (the monitor icon: "Cannot edit hidden object"), which an armature in
+    Pose mode can be: it is enabled for the change and disabled again, as the user had it."""
+    if not obj.hide_viewport:
+        bpy.ops.object.mode_set(mode=mode)
+        return
+    obj.hide_viewport = False
+    try:
+        bpy.ops.object.mode_set(mode=mode)
+    finally:
+        obj.hide_viewport = True
+
+
 def keep_selection(view_layer):
     """(active object, its mode, selected objects) of ``view_layer``."""
     active = view_layer.objects.active
@@ -45,6 +59,6 @@ def restore_selection(view_layer, kept):
     try:
         view_layer.objects.active = active
         if active is not None and mode not in (None, "OBJECT") and active.mode != mode:
-            bpy.ops.object.mode_set(mode=mode)
+            set_mode(active, mode)
     except (ReferenceError, RuntimeError, ValueError):
         pass

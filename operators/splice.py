@@ -31,6 +31,9 @@ def target_armature(context, settings):
         raise SceneError("Choose the armature to splice onto (Target, or make it active)")
     if obj == settings.results_object:
         raise SceneError("The target is the results armature: choose the armature you animate")
+    if obj.library is not None:   # its NLA would change in memory only: saving keeps the library's
+        raise SceneError(f"{obj.name!r} is linked from {obj.library.filepath}: a splice onto it would be lost on "
+                         "save; make it a library override (Object > Library Override > Make) and splice onto that")
     return obj
 
 
@@ -196,6 +199,8 @@ def splice(context, settings, index, frame=None):
     part = settings.splice_part
     part_bones(part)  # validate before changing anything
     refuse_tweak_mode(target, "splice onto it")
+    # the checks passed: a preview running puts the scene back first (a refused splice leaves it on)
+    preview_state.stop_preview(context, settings)
     # a result placed at another rate than the scene's now is placed again at this rate (after the
     # checks above: this may import its clip again), so the splice plays in the clip's own time
     source_obj, _, source_strip = at_scene_rate(context, settings, index)
@@ -263,7 +268,6 @@ class MOTIONINDEX_OT_splice(ResultOperator, bpy.types.Operator):
         index = self.chosen(settings)
         if index is None:
             return {"CANCELLED"}
-        preview_state.stop_preview(context, settings)
         try:
             _, _, sentence = splice(context, settings, index)
         except Exception as e:

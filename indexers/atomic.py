@@ -19,12 +19,8 @@ def current_umask():
     return old
 
 
-def atomic_write(path, write, binary=True, suffix="", mode=None):
-    """Call ``write(f)`` on a temporary file beside ``path``, then move it into place.
-
-    On any failure the temporary file is removed and the old ``path`` is left as it was.
-    ``mode`` sets the permissions; by default the file gets what ``open`` would give it (0666 less
-    the umask), not mkstemp's private 0600, so a cache shared by a group works for all of it."""
+def _write_temp(path, write, binary, suffix, mode):
+    """A temporary file beside ``path`` holding what ``write(f)`` wrote (removed on failure)."""
     folder = os.path.dirname(os.path.abspath(path))
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=".tmp-", suffix=suffix)
@@ -32,13 +28,49 @@ def atomic_write(path, write, binary=True, suffix="", mode=None):
         os.chmod(tmp, (0o666 & ~current_umask()) if mode is None else mode)
         with os.fdopen(fd, "wb" if binary else "w", **({} if binary else {"encoding": "utf-8"})) as f:
             write(f)
+    except BaseException:
+        _remove(tmp)
+        raise
+    return tmp
+
+
+def _remove(path):
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
+def atomic_write(path, write, binary=True, suffix="", mode=None):
+    """Call ``write(f)`` on a temporary file beside ``path``, then move it into place.
+
+    On any failure the temporary file is removed and the old ``path`` is left as it was.
+    ``mode`` sets the permissions; by default the file gets what ``open`` would give it (0666 less
+    the umask), not mkstemp's private 0600, so a cache shared by a group works for all of it."""
+    tmp = _write_temp(path, write, binary, suffix, mode)
+    try:
         os.replace(tmp, path)
     except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
+        _remove(tmp)
         raise
+
+
+def atomic_create(path, write, binary=True, suffix="", mode=None):
+    """As :func:`atomic_write`, but only while ``path`` does not exist: the whole file is linked
+    into place (a link fails on a name that exists, where a rename replaces it). False, and
+    nothing written, when another process made ``path`` first. Where the file system has no hard
+    links, falls back on :func:`atomic_write` (the last writer wins, as before)."""
+    tmp = _write_temp(path, write, binary, suffix, mode)
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        return False
+    except OSError:   # no hard links here (FAT, some network shares); a full disk fails below too
+        os.replace(tmp, path)
+        return True
+    finally:
+        _remove(tmp)
+    return True
 
 
 def check_writable(path, what, error, suffix=""):

@@ -192,6 +192,16 @@ def test_atomic_write_keeps_the_old_file_when_writing_fails(tmp_path):
     assert target.read_text() == "new" and (target.stat().st_mode & 0o777) == 0o644
 
 
+def test_atomic_create_never_replaces_a_file_another_process_made(tmp_path):
+    """The cache marker of a new folder: made whole, once; a second maker gets False and the
+    first file stays as it was, with no temporary file left."""
+    from motion_index.indexers.atomic import atomic_create
+    target = tmp_path / "m.json"
+    assert atomic_create(target, lambda f: f.write(b"first"), suffix=".json")
+    assert not atomic_create(target, lambda f: f.write(b"second"), suffix=".json")
+    assert target.read_bytes() == b"first" and sorted(p.name for p in tmp_path.iterdir()) == ["m.json"]
+
+
 def test_features_stored_by_other_code_are_computed_again_and_their_files_removed(built, monkeypatch):
     """An upgrade that changes how features are computed, with the same parameters: the stored
     features are not read back as this code's; the earlier version's files of that technique go,
@@ -275,3 +285,57 @@ def test_a_catalogue_row_naming_a_file_outside_the_cache_is_corrupt_and_that_fil
     assert report.removed == ["07_10"] and report.computed == ["07_09"]
     assert victim.read_text() == "my notes\n"
     assert_complete(index, tech, {c: e for c, e in direct.items() if c != "07_10"})
+
+
+def test_a_search_after_the_cache_folder_was_removed_leaves_no_folder_without_its_marker(built):
+    """A search holding its entries while the cache folder is deleted (a user clearing the cache;
+    found by a headless probe) wrote dtw_3d's search values to ``search_state/`` and so made the
+    folder again without its marker: every later build refused it as not Motion Index's."""
+    from motion_index.indexers import technique
+    index, _, _ = built
+    tech = technique("dtw_3d")
+    index.update([tech], workers=1)
+    entries = index.entries(tech, update=False)
+    shutil.rmtree(index.cache_dir)
+    assert [m.clip for m in index.search("07_09", tech, top=1, entries=entries)] == ["07_09"]
+    assert not os.path.exists(index.cache_dir)
+    report = LibraryIndex(index.library, cache=index.cache_dir).update([tech], workers=1)
+    assert sorted(report.computed) == sorted(CLIPS)
+
+
+def test_a_folder_left_with_only_the_stores_own_files_is_taken_back(tmp_path, built):
+    """What a build or search still writing leaves of a deleted cache folder (arrays and search
+    values of the store's naming, no marker) is the program's: the next build uses the folder.
+    Anything else there keeps the folder refused and untouched."""
+    from motion_index.indexers.library.cache import CacheError
+    index, tech, direct = built
+    left = tmp_path / "left"
+    (left / "arrays" / ("0" * 16)).mkdir(parents=True)
+    (left / "arrays" / ("0" * 16) / f"07_09.{'1' * 16}.npz").write_bytes(b"half")
+    (left / "search_state").mkdir()
+    (left / "search_state" / "two_way-abc123.npz").write_bytes(b"half")
+    report = LibraryIndex(index.library, cache=left).update([tech], workers=1)
+    assert sorted(report.computed) == sorted(CLIPS)
+    assert_complete(LibraryIndex(index.library, cache=left), tech, direct)
+    theirs = tmp_path / "theirs"
+    (theirs / "arrays" / ("0" * 16)).mkdir(parents=True)
+    (theirs / "arrays" / ("0" * 16) / "notes.txt").write_text("mine")
+    with pytest.raises(CacheError, match="not made by Motion Index"):
+        LibraryIndex(index.library, cache=theirs).update([tech], workers=1)
+    assert sorted(p.name for p in theirs.rglob("*")) == sorted(["arrays", "0" * 16, "notes.txt"])
+
+
+def test_a_catalogue_deleted_while_open_is_named_so_and_the_next_update_makes_it_afresh(built, cmu):
+    """sqlite calls a catalogue deleted under an open index "a readonly database": the build said
+    the folder was not writable, and said so again at every update of that index (the panel's)."""
+    from motion_index.indexers.library.cache import CacheError
+    index, tech, direct = built
+    os.unlink(os.path.join(index.cache_dir, CATALOGUE))
+    lib = pathlib.Path(index.library) / "07"
+    shutil.copyfile(cmu / "asfamc" / "07" / "07_09.amc", lib / "07_10.amc")   # a change to write
+    with pytest.raises(CacheError) as info:
+        index.update([tech], workers=1)
+    assert "removed or emptied while in use" in str(info.value) and "not writable" not in str(info.value)
+    report = index.update([tech], workers=1)
+    assert sorted(report.computed) == sorted(CLIPS)
+    assert os.path.isfile(os.path.join(index.cache_dir, CATALOGUE))

@@ -2,8 +2,12 @@
 probe of concurrency and cache integrity. The races are made deterministic by hooks at the point
 where one build is half-way through a write when the other runs: no timing, no sleeps."""
 
+import json
+import os
 import sqlite3
 import threading
+
+import pytest
 
 from motion_index.indexers.library import cache as cache_mod
 from motion_index.indexers.library.cache import MARKER, FeatureStore
@@ -27,21 +31,46 @@ def test_two_builds_starting_on_a_new_cache_folder_both_open_it(tmp_path, monkey
     """A build that lists a new cache folder while another is writing its marker saw the other's
     temporary marker file and refused the folder as not made by Motion Index."""
     root, lib = tmp_path / "cache", str(tmp_path)
-    real, other = cache_mod.atomic_write, []
+    other = []
 
-    def write_marker(path, write, **kw):
-        def then_open_another(f):
-            write(f)
-            if path.endswith(MARKER) and not other:   # the temporary marker is in the folder now
-                other.append(None)
-                other[0] = FeatureStore(root, library=lib)
-        return real(path, then_open_another, **kw)
+    def hooked(real):   # a new folder's marker is made by atomic_create (once, exclusively)
+        def write_marker(path, write, **kw):
+            def then_open_another(f):
+                write(f)
+                if path.endswith(MARKER) and not other:   # the temporary marker is in the folder now
+                    other.append(None)
+                    other[0] = FeatureStore(root, library=lib)
+            return real(path, then_open_another, **kw)
+        return write_marker
 
-    monkeypatch.setattr(cache_mod, "atomic_write", write_marker)
+    monkeypatch.setattr(cache_mod, "atomic_write", hooked(cache_mod.atomic_write))
+    if hasattr(cache_mod, "atomic_create"):
+        monkeypatch.setattr(cache_mod, "atomic_create", hooked(cache_mod.atomic_create))
     first = FeatureStore(root, library=lib)
     assert other[0].reset_reason is None and first.reset_reason is None
     other[0].put_clips([cache_mod.ClipRow("07_01", "/x/07_01.amc", "/x/07.asf", 1, 2, 3, 4, "c" * 64)])
     assert list(first.clips()) == ["07_01"]
+
+
+def test_two_libraries_starting_on_one_new_cache_folder_do_not_both_take_it(tmp_path, monkeypatch):
+    """Builds of two libraries given the same new --cache at once: each listed the empty folder,
+    then wrote its marker over the other's, and both built into one catalogue (9 of 40 trials of
+    two processes, found by a headless probe). The marker is now made only where there is none."""
+    from motion_index.indexers.library.cache import CacheError
+    root = tmp_path / "cache"
+    lib_a, lib_b = os.path.realpath(tmp_path / "a"), os.path.realpath(tmp_path / "b")
+    real, done = json.dumps, []
+
+    def dumps(obj, *args, **kwargs):   # B has listed the empty folder and is about to write its marker
+        if isinstance(obj, dict) and obj.get("library") == lib_b and not done:
+            done.append(FeatureStore(root, library=lib_a))   # A makes the folder its own meanwhile
+        return real(obj, *args, **kwargs)
+
+    monkeypatch.setattr(cache_mod.json, "dumps", dumps)
+    with pytest.raises(CacheError, match="holds the index of the library"):
+        FeatureStore(root, library=lib_b)
+    assert done and json.loads((root / MARKER).read_text())["library"] == lib_a
+    assert sorted(p.name for p in root.iterdir()) == sorted([MARKER, cache_mod.CATALOGUE])
 
 
 def test_two_builds_creating_the_catalogue_at_once_keep_it(tmp_path, monkeypatch):

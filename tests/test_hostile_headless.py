@@ -170,3 +170,19 @@ def test_demo_search_that_fails_is_one_line(cmu, tmp_path):
     lines = r.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("motion_index demo: Build failed: ") and "not a folder" in lines[0]
     assert not (tmp_path / "d.blend").exists() and (tmp_path / "file").read_text() == "not a folder\n"
+
+
+def test_a_skeleton_that_fails_names_each_clip_it_leaves_out(cmu, tmp_path, tech):
+    """An ASF that fails when the clips are read (cut short) gave one identical line per clip,
+    naming the ASF only, in the build report and in every search's warnings: which clips were out
+    of the index could not be told. The listing's own skeleton errors already named the clip."""
+    lib = make_library(cmu, tmp_path / "lib", {"07": ["07_01", "07_02"], "09": ["09_06"]})
+    with open(lib / "07" / "07.asf", "r+b") as f:
+        f.truncate(1000)
+    for attempt in range(2):   # read, then remembered as a failure of unchanged files
+        report = LibraryIndex(str(lib), cache=str(tmp_path / "cache")).update([tech], workers=1)
+        assert report.clips == 1, report.summary()
+        lines = sorted(str(s) for s in report.skipped)
+        assert len(lines) == 2 and all(str(lib / "07" / "07.asf") in line for line in lines), lines
+        for line, clip in zip(lines, ("07_01", "07_02")):
+            assert line.endswith(f"(the skeleton of {lib / '07' / clip}.amc)"), line

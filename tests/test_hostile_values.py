@@ -449,3 +449,42 @@ def test_a_clip_of_another_skeleton_is_skipped_naming_its_missing_joints_and_the
     assert "Error:" not in skip.reason          # a reason for the user, not an exception's type
     got = index.search("07_01", tech, top=3)
     assert {m.clip for m in got} == {"07_01", "07_02"}
+
+
+@pytest.mark.parametrize("name", ["dtw_3d", "dtw_quat"])
+def test_a_max_query_seconds_under_half_a_frame_is_a_window_of_one_frame(cmu, tmp_path, name):
+    """``max_query_seconds=0.01`` passes the parameter check (0 to 3600) but rounds to a window of
+    no frame at 30 frames/s: dtw_3d's two-way search gave numpy's ``cannot reshape array of size 0``
+    (exit 70, found by a headless probe) and dtw_quat searched the whole query instead. It is now a
+    window of one frame, as one frame's length (1/30 s) asks."""
+    from motion_index.indexers.library.index import LibraryIndex
+    from motion_index_test_library import make_library  # noqa: E402  (tests/library_copies.py)
+    lib = make_library(cmu, tmp_path / "lib", {"07": ["07_01", "07_02"], "09": ["09_06"]})
+    index = LibraryIndex(str(lib), cache=str(tmp_path / "cache"))
+
+    def ranking(seconds):
+        found = index.search("07_01:1-50", technique(name, max_query_seconds=seconds), top=None)
+        return [(m.clip, m.score, m.start, m.end) for m in found]
+
+    one_frame = ranking(1 / 30)
+    assert all(m[3] - m[2] <= 4 for m in one_frame), one_frame   # matches of a one-frame query
+    assert ranking(0.01) == one_frame
+
+
+def test_a_ppca_k_of_one_frame_at_the_library_rate_models_two_frames(cmu):
+    """ppca's k is counted at 120 frames/s; k from 2 to 5 passes the check (at least 2) but is one
+    frame at the library's 30: a model without variance, whose curve overflowed (numpy's `overflow
+    encountered in divide` on every build, NaN values in the curve the boundaries are cut on; found
+    by a headless probe). Such a k now models 2 frames, as k=6 (2 frames at 30 frames/s) does."""
+    import warnings
+    from motion_index.indexers.entries import entries_from_paths
+    paths = [cmu / "asfamc" / "07" / "07_01.amc", cmu / "asfamc" / "09" / "09_06.amc"]
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        small = entries_from_paths(technique("ppca", k=2), paths)
+    assert not [w for w in seen if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in seen]
+    two_frames = entries_from_paths(technique("ppca", k=6), paths)
+    for a, b in zip(small, two_frames):
+        assert a.features.keys() == b.features.keys()
+        for key in a.features:
+            assert np.array_equal(a.features[key], b.features[key]), key

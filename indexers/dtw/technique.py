@@ -96,7 +96,7 @@ class DTWTechnique(Technique):
         no more than a query of that length. 0 (the thesis's behaviour): the whole query."""
         seconds = float(self.params.get("max_query_seconds") or 0.0)
         data = query.data
-        n = int(round(seconds * data.fps))
+        n = max(1, int(round(seconds * data.fps)))   # under half a frame (0.01 s) is one frame, not none
         if seconds <= 0 or self.params["mode"] != "subsequence" or data.frame_count <= n:
             return query
         a = most_active_window(data.positions, n)

@@ -65,7 +65,7 @@ def active_rows(tech, features, idx, w, fps):
     shorter): the part of the clip that is searched in the query."""
     n = len(tech.feature_points(features, idx))
     seconds = float(tech.params.get("max_query_seconds") or 0.0)
-    m = int(round(seconds * fps))
+    m = max(1, int(round(seconds * fps)))   # as active_part: at least one frame
     if seconds <= 0 or n <= m:
         return np.arange(n)
     a = most_active_window(tech.feature_points(features, idx), m)

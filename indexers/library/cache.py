@@ -14,7 +14,8 @@ changes happen in sqlite transactions, after the array file they point to exists
 is not a database, fails sqlite's check or has another format version is thrown away and rebuilt.
 
 The store owns its folder and nothing else: it opens a folder only when it is new, empty, marked by
-the marker file or an older cache of this program, and it deletes only files of its own naming
+the marker file, an older cache of this program or what a writer left of a deleted one (files of its
+own naming only), and it deletes only files of its own naming
 (``catalogue.sqlite*``, ``arrays/<16 hex>/<name>.<16 hex>.npz`` and their temporary files). Storage
 failures (read-only folder, full disk, a database locked by another process) raise
 :class:`CacheError`: one line naming the folder and what to do.
@@ -35,7 +36,7 @@ import numpy as np
 
 from ...io_amc.errors import MotionIndexError
 from ...io_amc.textfile import not_regular, open_regular
-from ..atomic import atomic_write
+from ..atomic import atomic_create, atomic_write
 from ..code_version import code_version
 
 # 2: Auto scale and per-file frame rates (io_amc.units, io_amc.frame_rate)
@@ -48,6 +49,9 @@ BUSY_SECONDS = 30.0  # how long to wait for another process's write before sayin
 _KEY_DIR = re.compile(r"[0-9a-f]{16}")
 _OWN_FILE = re.compile(r"[A-Za-z0-9_.-]+\.[0-9a-f]{16}\.npz|\.tmp-[A-Za-z0-9_]+\.npz")
 _MARKER_TMP = re.compile(r"\.tmp-[A-Za-z0-9_]+\.json")   # a marker being written (atomic_write's naming)
+STATE_FOLDER = "search_state"   # search values kept beside the features (search_state.py)
+STATE_PREFIX = "two_way-"
+_STATE_FILE = re.compile(re.escape(STATE_PREFIX) + r"[0-9a-f]+\.npz|\.tmp-[A-Za-z0-9_]+\.npz")
 FRAME_MAP = "frame_map"
 _FEATURE_PREFIX = "f__"
 
@@ -105,6 +109,11 @@ class _Guard:
 
     def __exit__(self, kind, value, tb):
         if kind is not None and issubclass(kind, (OSError, sqlite3.OperationalError)):
+            if self.store is not None and self.store.opened and self.store.removed():
+                # sqlite calls a catalogue deleted under it "a readonly database": the folder is writable
+                self.store.damaged = True
+                raise CacheError(f"{self.action} failed: the cache folder was removed or emptied while in use; "
+                                 "build the index again to make it afresh", self.root) from None
             raise storage_error(self.root, self.action, value) from None
         if kind is not None and issubclass(kind, sqlite3.DatabaseError):   # damaged since it was opened
             if self.store is not None:
@@ -244,8 +253,14 @@ class FeatureStore:
                 reason = self._check()
                 if reason:
                     self.reset(reason)
+        self.opened = True
 
     damaged = False   # a catalogue found damaged while open: LibraryIndex opens (and rebuilds) it again
+    opened = False    # set once the folder is claimed and the catalogue open
+
+    def removed(self):
+        """Whether the folder's catalogue or marker has gone since it was opened (deleted by hand)."""
+        return not (os.path.isfile(self.db_path) and os.path.isfile(os.path.join(self.root, MARKER)))
 
     def _guard(self, action):
         return _Guard(self.root, action, self)
@@ -267,19 +282,31 @@ class FeatureStore:
                 raise CacheError(f"{name} is {kind}, not a regular file; remove it or choose another cache "
                                  "folder", self.root)
         if MARKER in names:
-            owner = self._marker_library(marker)
-            if library is not None and owner is not None and owner != library:
-                raise CacheError(f"this cache folder holds the index of the library {owner}; give the "
-                                 f"library {library} its own cache folder (or leave the cache folder unset: "
-                                 "each library then gets its own)", self.root)
-            if owner is not None or library is None:
+            if self._owned_by_another(marker, library):
                 return
-        elif names and not self._is_old_cache(names):
+        elif names and not self._is_old_cache(names) and not self._only_leftovers(names):
             raise CacheError("the folder is not empty and was not made by Motion Index; its files are left "
                              "alone: choose an empty or new cache folder", self.root)
         with self._guard("writing the cache marker"):
             text = json.dumps({"motion_index_cache": FORMAT_VERSION, "library": library}) + "\n"
-            atomic_write(marker, lambda f: f.write(text.encode()), suffix=".json")
+            if MARKER in names:   # a marker without its library (an older version's): given one
+                atomic_write(marker, lambda f: f.write(text.encode()), suffix=".json")
+                return
+            # a new folder: the marker is made only if no other process made one meanwhile (a build
+            # of another library starting on the same new folder: both took it as theirs before)
+            made = atomic_create(marker, lambda f: f.write(text.encode()), suffix=".json")
+        if not made:
+            self._owned_by_another(marker, library)
+
+    def _owned_by_another(self, marker, library):
+        """Refuse the folder when its marker names another library than ``library``; True when the
+        marker needs no rewriting (it names a library, or none is asked for)."""
+        owner = self._marker_library(marker)
+        if library is not None and owner is not None and owner != library:
+            raise CacheError(f"this cache folder holds the index of the library {owner}; give the "
+                             f"library {library} its own cache folder (or leave the cache folder unset: "
+                             "each library then gets its own)", self.root)
+        return owner is not None or library is None
 
     def _marker_library(self, marker):
         try:
@@ -291,6 +318,39 @@ class FeatureStore:
                              "or choose another cache folder", self.root) from None
         owner = info.get("library") if isinstance(info, dict) else None
         return owner if isinstance(owner, str) else None
+
+    def _only_leftovers(self, names):
+        """A folder holding nothing but files of this program's naming (``arrays/<16 hex>/...``,
+        ``search_state/two_way-...``) in real folders: what a build or search still writing when
+        its cache folder was deleted leaves, without the marker. Taken back; before, every later
+        build refused it as not Motion Index's until the user deleted it."""
+        if not names <= {ARRAYS, STATE_FOLDER}:
+            return False
+
+        def holds_only(folder, own):
+            try:
+                with os.scandir(folder) as it:
+                    return all(e.is_file(follow_symlinks=False) and own.fullmatch(e.name) for e in it)
+            except OSError:
+                return False
+
+        for name in names:
+            folder = os.path.join(self.root, name)
+            if os.path.islink(folder) or not os.path.isdir(folder):
+                return False
+            if name == STATE_FOLDER:
+                if not holds_only(folder, _STATE_FILE):
+                    return False
+                continue
+            try:
+                keys = os.listdir(folder)
+            except OSError:
+                return False
+            for key in keys:
+                sub = os.path.join(folder, key)
+                if not _KEY_DIR.fullmatch(key) or os.path.islink(sub) or not holds_only(sub, _OWN_FILE):
+                    return False
+        return True
 
     def _is_old_cache(self, names):
         """A folder made by an older version (catalogue and arrays only, the catalogue ours)."""
@@ -472,6 +532,7 @@ class FeatureStore:
             arrays[_FEATURE_PREFIX + name] = value
         rel = array_name(clip, key, content)
         if not os.path.isfile(os.path.join(self.root, MARKER)):   # never remake a folder behind the user
+            self.damaged = True   # opened again (and so made afresh) at the next update or search
             raise CacheError("the cache folder was removed or emptied while the index was being built; build "
                              "again to make it afresh", self.root)
         with self._guard("writing features"):

@@ -311,8 +311,10 @@ def _compute_clip(clip_id, amc, asf, jobs, fps):
         else:
             clip = load_clip(amc, skeleton=read_asf_memo(asf))  # each ASF parsed once per process
             frames = clip.frame_count
-    except MotionIndexError as e:
-        return ("error", clip_id, e.path or amc, e.line, e.reason, True)
+    except MotionIndexError as e:   # the skeleton's error names the clip too, as the listing's does
+        path = e.path or amc
+        reason = e.reason if os.path.abspath(path) == os.path.abspath(amc) else f"{e.reason} (the skeleton of {amc})"
+        return ("error", clip_id, path, e.line, reason, True)
     except Exception as e:  # noqa: BLE001 - an unforeseen input must skip its clip, not stop the build
         return ("error", clip_id, amc, None, f"cannot be read: {type(e).__name__}: {e}", False)
     try:

@@ -10,10 +10,10 @@ written again, and a cache folder that cannot be written only costs the recomput
 import os
 import time
 
-from .cache import CorruptEntry, _atomic_savez, read_npz
+from .cache import MARKER, STATE_FOLDER, STATE_PREFIX, CorruptEntry, _atomic_savez, read_npz
 
-FOLDER = "search_state"
-PREFIX = "two_way-"
+FOLDER = STATE_FOLDER
+PREFIX = STATE_PREFIX
 KEEP = 8            # newest files kept; older ones (other parameters, an older library) are removed
 MAX_BYTES = 64 << 20
 
@@ -75,8 +75,8 @@ def _save(cache_dir, technique, prepared):
     if state is None or not state.dirty:  # most searches: nothing new, no fingerprint to compute
         return False
     _, path = state_path(cache_dir, technique, prepared)
-    if path is None:
-        return False
+    if path is None or not os.path.isfile(os.path.join(cache_dir, MARKER)):
+        return False   # a cache folder deleted since it was opened is not made again, without its marker
     try:
         _atomic_savez(path, state.export())
     except OSError:

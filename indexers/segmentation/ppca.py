@@ -131,8 +131,10 @@ class Ppca(SegmentTechnique):
         return {key: self.params[key] for key in ("k", "T", "tau", "delta", "r_divisor")} | {"components": self.components}
 
     def segment_rows(self, x, fps):
+        """Boundaries of ``x``; the first model has at least 2 frames: k under 6 (thesis frames) is one
+        frame at 30 frames/s, a model without variance whose H overflowed (numpy warnings, NaN H)."""
         p = self.params
-        return ppca_boundaries(x, scale_frames(p["k"], fps), scale_frames(p["T"], fps),
+        return ppca_boundaries(x, max(2, scale_frames(p["k"], fps)), scale_frames(p["T"], fps),
                                scale_frames(p["delta"], fps), p["tau"], p["r_divisor"])
 
     def pair_distance(self, a, b):

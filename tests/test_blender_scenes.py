@@ -94,14 +94,9 @@ def test_import_and_find_similar_with_a_linked_collection_active(library_blend, 
     assert bpy.context.collection == chars   # still the user's choice
 
 
-def test_splice_onto_a_linked_armature_is_refused_and_onto_its_override_kept(
-        library_blend, amc_path, cmu, tmp_path):
-    """An armature linked from another file: its NLA can be changed in memory, but a save keeps the
-    library's, so the splice was lost at the next reopen after saying it was done. It is refused
-    before anything changes; onto a library override of it the splice is done and kept."""
-    path = library_blend(amc_path("35_01"))
-    rig = link(path, "objects", "Rig")
-    bpy.context.scene.collection.objects.link(rig)
+def searched_35_01(cmu, tmp_path):
+    """The scene's settings after Build Index (features) of a library of 35_01 and 35_02 and a
+    top-1 Find Similar from clip 35_01."""
     library = tmp_path / "library"
     link_files(cmu, library / "35", {"35": ["35_01", "35_02"]})
     settings = bpy.context.scene.motion_index
@@ -110,6 +105,18 @@ def test_splice_onto_a_linked_armature_is_refused_and_onto_its_override_kept(
     assert bpy.ops.motion_index.build_index() == {"FINISHED"}
     settings.query_source, settings.query_clip, settings.top_k = "CLIP", "35_01", 1
     assert bpy.ops.motion_index.search() == {"FINISHED"}
+    return settings
+
+
+def test_splice_onto_a_linked_armature_is_refused_and_onto_its_override_kept(
+        library_blend, amc_path, cmu, tmp_path):
+    """An armature linked from another file: its NLA can be changed in memory, but a save keeps the
+    library's, so the splice was lost at the next reopen after saying it was done. It is refused
+    before anything changes; onto a library override of it the splice is done and kept."""
+    path = library_blend(amc_path("35_01"))
+    rig = link(path, "objects", "Rig")
+    bpy.context.scene.collection.objects.link(rig)
+    settings = searched_35_01(cmu, tmp_path)
     settings.splice_target = rig
     actions = sorted(a.name for a in bpy.data.actions)
     with pytest.raises(RuntimeError, match="'Rig' is linked from .*characters.blend.*library override"):
@@ -131,14 +138,7 @@ def test_a_refused_splice_leaves_the_preview_running(amc_path, cmu, tmp_path):
     too (before: the preview was stopped, its range and track flags put back, by an operator that
     reported an error and left no undo step)."""
     bpy.ops.wm.read_factory_settings(use_empty=True)
-    library = tmp_path / "library"
-    link_files(cmu, library / "35", {"35": ["35_01", "35_02"]})
-    settings = bpy.context.scene.motion_index
-    settings.library_path, settings.cache_path = str(library), str(tmp_path / "cache")
-    settings.technique = "features"
-    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
-    settings.query_source, settings.query_clip, settings.top_k = "CLIP", "35_01", 1
-    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    settings = searched_35_01(cmu, tmp_path)
     bpy.ops.object.armature_add()   # made by hand: an ASF/AMC result is refused on it
     settings.splice_target = bpy.context.active_object
     bpy.context.scene.frame_set(5)

@@ -199,14 +199,17 @@ def _rotation(pb, curves, path, frames):
     raise ValueError(f"bone {pb.name!r}: rotation mode {mode} is not supported")
 
 
-def canonical_from_armature(obj, action, frame_start, frame_end, slot=None, fps=None):
+def canonical_from_armature(obj, action, frame_start, frame_end, slot=None, fps=None, scale=None, frames=None):
     """CanonicalMotion of an armature Blender's BVH importer made (or any armature whose bones the
-    name table maps), frames frame_start..frame_end of ``action``; AcclaimError (naming the bones it
-    could not map) for an unknown skeleton."""
-    scale = float(obj.get(BVH_SCALE, 1.0) or 1.0)
+    name table maps), frames frame_start..frame_end of ``action`` (or the action frames ``frames``);
+    AcclaimError (naming the bones it could not map) for an unknown skeleton. ``scale``: armature
+    units per file unit (default the armature's ``bvh_scale``, else 1)."""
+    scale = float(scale or obj.get(BVH_SCALE, 1.0) or 1.0)
     bones, bvh = skeleton_of(obj, scale)
     mapping = map_skeleton(bvh)
-    frames = np.arange(int(frame_start), int(frame_end) + 1, dtype=np.float64)
+    if frames is None:
+        frames = np.arange(int(frame_start), int(frame_end) + 1, dtype=np.float64)
+    frames = np.asarray(frames, dtype=np.float64)
     curves = ac.fcurves(action, slot)
     n, nj = len(frames), len(bones)
     world = np.empty((n, nj, 3, 3))

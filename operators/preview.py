@@ -1,9 +1,10 @@
 """Preview a result: solo its track, set the preview range to the matched segment and play it.
 
 Before the first change the scene's state is written to ``settings.preview_state`` (JSON: preview
-range, current frame, every results track's mute/solo, the results armature's matrix), and
-Stop Preview puts exactly that back. Optionally the results armature is moved and turned so the
-result's root starts where the query's root starts, facing the same way.
+range, current frame, and of each results armature the preview touches its tracks' mute/solo,
+active action and matrix), and Stop Preview puts exactly that back. Optionally the results
+armature is moved and turned so the result's root starts where the query's root starts, facing the
+same way.
 """
 
 import math
@@ -12,7 +13,7 @@ import bpy
 import numpy as np
 
 from . import root_motion
-from .preview_state import can_play, save_state, stop_preview
+from .preview_state import can_play, stop_preview, touch
 from .results_nla import at_scene_rate
 from .results_shared import ResultOperator, leave_tweak_mode
 from .state import report_error, settings_of
@@ -49,8 +50,7 @@ def start_preview(context, settings, index, play=True):
     (a result placed at another frame rate than the scene's now is placed at this one first)."""
     obj, track, strip = at_scene_rate(context, settings, index)
     leave_tweak_mode(obj)   # a result strip being tweaked (Tab): the active action is read-only then
-    if not settings.preview_state:
-        save_state(context, settings, obj)
+    touch(context, settings, obj)   # records it, and puts back another armature previewed before
     adt = obj.animation_data
     adt.action = None
     for t in adt.nla_tracks:

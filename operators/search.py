@@ -17,7 +17,7 @@ from ..indexers.motion_data import INDEX_FPS, canonical_data, motion_data
 from ..io_amc import AcclaimError, read_asf
 from ..io_amc.symlinks import own_asf
 from . import anim_compat as ac
-from . import build_index, bvh_blender, results_nla, root_motion
+from . import build_index, bvh_blender, bvh_source, results_nla, root_motion
 from .results_shared import source_frame
 from .state import SceneError, report_error, settings_of
 
@@ -151,6 +151,12 @@ def armature_query(context, settings, index):
     data = query_data(context, obj, action, slot, a0, a1)
     own = library_clip_of(index, action)
     s0, s1 = source_frame(action, a0), source_frame(action, a1)
+    if not own and not obj.get("asf_path") and bvh_blender.is_bvh_armature(obj):
+        # File > Import > BVH records no file: the library clip whose motion it plays, verified
+        found = bvh_source.verified_clip(index, obj, action, slot)
+        if found is not None:
+            own, first, ratio = found
+            s0, s1 = (int(round(1.0 + (a - first) / ratio)) for a in (a0, a1))
     query = Query(data, clip=own, start=s0, end=s1, label=f"{obj.name}: {where} frames {a0}-{a1}")
     pos, yaw = root_motion.root_pose(obj, action, [a0], slot)
     mw = np.array(obj.matrix_world, dtype=np.float64)

@@ -449,3 +449,119 @@ def test_splice_onto_an_armature_blenders_importer_made(library, registered, tmp
     (settings.splice_target,) = [o for o in bpy.data.objects if o not in before]
     with pytest.raises(RuntimeError, match="not an armature of its skeleton .*rotation mode QUATERNION"):
         bpy.ops.motion_index.splice(index=index)
+
+
+def _search_from_hand_import(settings, path, scale, include_self):
+    """Find Similar (top 5, Active action) from the armature File > Import > BVH made of ``path``."""
+    user = import_bvh_by_hand(path, scale=scale)
+    bpy.context.view_layer.objects.active = user
+    settings.query_source = "ACTION"
+    settings.top_k = 5
+    settings.include_self = include_self
+    assert bpy.ops.motion_index.search() == {"FINISHED"}
+    return [r.clip for r in settings.results]
+
+
+@pytest.mark.parametrize("scale", [1.0, 0.01])
+def test_a_hand_import_of_a_library_file_is_its_own_clip(library, registered, tmp_path, scale):
+    """An armature File > Import > BVH made of the library's 07_03.bvh (Blender's default Scale 1.0
+    and 0.01) records no file: its motion is verified against the library's 07_03 (every file frame
+    within 1 mm), so 'Include query clip' off leaves 07_03 out (before: it was rank 1) and on it is
+    rank 1."""
+    settings = fresh_scene(library, tmp_path)
+    bpy.context.scene.render.fps = 120
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    path = library / "bvh" / "07_03.bvh"
+    assert "07_03" not in _search_from_hand_import(settings, path, scale, False)
+    assert len(settings.results) == 4
+    assert _search_from_hand_import(settings, path, scale, True)[0] == "07_03"
+
+
+def test_a_hand_import_at_another_frame_rate_names_its_file_frames(library, registered, tmp_path):
+    """07_03.bvh (120 frames/s) imported by hand into a 24 frames/s scene with Blender's Scale FPS
+    (a key every 0.2 frames): the query from a strip of action frames 21-60 is the library's 07_03,
+    file frames 101-296 (Blender's importer keys file frame f at 1 + (f - 1) / 5)."""
+    from motion_index.operators import build_index
+    from motion_index.operators.search import armature_query
+    settings = fresh_scene(library, tmp_path)
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    before = set(bpy.data.objects)
+    assert bpy.ops.import_anim.bvh(filepath=str(library / "bvh" / "07_03.bvh"), use_fps_scale=True) == {"FINISHED"}
+    (user,) = [o for o in bpy.data.objects if o not in before]
+    strip = as_strip(user)
+    strip.action_frame_start, strip.action_frame_end = 21, 60
+    bpy.context.view_layer.objects.active = user
+    settings.query_source = "STRIP"
+    query, _ = armature_query(bpy.context, settings, build_index.open_index(settings))
+    assert (query.clip, query.start, query.end) == ("07_03", 101, 296)
+
+
+@pytest.mark.parametrize("edit", ["one frame", "other motion"])
+def test_a_hand_import_of_another_file_of_the_same_name_is_not_the_library_clip(
+        cmu, library, registered, tmp_path, edit):
+    """A file named 07_03.bvh in another folder, the library's 07_03 with one frame's root moved by
+    one file unit, or 07_01's motion: its hand import is not taken for the library's 07_03, which
+    stays in the results with 'Include query clip' off."""
+    settings = fresh_scene(library, tmp_path)
+    bpy.context.scene.render.fps = 120
+    assert bpy.ops.motion_index.build_index() == {"FINISHED"}
+    other = tmp_path / "elsewhere"
+    other.mkdir()
+    if edit == "one frame":
+        lines = (library / "bvh" / "07_03.bvh").read_text(encoding="latin-1").split("\n")
+        row = lines.index("MOTION") + 3 + 100    # file frame 101
+        values = lines[row].split()
+        values[0] = repr(float(values[0]) + 1.0)
+        lines[row] = " ".join(values)
+        (other / "07_03.bvh").write_text("\n".join(lines), encoding="latin-1")
+    else:
+        shutil.copy(cmu / "bvh" / "07_01.bvh", other / "07_03.bvh")
+    for scale in (1.0, 0.01):
+        assert "07_03" in _search_from_hand_import(settings, other / "07_03.bvh", scale, False)
+
+
+def _preview_snapshot(objects):
+    """What a preview changes on each armature and in the scene, as plain values."""
+    scene = bpy.context.scene
+    out = [scene.frame_current, scene.use_preview_range, scene.frame_preview_start, scene.frame_preview_end]
+    for obj in objects:
+        adt = obj.animation_data
+        out.append((obj.name, [list(r) for r in obj.matrix_world], adt.action.name if adt.action else None,
+                    [(t.name, t.mute, t.is_solo) for t in adt.nla_tracks]))
+    return out
+
+
+@pytest.mark.parametrize("order", ["amc first", "bvh first"])
+def test_stop_preview_restores_every_armature_the_preview_moved_to(library, registered, tmp_path, order):
+    """Preview an AMC result (on the results armature), then a BVH result (on the BVH results
+    armature), or the reverse, then Stop Preview: both armatures' track mute/solo flags, matrices and
+    actions and the scene's frame and preview range are as before the first preview (before: only
+    the first armature was put back, the second kept its result soloed, moved). Moving to the second
+    armature puts the first back at once."""
+    settings, _ = searched_from_a_hand_import(library, tmp_path)
+    settings.align_preview = True
+    rows = list(settings.results)
+    amc = next(i for i, r in enumerate(rows) if r.path.endswith(".amc"))
+    bvh = next(i for i, r in enumerate(rows) if r.path.endswith(".bvh") and r.clip != "07_03")
+    arms = [bpy.data.objects[rows[i].armature_name] for i in (amc, bvh)]
+    assert arms[0] != arms[1]
+    scene = bpy.context.scene
+    scene.frame_set(7)
+    scene.use_preview_range, scene.frame_preview_start, scene.frame_preview_end = True, 3, 9
+    for obj in arms:   # a state of the user's own on each armature, for the preview to change
+        obj.animation_data.nla_tracks[0].mute = True
+        obj.animation_data.action = obj.animation_data.nla_tracks[-1].strips[0].action
+        obj.location = (0.5, -1.0, 0.25)
+    bpy.context.view_layer.update()
+    before = _preview_snapshot(arms)
+    first, second = (amc, bvh) if order == "amc first" else (bvh, amc)
+    assert bpy.ops.motion_index.preview(index=first) == {"FINISHED"}
+    one = arms[0] if first == amc else arms[1]
+    assert one.animation_data.nla_tracks[settings.results[first].track_name].is_solo
+    assert bpy.ops.motion_index.preview(index=second) == {"FINISHED"}
+    two = arms[1] if one == arms[0] else arms[0]
+    assert two.animation_data.nla_tracks[settings.results[second].track_name].is_solo
+    assert _preview_snapshot([one])[4] == before[4 + arms.index(one)]   # the first armature put back
+    assert bpy.ops.motion_index.stop_preview() == {"FINISHED"}
+    assert _preview_snapshot(arms) == before
+    assert not settings.preview_state and not len(settings.preview_others)

@@ -224,6 +224,8 @@ class MotionIndexSettings(PropertyGroup):
                                   description="What the preview changed (JSON), to put back on stop")
     preview_object: PointerProperty(type=bpy.types.Object, options={"HIDDEN"},
                                     description="The armature the running preview moved (a copy of it is the user's)")
+    preview_others: CollectionProperty(type=MotionIndexResultsArmature, options={"HIDDEN"},
+                                       description="The other armatures the running preview moved, in its state's order")
 
     # splice
     splice_target: PointerProperty(name="Target", type=bpy.types.Object,

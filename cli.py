@@ -12,7 +12,7 @@ import time
 import traceback
 import warnings
 
-from .io_amc.errors import MotionIndexError
+from .io_amc.errors import MotionIndexError, printable
 from .io_amc.errors import FileWarning
 from .indexers.registry import DEFAULT_TECHNIQUE, TECHNIQUES
 from .indexers import names
@@ -51,6 +51,10 @@ class Parser(argparse.ArgumentParser):
             raise
         except (OSError, ValueError, AttributeError) as e:   # a full disk; a stdout closed here
             raise _HelpNotWritten(e) from None
+
+    def error(self, message):
+        """A usage error, its words escaped (``unrecognized arguments`` repeats them as given)."""
+        super().error(printable(message))
 
 
 def _techniques(name, params=()):
@@ -96,7 +100,8 @@ def _progress(enabled):
         return None
 
     def show(done, total, clip):
-        print(f"\r  {done}/{total} {clip:<24}", end="" if done < total else "\n", file=sys.stderr, flush=True)
+        print(f"\r  {done}/{total} {printable(clip):<24}", end="" if done < total else "\n", file=sys.stderr,
+              flush=True)
     return show
 
 
@@ -113,10 +118,10 @@ def cmd_index(args):
     techs = _techniques(args.technique, args.param)
     index = _index(args)
     report = _update(index, techs, args)
-    print(f"library {index.library}\ncache   {index.cache_dir}")
+    _say(f"library {index.library}", f"cache   {index.cache_dir}")
     if index.labels_warning:
-        print(index.labels_warning)
-    print(report.summary())
+        _say(index.labels_warning)
+    _summary(report)
     return 0
 
 
@@ -128,17 +133,17 @@ def cmd_search(args):
     query = index.query(args.query)  # checks the clip and range before any indexing
     report = _update(index, [tech], args)
     for skip in report.skipped:   # left out of the ranking: say so, as index does
-        print(f"motion_index: warning: skipped {skip}", file=sys.stderr)
+        _say(f"motion_index: warning: skipped {skip}", file=sys.stderr)
     matches = index.search(query, tech, top=args.top, joints=args.joints, update=False)
     if args.json:
         print(json.dumps({"query": args.query, "technique": tech.name,
                           "matches": [m.to_dict() for m in matches]}, indent=1))
         return 0
-    print(f"query {args.query}  technique {tech.name}  ({len(matches)} shown)")
-    print(f"{'rank':>4}  {'clip':<12} {'score':>12}  {'match':<5} {'frames':<13} path")
+    _say(f"query {args.query}  technique {tech.name}  ({len(matches)} shown)")
+    _say(f"{'rank':>4}  {'clip':<12} {'score':>12}  {'match':<5} {'frames':<13} path")
     for i, m in enumerate(matches, 1):
         frames = f"{m.start}-{m.end}" if m.start is not None else "-"
-        print(f"{i:>4}  {m.clip:<12} {m.score:>12.4g}  {'yes' if m.match else 'no':<5} {frames:<13} {m.path}")
+        _say(f"{i:>4}  {m.clip:<12} {m.score:>12.4g}  {'yes' if m.match else 'no':<5} {frames:<13} {m.path}")
     return 0
 
 
@@ -169,32 +174,32 @@ def cmd_evaluate(args):
     if sets is not None:
         for q in queries:   # the held-out folds place a query by its clip's subject
             if q.clip not in labels:
-                print(f"motion_index: warning: {args.queries}:{q.line}: query {q.name}: clip {q.clip} has no row in "
+                _say(f"motion_index: warning: {args.queries}:{q.line}: query {q.name}: clip {q.clip} has no row in "
                       f"{args.labels}, so no subject to hold it out with: --folds leaves it out of the tsv query set",
                       file=sys.stderr)
     held = _tables(args, index, techs, labels, queries, sets) if args.folds is not None and tables else None
     t0 = time.perf_counter()
     report = _update(index, techs, args)
-    print(report.summary())
+    _summary(report)
     if args.folds is not None:   # the folds hold the clips the build indexed, not those it skipped
         indexed = set.intersection(*(index.indexed_clips(t) for t in techs))
         _check_folds(args, index, labels, indexed)
     for text in evaluation_warnings(index, labels, queries, args.labels):
-        print(f"motion_index: warning: {text}", file=sys.stderr)
+        _say(f"motion_index: warning: {text}", file=sys.stderr)
     result = run_evaluation(index, techs, queries, labels, built=built)
     if args.folds is not None:
         result["heldout"] = _heldout(args, index, techs, labels, queries, sets, indexed, held)
     result["seconds"] = time.perf_counter() - t0
     js, page = write_report(result, args.out)
-    print(f"{'technique':<10} {'query':<10} {'FP ratio':>9} {'FN ratio':>9} {'prec':>6} {'recall':>6} "
+    _say(f"{'technique':<10} {'query':<10} {'FP ratio':>9} {'FN ratio':>9} {'prec':>6} {'recall':>6} "
           f"{'F1':>6} {'AP':>6} {'randAP':>6}")
     f = lambda v: "   n/a" if v is None else f"{v:6.3f}"
     for name, t in result["techniques"].items():
         for r in t["queries"] + [dict(t["overall"], query="overall", ap=t["overall"]["map"],
                                       random_ap=t["overall"]["random_map"])]:
-            print(f"{name:<10} {r['query']:<10} {f(r['thesis_fp_ratio']):>9} {f(r['thesis_fn_ratio']):>9} "
+            _say(f"{name:<10} {r['query']:<10} {f(r['thesis_fp_ratio']):>9} {f(r['thesis_fn_ratio']):>9} "
                   f"{f(r['precision'])} {f(r['recall'])} {f(r['f1'])} {f(r['ap'])} {f(r['random_ap'])}")
-    print(f"wrote {js}\nwrote {page}")
+    _say(f"wrote {js}", f"wrote {page}")
     return 0
 
 
@@ -250,9 +255,9 @@ def _heldout(args, index, techs, labels, queries, sets, clips, tables=None):
     subjects = data[sets[0]].subjects()
     folds = F.subject_folds(subjects, args.folds or None)
     rows = heldout_rows(data, [m for m in methods if m != "fusion"], folds)
-    print(f"held out: {len(subjects)} subjects in {len(folds)} folds; every threshold, weight and choice "
+    _say(f"held out: {len(subjects)} subjects in {len(folds)} folds; every threshold, weight and choice "
           f"made on the other folds")
-    print("\n".join(format_rows(rows, sets)))
+    _say(*format_rows(rows, sets))
     return {"folds": [sorted(f) for f in folds], "query_sets": sets, "rows": rows}
 
 
@@ -266,9 +271,9 @@ def cmd_bench_pairs(args):
         raise CliError(f"bench clip(s) not in the library {index.library}: {', '.join(missing)}")
     _update(index, techs, args)
     n = len(clips) ** 2
-    print(f"{len(clips)} clips ({', '.join(clips)}), {n} ordered pairs, whole-clip queries")
-    print(f"{'technique':<10} {'features s':>10} {'pairs s':>10} {'ms/pair':>10}")
-    rows = time_pairs(index, techs, clips, progress=lambda r: print(
+    _say(f"{len(clips)} clips ({', '.join(clips)}), {n} ordered pairs, whole-clip queries")
+    _say(f"{'technique':<10} {'features s':>10} {'pairs s':>10} {'ms/pair':>10}")
+    rows = time_pairs(index, techs, clips, progress=lambda r: _say(
         f"{r['technique']:<10} {r['features_seconds']:>10.3f} {r['seconds']:>10.3f} "
         f"{1000 * r['seconds_per_pair']:>10.2f}", flush=True))
     if args.json:
@@ -424,16 +429,17 @@ def _main(argv=None, cache_base=None):
     except KeyboardInterrupt:
         return _fail("interrupted; the cache keeps the clips finished so far", 130)
     except Exception:  # a bug, not the user's input: say so, with the traceback to report
-        traceback.print_exc()
+        _say(*traceback.format_exc().rstrip("\n").split("\n"), file=sys.stderr)
         return _fail("internal error (the traceback above is a bug in motion_index; please report it)", EXIT_INTERNAL)
 
 
 def _show_warning(message, category, filename, lineno, file=None, line=None):
     """The project's own warnings (a file read as Latin-1) as one plain line; others as Python prints them."""
     if issubclass(category, FileWarning):
-        print(f"motion_index: warning: {message}", file=sys.stderr)
+        _say(f"motion_index: warning: {message}", file=sys.stderr)
     else:
-        print(warnings.formatwarning(message, category, filename, lineno, line), end="", file=sys.stderr)
+        _say(*warnings.formatwarning(message, category, filename, lineno, line).rstrip("\n").split("\n"),
+             file=sys.stderr)
 
 
 def max_workers():
@@ -442,8 +448,19 @@ def max_workers():
 
 
 def _fail(message, code=EXIT_USAGE):
-    print(f"motion_index: error: {' '.join(str(message).split())}", file=sys.stderr)
+    _say(f"motion_index: error: {' '.join(str(message).split())}", file=sys.stderr)
     return code
+
+
+def _say(*lines, file=None, flush=False):
+    """Print ``lines``, one a line, through :func:`printable`: a file or clip name holding terminal
+    controls (ESC, a bidi override, a newline) shows them escaped, never rewrites the terminal."""
+    print("\n".join(printable(line) for line in lines), file=file or sys.stdout, flush=flush)
+
+
+def _summary(report):
+    """A build's summary (:meth:`BuildReport.summary`), each of its lines escaped alone."""
+    _say(report.headline(), *("  " + line for line in report.skipped_lines()))
 
 
 if __name__ == "__main__":

@@ -41,3 +41,31 @@ class SkeletonWarning(FileWarning):
 
 class MotionWarning(FileWarning):
     """A motion read, but not as its file says: a BVH ``Frames:`` count other than its data lines."""
+
+
+# bidi controls (embeddings, overrides, isolates, marks) and line/paragraph separators: they reorder
+# or break what a terminal shows, so a name holding them can pass for another
+_INVISIBLE = frozenset("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069\u2028\u2029")
+
+
+def printable(text):
+    """``text`` safe to write to a terminal: control characters (C0 with newline and tab, DEL, C1)
+    and bidi controls shown escaped as Python's repr shows them (ESC as ``\\x1b``, U+202E as
+    ``\\u202e``), bytes of a name that is not UTF-8 as ``\\xff``; everything else, non-ASCII letters
+    included, unchanged. For messages only: files we write keep the true names."""
+    text = str(text)
+    if text.isprintable() or not any(_escaped(c) for c in text):
+        return text
+    return "".join(_escape(c) if _escaped(c) else c for c in text)
+
+
+def _escaped(c):
+    o = ord(c)
+    return o < 0x20 or 0x7f <= o < 0xa0 or c in _INVISIBLE or 0xd800 <= o < 0xe000
+
+
+def _escape(c):
+    o = ord(c)
+    if 0xdc80 <= o < 0xdd00:   # a byte that is not UTF-8, kept by Python as a lone surrogate
+        return f"\\x{o - 0xdc00:02x}"
+    return repr(c)[1:-1] if c not in _INVISIBLE else f"\\u{o:04x}"

@@ -3,6 +3,7 @@ that never reread a clip it once refused, a clip changed while a build ran whose
 kept under its old content, clip ids of an .amc beside a .bvh that no query could name, a labels
 file with a column named twice, and the demo's tracebacks."""
 
+import json
 import os
 import shutil
 import subprocess
@@ -16,6 +17,7 @@ from motion_index.indexers.library import index as index_mod
 from motion_index.indexers.library.index import LibraryError, LibraryIndex
 from motion_index.indexers.library.labels import LabelsError, read_labels, read_queries
 from motion_index.io_amc import load_clip
+from motion_index.io_amc.errors import printable
 
 import motion_index_test_toy as toy  # noqa: E402  (loaded by conftest.py)
 from motion_index_test_library import make_library  # noqa: E402  (tests/library_copies.py)
@@ -186,3 +188,65 @@ def test_a_skeleton_that_fails_names_each_clip_it_leaves_out(cmu, tmp_path, tech
         assert len(lines) == 2 and all(str(lib / "07" / "07.asf") in line for line in lines), lines
         for line, clip in zip(lines, ("07_01", "07_02")):
             assert line.endswith(f"(the skeleton of {lib / '07' / clip}.amc)"), line
+
+
+# every character a terminal may act on rather than show: C0 but newline, DEL, C1, bidi controls
+TERMINAL_CONTROLS = ({chr(c) for c in range(0x20) if chr(c) != "\n"} | {chr(c) for c in range(0x7f, 0xa0)}
+                     | set("\u061c\u200e\u200f\u202a\u202b\u202c\u202d\u202e\u2066\u2067\u2068\u2069"))
+ESC_NAME = "a\x1b[31mred\u202elmx"      # turns the terminal red, then shows the rest right to left
+SHOWN = "a\\x1b[31mred\\u202elmx"         # what Python's repr shows for it (written out by hand)
+BAD = "bad\x1b]0;title\x07"            # sets the window title
+BAD_SHOWN = "bad\\x1b]0;title\\x07"
+ACCENTED = "café_日本 x"
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "motion_index", *map(str, args)], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_names_holding_terminal_controls_are_printed_escaped(linked_library, cmu, tmp_path):
+    """File names with ESC sequences and a bidi override were printed raw by index, search and
+    evaluate (paths, clip ids, skip lines, errors): a crafted name could rewrite the terminal.
+    They show escaped, as Python's repr shows them; an accented name prints as it is; the files
+    written (report.json) and --json keep the true names."""
+    lib = linked_library(tmp_path / f"lib{ESC_NAME}", ["07_09"])
+    (lib / "07" / f"{ESC_NAME}.amc").symlink_to(cmu / "asfamc" / "07" / "07_10.amc")
+    (lib / "07" / f"{ACCENTED}.amc").symlink_to(cmu / "asfamc" / "07" / "07_11.amc")
+    (lib / "07" / f"{BAD}.amc").write_text("junk\n")
+    labels, queries = tmp_path / "labels.tsv", tmp_path / "queries.tsv"
+    labels.write_text("clip\tsubject\tframes\tfps\tcmu_description\tclasses\n07_09\t07\t316\t120\twalk\twalk\n"
+                      f"{ACCENTED}\t07\t316\t120\twalk\twalk\n", encoding="utf-8")
+    queries.write_text("query\tclip\tstart_frame\tend_frame\tclass\nwalk\t07_09\t1\t120\twalk\n")
+    out = tmp_path / f"out{BAD}"
+    common = ("--library", lib, "--technique", "features", "--cache", tmp_path / "cache", "--workers", "1")
+    runs = [_cli("index", *common), _cli("search", *common, "--query", "07_09", "--top", "0"),
+            _cli("search", *common, "--query", lib / "07" / f"{BAD}.amc"),
+            _cli("evaluate", *common, "--labels", labels, "--queries", queries, "--out", out),
+            _cli("index", *common, ESC_NAME)]   # argparse repeats an unknown argument as given
+    assert [r.returncode for r in runs] == [0, 0, 2, 0, 2], [r.stderr for r in runs]
+    for r in runs:
+        for text in (r.stdout, r.stderr):
+            assert not TERMINAL_CONTROLS & set(text), text
+    shown_lib = str(lib).replace(ESC_NAME, SHOWN)
+    index, search, error, evaluate, usage = runs
+    assert f"library {shown_lib}\n" in index.stdout
+    assert f"skipped {shown_lib}/07/{BAD_SHOWN}.amc:1: " in index.stdout
+    assert f" {shown_lib}/07/{SHOWN}.amc\n" in search.stdout and f" {SHOWN} " in search.stdout
+    assert f" {shown_lib}/07/{ACCENTED}.amc\n" in search.stdout
+    assert f"motion_index: warning: skipped {shown_lib}/07/{BAD_SHOWN}.amc:1: " in search.stderr
+    assert error.stderr.startswith(f"motion_index: error: {shown_lib}/07/{BAD_SHOWN}.amc:1: ")
+    assert f"wrote {tmp_path}/out{BAD_SHOWN}/report.json\n" in evaluate.stdout
+    assert usage.stderr.endswith(f"motion_index: error: unrecognized arguments: {SHOWN}\n")
+    assert json.loads((out / "report.json").read_text(encoding="utf-8"))["library"] == str(lib)
+    found = _cli("search", *common, "--query", "07_09", "--top", "0", "--json")
+    assert {m["path"] for m in json.loads(found.stdout)["matches"]} >= {str(lib / "07" / f"{ESC_NAME}.amc")}
+
+
+def test_printable_escapes_terminal_controls_only():
+    """Controls (C0 with tab and newline, DEL, C1), bidi controls and the bytes of a name that is not
+    UTF-8 shown as repr shows them; letters, spaces and backslashes of ordinary names unchanged."""
+    assert printable("café 日本 a\\b 'q'") == "café 日本 a\\b 'q'"
+    assert printable("\x00\t\n\x1b\x7f\x85\x9b\u202e\u2066\u200f") == (
+        r"\x00\t\n\x1b\x7f\x85\x9b\u202e\u2066\u200f")
+    assert printable(os.fsdecode(b"S\xff.amc")) == r"S\xff.amc"

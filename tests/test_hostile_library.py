@@ -572,7 +572,62 @@ def test_symlinked_folders_are_followed_once(cmu, tmp_path):
     (root / "07" / "loop").symlink_to(root, target_is_directory=True)  # a loop back to the top
     (root / "again").symlink_to(root / "07", target_is_directory=True)  # a second way into 07
     clips, skipped = scan(root)
-    assert sorted(c.clip for c in clips) == ["07_09", "09_06"] and not skipped
+    assert sorted(c.clip for c in clips) == ["07_09", "09_06"]
+    assert [str(s) for s in skipped] == [f"{root / '07' / 'loop'}: {held(root)}"]
+
+
+def held(target):
+    """The skip reason of a folder link to ``target``, which holds the library (written out here)."""
+    return (f"a folder link to {os.path.realpath(target)}, the library or a folder holding it (the library "
+            "would hold itself): not followed")
+
+
+def test_folder_links_holding_the_library_are_not_followed(linked_library, tmp_path):
+    """Links to /, to the library's parent and to the library itself: one line each, naming the link
+    and its target, and the library's own clips only (the parent holds a clip of its own, which
+    following the link would have indexed; following / walked the whole file system)."""
+    top = tmp_path / "top"
+    lib = linked_library(top / "lib", ["07_09"])
+    linked_library(top / "beside", ["09_06"])
+    for name, target in (("root", pathlib.Path("/")), ("up", top), ("self", lib)):
+        (lib / name).symlink_to(target, target_is_directory=True)
+    clips, skipped = scan(lib)
+    assert [c.clip for c in clips] == ["07_09"]
+    assert sorted(str(s) for s in skipped) == [f"{lib / 'root'}: {held('/')}", f"{lib / 'self'}: {held(lib)}",
+                                               f"{lib / 'up'}: {held(top)}"]
+    report = LibraryIndex(lib, cache=tmp_path / "cache").update([toy.ToyMean()], workers=1)
+    assert report.clips == 1 and report.computed == ["07_09"]
+    lines = report.summary().splitlines()[1:]
+    assert sorted(lines) == sorted(f"  skipped {s}" for s in skipped)
+
+
+def test_a_link_to_a_folder_holding_it_is_not_followed_outside_the_library(linked_library, tmp_path):
+    """A subject folder linked in from elsewhere is followed; a link in it back to the folder holding
+    it would index that folder's other clips (and walk it again) through the library: it is not."""
+    lib = linked_library(tmp_path / "lib", ["07_09"])
+    disk = linked_library(tmp_path / "disk", ["09_06", "35_01"])
+    (lib / "09").symlink_to(disk / "09", target_is_directory=True)
+    (disk / "09" / "disk").symlink_to(disk, target_is_directory=True)
+    clips, skipped = scan(lib)
+    assert [c.clip for c in clips] == ["07_09", "09_06"]
+    assert [str(s) for s in skipped] == [f"{lib / '09' / 'disk'}: a folder link to {disk}, which holds the "
+                                         "link (it would hold itself): not followed"]
+
+
+def test_a_subject_folder_linked_twice_is_indexed_once(linked_library, tmp_path):
+    """Two links to one folder on another disk: its clip indexed once, under its own id (two files
+    of one stem would have made both ids path-qualified), with the features read from the folder."""
+    lib = linked_library(tmp_path / "lib", ["07_09"])
+    disk = linked_library(tmp_path / "disk", ["09_06"])
+    for name in ("a", "b"):
+        (lib / name).symlink_to(disk / "09", target_is_directory=True)
+    tech = toy.ToyMean()
+    index = LibraryIndex(lib, cache=tmp_path / "cache")
+    report = index.update([tech], workers=1)
+    assert sorted(report.computed) == ["07_09", "09_06"] and not report.skipped and not report.notes
+    assert index.clips()["09_06"].path == str(lib / "a" / "09_06.amc")
+    want = {**direct(tech, disk), **direct(tech, tmp_path / "lib" / "07")}
+    assert_stored(index, tech, want)
 
 
 def test_symlinked_amc_is_read_with_its_own_subjects_skeleton(cmu, tmp_path):

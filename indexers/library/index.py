@@ -175,7 +175,8 @@ MOTION_SUFFIXES = (".amc", ".bvh")
 
 def scan(library):
     """(clips, skipped) for every .amc and .bvh under ``library`` (recursive, sorted by path;
-    symlinked folders followed once; FIFOs, devices and unreadable folders reported in ``skipped``).
+    symlinked folders followed once, never one holding the library or the link; FIFOs, devices,
+    unreadable folders and those links reported in ``skipped``).
     Clip ids are file stems (``35_01``); a stem found more than once gives every file with it its
     relative path as id (``A/07/07_01``; with the extension when an .amc and a .bvh share a folder
     and stem), so an id never silently means another file. A BVH clip's ``asf`` is the BVH file
@@ -201,12 +202,14 @@ def scan(library):
 
 def _walk(library, skipped):
     """Motion file paths under ``library``: hidden folders left out, symlinked folders followed with
-    loop protection (a folder is read once, by device and inode), unreadable folders reported."""
+    loop protection (a folder is read once, by device and inode; a link to a folder that holds the
+    library or the link itself is not followed, see :func:`_holding_link`), unreadable folders reported."""
     def unreadable(e):
         skipped.append(Skip(e.filename or library, None, f"folder unreadable ({e.strerror or e}); the "
                                                          "clips indexed from it are kept as they were",
                             folder=True))
 
+    above = _ancestors(library)   # the library and every folder holding it
     seen, paths = set(), []
     for folder, dirs, files in os.walk(library, onerror=unreadable, followlinks=True):
         try:
@@ -218,9 +221,55 @@ def _walk(library, skipped):
             dirs[:] = []
             continue
         seen.add((st.st_dev, st.st_ino))
-        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        kept = []
+        for d in sorted(d for d in dirs if not d.startswith(".")):
+            why = _holding_link(os.path.join(folder, d), folder, above)
+            if why:
+                skipped.append(Skip(os.path.join(folder, d), None, why))
+            else:
+                kept.append(d)
+        dirs[:] = kept
         paths += [os.path.join(folder, f) for f in sorted(files) if f.lower().endswith(MOTION_SUFFIXES)]
     return paths
+
+
+def _ancestors(folder):
+    """(device, inode) of ``folder`` and of every folder above it up to ``/``, along its path as
+    given and along its path with links resolved."""
+    out = set()
+    for path in {os.path.abspath(folder), os.path.realpath(folder)}:
+        while True:
+            try:
+                st = os.stat(path)
+            except OSError:
+                pass
+            else:
+                out.add((st.st_dev, st.st_ino))
+            parent = os.path.dirname(path)
+            if parent == path:
+                break
+            path = parent
+    return out
+
+
+def _holding_link(path, folder, above):
+    """Why the folder link ``path`` (in ``folder``) is not followed, or "" (not a link, or a link to
+    a folder elsewhere, e.g. a subject folder on another disk). A link to the library, to a folder
+    holding it (``above``: :func:`_ancestors`) or to a folder holding the link would hold itself: it
+    would walk the whole file system (``/``), or the library again, for nothing."""
+    if not os.path.islink(path):
+        return ""
+    try:
+        st = os.stat(path)
+    except OSError:
+        return ""   # a broken link: os.walk does not enter it
+    target = os.path.realpath(path)
+    if (st.st_dev, st.st_ino) in above:
+        return (f"a folder link to {target}, the library or a folder holding it (the library would hold "
+                "itself): not followed")
+    if (st.st_dev, st.st_ino) in _ancestors(folder):
+        return f"a folder link to {target}, which holds the link (it would hold itself): not followed"
+    return ""
 
 
 def _regular_files(paths, skipped):

@@ -10,6 +10,7 @@ import pathlib
 import sys
 
 from .indexers.registry import DEFAULT_TECHNIQUE, names
+from .io_amc.errors import printable
 
 ROOT = pathlib.Path(__file__).resolve().parent
 DEFAULT_CLIPS = ("35_01", "35_02", "16_15", "07_01")
@@ -37,13 +38,13 @@ def main(argv=None, parser_class=argparse.ArgumentParser):
     out = os.path.abspath(args.out)
     refused = check_out(out)   # before any work: a user's file is never replaced by the demo
     if refused:
-        print(f"motion_index demo: {out}: {refused}", file=sys.stderr)
+        _say(f"motion_index demo: {out}: {refused}", file=sys.stderr)
         return 1
     folder = data_dir(args.data)
     paths = [folder / "asfamc" / c.split("_")[0] / f"{c}.amc" for c in args.clips]
     missing = [p for p in paths if not p.is_file()]
     if missing:
-        print(f"motion_index demo: CMU clips not found ({missing[0]}).\n"
+        _say(f"motion_index demo: CMU clips not found ({missing[0]}).\n"
               "Download the ASF/AMC files from the CMU Graphics Lab Motion Capture Database,\n"
               "http://mocap.cs.cmu.edu/ (subjects 35, 16, 07), lay them out as\n"
               "<folder>/asfamc/<subject>/<subject>.asf and <subject>_<trial>.amc, and set\n"
@@ -52,7 +53,7 @@ def main(argv=None, parser_class=argparse.ArgumentParser):
     try:
         import bpy
     except ImportError:
-        print("motion_index demo: needs Blender's Python module (pip install bpy) or blender -b",
+        _say("motion_index demo: needs Blender's Python module (pip install bpy) or blender -b",
               file=sys.stderr)
         return 1
     from .io_amc import AcclaimError, find_asf
@@ -69,22 +70,22 @@ def main(argv=None, parser_class=argparse.ArgumentParser):
             obj.location.x = 2.0 * k  # side by side
             imported.append((obj, actions))
     except AcclaimError as e:
-        print(f"motion_index demo: {e}", file=sys.stderr)
+        _say(f"motion_index demo: {e}", file=sys.stderr)
         return 1
     if not args.no_search:
         try:
             find_similar(bpy.context, folder / "asfamc", imported[0][0], args.technique)
         except RuntimeError as e:   # an operator's error report (a cache folder that cannot be used)
-            print(f"motion_index demo: {' '.join(str(e).split()).removeprefix('Error: ')}", file=sys.stderr)
+            _say(f"motion_index demo: {' '.join(str(e).split()).removeprefix('Error: ')}", file=sys.stderr)
             return 1
     try:
         bpy.ops.wm.save_as_mainfile(filepath=out)
     except RuntimeError as e:   # the folder went away or is read-only: Blender's reason in one line
-        print(f"motion_index demo: {out}: not saved ({' '.join(str(e).split())})", file=sys.stderr)
+        _say(f"motion_index demo: {out}: not saved ({' '.join(str(e).split())})", file=sys.stderr)
         return 1
     total_frames = total_seconds = 0.0
-    print(f"saved {out}")
-    print(f"{'armature':10} {'bones':>5} {'action':10} {'frames':>7} {'fps':>5} {'seconds':>8}")
+    _say(f"saved {out}")
+    _say(f"{'armature':10} {'bones':>5} {'action':10} {'frames':>7} {'fps':>5} {'seconds':>8}")
     for obj, actions in imported:
         for i, a in enumerate(actions):
             frames, fps = a["frame_count"], a["frame_rate"]
@@ -93,8 +94,8 @@ def main(argv=None, parser_class=argparse.ArgumentParser):
             label = obj.name if i == 0 else ""
             bones = str(len(obj.data.bones)) if i == 0 else ""
             state = "" if i == 0 else " (NLA, muted)"
-            print(f"{label:10} {bones:>5} {a.name:10} {frames:7d} {fps:5.0f} {frames / fps:8.2f}{state}")
-    print(f"{len(imported)} armatures, {sum(len(a) for _, a in imported)} actions, "
+            _say(f"{label:10} {bones:>5} {a.name:10} {frames:7d} {fps:5.0f} {frames / fps:8.2f}{state}")
+    _say(f"{len(imported)} armatures, {sum(len(a) for _, a in imported)} actions, "
           f"{int(total_frames)} frames, {total_seconds:.1f} s of motion")
     return 0
 
@@ -130,6 +131,7 @@ def find_similar(context, library, armature, technique):
     import bpy
 
     from . import register, unregister
+    from .operators.selection import layer_objects
 
     register()
     try:
@@ -139,20 +141,26 @@ def find_similar(context, library, armature, technique):
         t0 = time.perf_counter()
         bpy.ops.motion_index.build_index()
         t1 = time.perf_counter()
-        for obj in context.view_layer.objects:
+        for obj in layer_objects(context.view_layer):   # a list: select_set may sync the layer
             obj.select_set(obj == armature)
         context.view_layer.objects.active = armature
         settings.query_source = "ACTION"
         settings.top_k = 5
         bpy.ops.motion_index.search()
         t2 = time.perf_counter()
-        print(f"indexed {settings.index_clips} clips of {library} with {technique} in {t1 - t0:.1f} s; "
+        _say(f"indexed {settings.index_clips} clips of {library} with {technique} in {t1 - t0:.1f} s; "
               f"clips like {armature.animation_data.action.name} ({t2 - t1:.1f} s), now on the NLA of "
               f"the results armature:")
         for r in settings.results:
-            print(f"  {r.rank:2d} {r.clip:8} score {r.score:7.3f}  frames {r.start}-{r.end}  {r.description}")
+            _say(f"  {r.rank:2d} {r.clip:8} score {r.score:7.3f}  frames {r.start}-{r.end}  {r.description}")
     finally:
         unregister()
+
+
+def _say(text, file=None):
+    """Print ``text``, each of its lines through :func:`printable` (a path or name holding terminal
+    controls shows them escaped), as the other commands do."""
+    print("\n".join(printable(line) for line in str(text).split("\n")), file=file or sys.stdout)
 
 
 if __name__ == "__main__":

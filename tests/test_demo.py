@@ -71,3 +71,17 @@ def test_demo_replaces_no_file_of_the_user_and_fails_in_one_line(cmu, tmp_path):
         r = _demo(cmu, "--out", blend)
         assert r.returncode == 0, r.stderr[-2000:]
     assert blend.read_bytes()[:4] in (b"BLEN", b"\x28\xb5\x2f\xfd")
+
+
+def test_demo_prints_names_with_terminal_controls_escaped(cmu, tmp_path):
+    """An --out folder named with an ESC sequence and a bidi override: the saved path is printed
+    with them escaped (they were printed raw and could rewrite the terminal); the file is saved
+    under its true name."""
+    folder = tmp_path / "a\x1b[31mred\u202eb"
+    folder.mkdir()
+    r = _demo(cmu, "--out", folder / "x.blend")
+    assert r.returncode == 0, r.stderr
+    assert (folder / "x.blend").stat().st_size > 0
+    for text in (r.stdout, r.stderr):
+        assert "\x1b" not in text and "\u202e" not in text
+    assert "a\\x1b[31mred\\u202eb" in r.stdout
